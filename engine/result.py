@@ -1,0 +1,134 @@
+"""The result of one closed-loop scenario: plain numpy arrays plus status.
+
+Shapes (S = n_steps = round(T/dt) controller steps, H = number of horizons
+solved, K = history length of ‖∇Φ‖ = iterations + 1 for fpt/anderson and
+newton_max_iter + 1 for newton, n = 3(N−2) unknowns per horizon):
+
+=====================  ===========  ======  =========================================
+name                   shape        unit    meaning
+=====================  ===========  ======  =========================================
+t                      (S+1,)       s       controller time grid
+x_nominal              (S+1,)       m       nominal trajectory x^N(t)
+x_optimized            (S+1,)       m       tracked optimized trajectory x^O(t)
+x_realized             (S+1,)       m       realized plant position q(t)
+v_realized             (S+1,)       m/s     realized plant velocity
+force                  (S,)         N       applied control force u(t_k)
+acc_desired            (S,)         m/s²    kinematic-block q̈^Des (eq. 45)
+acc_deformed           (S,)         m/s²    deformed q̈^Def (eq. 44) fed to the model
+acc_realized           (S,)         m/s²    realized plant acceleration
+t_horizon              (H,)         s       start time of each horizon
+x_plan                 (H, N)       m       optimized grid x_1..x_N of each horizon
+u_plan                 (H, N−2)     N       optimizer's u_1..u_{N−2}
+grad_norm              (H, K)       —       ‖∇Φ‖ at every iterate (NaN-padded)
+jtj_eigenvalues        (H, n)       —       eig(JᵀJ) at the final iterate, ascending
+constraint_residual    (H,)         m       ‖g‖₂ at the final iterate
+solver_status          (H,)         —       engine.solvers status code
+solver_iterations      (H,)         —       iterations used
+=====================  ===========  ======  =========================================
+
+After a divergence every array keeps its full shape; entries past the
+divergence are NaN (status −1 in ``solver_status``), so results of one
+study stack along a scenario axis.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["ScenarioResult", "STEP_ARRAYS", "HORIZON_ARRAYS", "METRIC_NAMES"]
+
+#: arrays on the controller time grid
+STEP_ARRAYS = (
+    "t",
+    "x_nominal",
+    "x_optimized",
+    "x_realized",
+    "v_realized",
+    "force",
+    "acc_desired",
+    "acc_deformed",
+    "acc_realized",
+)
+#: arrays with one row per horizon
+HORIZON_ARRAYS = (
+    "t_horizon",
+    "x_plan",
+    "u_plan",
+    "grad_norm",
+    "jtj_eigenvalues",
+    "constraint_residual",
+    "solver_status",
+    "solver_iterations",
+)
+#: summary metrics, all floats (NaN where undefined)
+METRIC_NAMES = (
+    "rms_realized_nominal",
+    "rms_optimized_nominal",
+    "rms_realized_optimized",
+    "max_abs_realized_nominal",
+    "max_abs_optimized_nominal",
+    "max_abs_realized_optimized",
+    "max_abs_force",
+    "rms_force",
+    "final_grad_norm_median",
+    "final_grad_norm_max",
+    "constraint_residual_max",
+    "wall_time_s",
+)
+
+
+@dataclass
+class ScenarioResult:
+    """Everything one scenario produced; see the module docstring for shapes."""
+
+    status: str  # "ok" | "diverged" | "failed"
+    reason: str  # "" when ok
+    diverged_step: int  # −1 when not diverged
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)
+    metrics: dict[str, float] = field(default_factory=dict)
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        arrays = self.__dict__.get("arrays", {})
+        if name in arrays:
+            return arrays[name]
+        raise AttributeError(name)
+
+
+def horizon_count(n_steps: int, steps_per_interval: int, N: int, chaining: str) -> int:
+    """Number of horizons a run solves: one per grid interval ("first-interval")
+    or one per N−2 intervals ("block")."""
+    span = steps_per_interval if chaining == "first-interval" else steps_per_interval * (N - 2)
+    return -(-n_steps // span)
+
+
+def result_shapes(cfg) -> dict[str, tuple[int, ...]]:
+    """Shape of every array of ``run_scenario(cfg)``, known before running it.
+
+    ``cfg`` is an :class:`engine.config.ScenarioConfig`.  The store uses this to
+    pre-create stacked datasets.
+    """
+    S = cfg.n_steps
+    N = cfg.N
+    H = horizon_count(S, cfg.steps_per_interval, N, cfg.chaining)
+    if cfg.solver.method == "newton":
+        K = cfg.solver.newton_max_iter + 1
+    else:
+        K = cfg.solver.iterations + 1
+    n = 3 * (N - 2)
+    shapes: dict[str, tuple[int, ...]] = {}
+    for name in STEP_ARRAYS:
+        shapes[name] = (S + 1,) if name in ("t", "x_nominal", "x_optimized", "x_realized",
+                                             "v_realized") else (S,)
+    shapes.update(
+        t_horizon=(H,),
+        x_plan=(H, N),
+        u_plan=(H, N - 2),
+        grad_norm=(H, K),
+        jtj_eigenvalues=(H, n),
+        constraint_residual=(H,),
+        solver_status=(H,),
+        solver_iterations=(H,),
+    )
+    return shapes
