@@ -1,0 +1,225 @@
+"""Closed-loop benchmark (issue 3): one paper scenario after JIT warm-up, on one core.
+
+Times
+  * the default reading (fast-loose-sharp: Δt = 1 ms, Δt_h = 50 ms, T = 10 s, N = 6,
+    100 fpt iterations per horizon, JᵀJ eigenvalues every horizon), split into
+    solver / eigenvalues / controller;
+  * the literal one-Δt reading (Δt_h = Δt, chaining "block"; it diverges, so the
+    time is to the divergence);
+  * the same loop with a plain-NumPy reference fpt solver (written below), and the
+    ratio reference / engine.
+
+Run:  python benchmarks/bench_closed_loop.py [--repeat 5] [--scenario fast-loose-sharp]
+(pin to one core with ``taskset -c 0``; numba and BLAS threads are set to 1 here).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import math  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from engine.closed_loop import PlanOutput, run_scenario_timed, shift_iterate, simulate  # noqa: E402
+from engine.config import ScenarioConfig, config_replace  # noqa: E402
+from engine.presets import paper_scenario  # noqa: E402
+
+
+# --------------------------------------------------------------------------- reference solver
+def _h_derivs(e: np.ndarray, A: float, alpha: float, M: float, w: float, tamed: bool):
+    """(h', h'') of h(e) = ln(1 + M(|e|/A)^α) (or (|e|/A)^α), sign softened as tanh(e/w)."""
+    s = np.tanh(e / w)
+    z = s * e / A
+    zp = np.where(z > 0, z, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        za1 = np.where(z > 0, zp ** (alpha - 1.0), 0.0)
+        za2 = np.where(z > 0, zp ** (alpha - 2.0), 0.0)
+    if tamed:
+        D = 1.0 + M * zp**alpha
+        c1 = M * alpha / A
+        d1 = c1 * s * za1 / D
+        d2 = (M * alpha * (alpha - 1.0) / A**2) * s * s * za2 / D - c1**2 * s * s * za1**2 / D**2
+    else:
+        d1 = (alpha / A) * s * za1
+        d2 = (alpha * (alpha - 1.0) / A**2) * s * s * za2
+    return d1, d2
+
+
+class NumpyReferencePlanner:
+    """Plain-NumPy fpt horizon solver for the Duffing generator model (METHOD.md §1.4–1.6).
+
+    Dense ∇Φ and J per iteration, h = J ∇Φ, paper eq. (44) step with φ = g·tanh,
+    safe A_opt = −κ/(φ'(ξ*) λ_max(JᵀJ)) from the starting point, eig(JᵀJ) = eig(J)².
+    """
+
+    def __init__(self, cfg: ScenarioConfig, timings: dict[str, float]) -> None:
+        from engine.adaptive import phi_derivative, phi_fixed_point
+
+        if cfg.generator.kind != "duffing" or cfg.solver.method != "fpt":
+            raise ValueError("the reference planner covers the Duffing model with method fpt")
+        self.cfg = cfg
+        g = cfg.generator
+        self.m, self.k, self.l, self.b = g.m, g.k, g.l, g.b
+        self.dt = cfg.dt_h
+        self.n = cfg.N - 2
+        self.gain = cfg.solver.phi_gain
+        self.xi = phi_fixed_point("tanh", self.gain)
+        self.dphi = phi_derivative(0, self.gain, self.xi)
+        self.timings = timings
+        timings.setdefault("solver", 0.0)
+        timings.setdefault("eigenvalues", 0.0)
+        n = self.n
+        self.ix = 3 * np.arange(n)
+        self.iu = self.ix + 1
+        self.il = self.ix + 2
+
+    def shifted(self, z: np.ndarray, intervals: int) -> np.ndarray:
+        return shift_iterate(z, intervals)
+
+    def _grid(self, z, x1, x2):
+        return np.concatenate(([x1, x2], z[self.ix]))
+
+    def gradient_jacobian(self, z, x1, x2, xn):
+        c, s = self.cfg.cost, self.cfg.solver
+        m, k, l, b, dt, n = self.m, self.k, self.l, self.b, self.dt, self.n
+        X = self._grid(z, x1, x2)
+        u, lam = z[self.iu], z[self.il]
+        xa, xb, xc = X[:n], X[1:n + 1], X[2:]
+        v = (xb - xa) / dt
+        f = (-k * xa - l * xa**3 - b * v + u) / m
+        g = dt * dt * f - (xc - 2.0 * xb + xa)
+        fx = (-k - 3.0 * l * xa**2) / m
+        fv = -b / m
+        ga = dt * dt * fx - dt * fv - 1.0
+        gb = dt * fv + 2.0
+        gu = dt * dt / m
+        tamed = c.kind == "tamed"
+        wq = np.full(n, c.B_x)
+        wq[-1] += c.B_terminal
+        hq1, hq2 = _h_derivs(xn - xc, c.A_x, c.alpha_x, c.M, c.w, tamed)
+        hu1, hu2 = _h_derivs(u, c.A_u, c.alpha_u, c.M, c.w, tamed)
+        gX = np.zeros(n + 2)
+        gX[:n] += lam * ga
+        gX[1:n + 1] += lam * gb
+        gX[2:] -= lam
+        grad = np.empty(3 * n)
+        grad[self.ix] = gX[2:] - wq * hq1
+        grad[self.iu] = c.B_u * hu1 + lam * gu
+        grad[self.il] = g
+        J = np.zeros((3 * n, 3 * n))
+        # grid point p (0-based in X) -> z index 3(p−2) for p >= 2
+        J[self.ix, self.ix] = wq * hq2
+        fxx = -6.0 * l * xa / m
+        for kk in range(n):
+            if kk >= 2:
+                J[3 * (kk - 2), 3 * (kk - 2)] += lam[kk] * dt * dt * fxx[kk]
+                J[self.il[kk], 3 * (kk - 2)] = J[3 * (kk - 2), self.il[kk]] = ga[kk]
+            if kk >= 1:
+                J[self.il[kk], 3 * (kk - 1)] = J[3 * (kk - 1), self.il[kk]] = gb
+            J[self.il[kk], self.ix[kk]] = J[self.ix[kk], self.il[kk]] = -1.0
+        J[self.iu, self.iu] = c.B_u * hu2
+        J[self.il, self.iu] = gu
+        J[self.iu, self.il] = gu
+        del s
+        return grad, J, g
+
+    def plan(self, x1, x2, xn, z0):
+        t0 = time.perf_counter()
+        s = self.cfg.solver
+        n = self.n
+        if z0 is None:
+            z = np.empty(3 * n)
+            z[self.ix], z[self.iu], z[self.il] = xn, s.u_ini, 0.0
+        else:
+            z = z0.copy()
+        grad, J, g = self.gradient_jacobian(z, x1, x2, xn)
+        if s.A_opt_mode == "safe":
+            lmax = float(np.max(np.linalg.eigvalsh(J) ** 2))
+            A = -s.kappa / (self.dphi * lmax)
+        else:
+            A = s.A_opt
+        hist = [float(np.linalg.norm(grad))]
+        for _ in range(s.iterations):
+            h = J @ grad
+            nh = float(np.linalg.norm(h))
+            if nh < 1e-300:
+                hist.append(hist[-1])
+                continue
+            z = z + (self.gain * math.tanh(A * nh + self.xi) - self.xi) * h / nh
+            grad, J, g = self.gradient_jacobian(z, x1, x2, xn)
+            hist.append(float(np.linalg.norm(grad)))
+        t1 = time.perf_counter()
+        eig = np.sort(np.linalg.eigvalsh(J) ** 2) if self.cfg.eigenvalues else None
+        self.timings["solver"] += t1 - t0
+        self.timings["eigenvalues"] += time.perf_counter() - t1
+        return PlanOutput(x=z[self.ix].copy(), u=z[self.iu].copy(), lam=z[self.il].copy(), z=z,
+                          grad_norm=np.array(hist), status=0, iterations=s.iterations,
+                          g_norm=float(np.linalg.norm(g)), eigenvalues=eig)
+
+
+def run_reference(cfg: ScenarioConfig):
+    """The closed loop of engine.closed_loop with the NumPy reference planner."""
+    timings: dict[str, float] = {}
+    res = simulate(cfg, NumpyReferencePlanner(cfg, timings), timings)
+    return res, timings
+
+
+# --------------------------------------------------------------------------- timing
+def _best(fn, repeat: int):
+    best, out = math.inf, None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="fast-loose-sharp")
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--reference-repeat", type=int, default=2)
+    args = ap.parse_args(argv)
+    cfg = paper_scenario(args.scenario)
+    literal = config_replace(cfg, {"dt_h": cfg.dt, "chaining": "block"})
+
+    run_scenario_timed(config_replace(cfg, {"T": 0.2}))  # JIT warm-up
+    run_scenario_timed(config_replace(literal, {"T": 0.01}))
+
+    t_eng, (res, split) = _best(lambda: run_scenario_timed(cfg), args.repeat)
+    t_lit, (res_lit, split_lit) = _best(lambda: run_scenario_timed(literal), args.repeat)
+    t_noeig, _ = _best(lambda: run_scenario_timed(config_replace(cfg, {"eigenvalues": False})),
+                       args.repeat)
+    t_ref, (res_ref, split_ref) = _best(lambda: run_reference(cfg), args.reference_repeat)
+
+    H = res.arrays["t_horizon"].shape[0]
+    print(f"scenario {args.scenario}: S = {cfg.n_steps} steps, H = {H} horizons, N = {cfg.N}, "
+          f"{cfg.solver.iterations} fpt iterations, eigenvalues every horizon")
+    print(f"engine loop           : {t_eng * 1e3:8.1f} ms  status {res.status}  "
+          f"(solver {split['solver'] * 1e3:.1f} ms, eigenvalues {split['eigenvalues'] * 1e3:.1f}"
+          f" ms, controller {split['controller'] * 1e3:.1f} ms, rest "
+          f"{(t_eng - sum(split.values())) * 1e3:.1f} ms)")
+    print(f"engine, no eigenvalues: {t_noeig * 1e3:8.1f} ms")
+    print(f"one-Δt reading        : {t_lit * 1e3:8.1f} ms  status {res_lit.status} at step "
+          f"{res_lit.diverged_step} of {literal.n_steps} (solver {split_lit['solver'] * 1e3:.1f} ms,"
+          f" eigenvalues {split_lit['eigenvalues'] * 1e3:.1f} ms, controller "
+          f"{split_lit['controller'] * 1e3:.2f} ms)")
+    print(f"NumPy reference loop  : {t_ref * 1e3:8.1f} ms  status {res_ref.status}  "
+          f"(solver {split_ref['solver'] * 1e3:.1f} ms, eigenvalues "
+          f"{split_ref['eigenvalues'] * 1e3:.1f} ms)")
+    print(f"ratio reference/engine: {t_ref / t_eng:8.1f}x")
+    d = np.nanmax(np.abs(res.arrays["x_realized"] - res_ref.arrays["x_realized"]))
+    print(f"max |x_realized(engine) - x_realized(reference)| = {d:.3e} m; "
+          f"rms realized-nominal engine {res.metrics['rms_realized_nominal']:.5f}, "
+          f"reference {res_ref.metrics['rms_realized_nominal']:.5f}")
+
+
+if __name__ == "__main__":
+    main()
