@@ -12,9 +12,31 @@ from engine.config import (
     config_to_flat,
     field_paths,
 )
+from engine.costs import PowerCost, TamedPowerCost, cost_from_config
+from engine.horizon import BANDWIDTH, HorizonProblem
+from engine.models import Duffing, Plant, VanDerPol, check_derivatives, model_from_config
 from engine.result import ScenarioResult, result_shapes
+from engine.solvers import STATUS_NAMES, HorizonSolution, phi_fixed_point, solve_horizon
+from engine.spectrum import contraction_factor, extreme_jtj_eigenvalues, jtj_eigenvalues
 
 __all__ = [
+    "BANDWIDTH",
+    "Duffing",
+    "HorizonProblem",
+    "HorizonSolution",
+    "Plant",
+    "PowerCost",
+    "STATUS_NAMES",
+    "TamedPowerCost",
+    "VanDerPol",
+    "check_derivatives",
+    "contraction_factor",
+    "cost_from_config",
+    "extreme_jtj_eigenvalues",
+    "jtj_eigenvalues",
+    "model_from_config",
+    "phi_fixed_point",
+    "solve_horizon",
     "ControllerConfig",
     "CostConfig",
     "ModelConfig",

@@ -1,0 +1,137 @@
+"""Horizon costs: the paper's tamed power cost and the plain power cost.
+
+Tamed (paper §IV):  h(e) = ln(1 + M (|e|/A)^α)
+Power:              h(e) = (|e|/A)^α
+
+In h' and h'' the sign is treated as a constant and softened as
+sgn(e) ≈ tanh(e/w) (METHOD.md §1.3).  With s = tanh(e/w), z = s·e/A ≥ 0 and
+D = 1 + M z^α::
+
+    tamed:  h'  = (Mα/A) s z^(α−1) / D
+            h'' = (Mα(α−1)/A²) s² z^(α−2) / D − (Mα/A)² s² z^(2α−2) / D²
+    power:  h'  = (α/A) s z^(α−1),   h'' = (α(α−1)/A²) s² z^(α−2)
+
+For |e| ≫ w these are the exact derivatives; inside |e| ≲ 10 w they differ by
+design (e.g. the softened h''(0) is 0 for α = 2).
+
+Kernels see a cost as a float64 parameter vector (see :data:`COST_LAYOUT`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ["TamedPowerCost", "PowerCost", "cost_from_config", "COST_LAYOUT", "h_derivs"]
+
+#: index of each entry in the kernels' cost vector
+COST_LAYOUT = ("kind", "A_x", "alpha_x", "B_x", "A_u", "alpha_u", "B_u", "M", "w", "B_terminal")
+TAMED, POWER = 0.0, 1.0
+
+
+@njit(cache=False, nogil=True)
+def h_derivs(e, kind, A, alpha, M, w):
+    """(h, h', h'') of one cost term at argument e (METHOD.md §1.3)."""
+    z_true = abs(e) / A
+    s = math.tanh(e / w)
+    z = s * e / A
+    if kind == 0.0:
+        h = math.log1p(M * z_true**alpha)
+    else:
+        h = z_true**alpha
+    if z <= 0.0:
+        return h, 0.0, 0.0
+    za1 = z ** (alpha - 1.0)
+    za2 = z ** (alpha - 2.0)
+    if kind == 0.0:
+        D = 1.0 + M * z**alpha
+        c1 = M * alpha / A
+        d1 = c1 * s * za1 / D
+        d2 = (M * alpha * (alpha - 1.0) / (A * A)) * s * s * za2 / D - c1 * c1 * s * s * za1 * za1 / (
+            D * D
+        )
+    else:
+        d1 = (alpha / A) * s * za1
+        d2 = (alpha * (alpha - 1.0) / (A * A)) * s * s * za2
+    return h, d1, d2
+
+
+def _check(name: str, value: float, lo: float, strict: bool) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{name}: expected a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"{name}: must be finite, got {value!r}")
+    if (strict and v <= lo) or (not strict and v < lo):
+        op = ">" if strict else ">="
+        raise ValueError(f"{name}: must be {op} {lo:g}, got {value!r}")
+    return v
+
+
+class _Cost:
+    kind = TAMED
+
+    def __init__(self, A_x, alpha_x, A_u, alpha_u, B_x, B_u, M, w, B_terminal) -> None:
+        self.A_x = _check("A_x", A_x, 0.0, True)
+        self.alpha_x = _check("alpha_x", alpha_x, 1.0, False)
+        self.A_u = _check("A_u", A_u, 0.0, True)
+        self.alpha_u = _check("alpha_u", alpha_u, 1.0, False)
+        self.B_x = _check("B_x", B_x, 0.0, False)
+        self.B_u = _check("B_u", B_u, 0.0, False)
+        self.M = _check("M", M, 0.0, True)
+        self.w = _check("w", w, 0.0, True)
+        self.B_terminal = _check("B_terminal", B_terminal, 0.0, False)
+        self.params = np.array(
+            [self.kind, self.A_x, self.alpha_x, self.B_x, self.A_u, self.alpha_u, self.B_u,
+             self.M, self.w, self.B_terminal],
+            dtype=np.float64,
+        )
+
+    def tracking(self, e: float) -> tuple[float, float, float]:
+        """(h_q, h_q', h_q'') at tracking error e = x^N − x [m] (unweighted)."""
+        return h_derivs(float(e), self.kind, self.A_x, self.alpha_x, self.M, self.w)
+
+    def effort(self, u: float) -> tuple[float, float, float]:
+        """(h_u, h_u', h_u'') at force u [N] (unweighted)."""
+        return h_derivs(float(u), self.kind, self.A_u, self.alpha_u, self.M, self.w)
+
+    def __repr__(self) -> str:
+        names = ("A_x", "alpha_x", "A_u", "alpha_u", "B_x", "B_u", "M", "w", "B_terminal")
+        return f"{type(self).__name__}(" + ", ".join(f"{n}={getattr(self, n)!r}" for n in names) + ")"
+
+
+class TamedPowerCost(_Cost):
+    """h(e) = ln(1 + M (|e|/A)^α) for tracking (A_x, α_x) and effort (A_u, α_u).
+
+    Defaults are the paper's (§IV) with loose/sharp tracking; B_x = 1 is not in
+    the paper (proposed).  B_terminal weights an extra tracking term on x_N.
+    """
+
+    kind = TAMED
+
+    def __init__(self, A_x: float = 0.1, alpha_x: float = 6.0, A_u: float = 1.0,
+                 alpha_u: float = 3.0, B_x: float = 1.0, B_u: float = 1.0, M: float = 0.01,
+                 w: float = 1e-6, B_terminal: float = 0.0) -> None:
+        super().__init__(A_x, alpha_x, A_u, alpha_u, B_x, B_u, M, w, B_terminal)
+
+
+class PowerCost(_Cost):
+    """The paper's "original form" h(e) = (|e|/A)^α (no taming)."""
+
+    kind = POWER
+
+    def __init__(self, A_x: float = 0.1, alpha_x: float = 6.0, A_u: float = 1.0,
+                 alpha_u: float = 3.0, B_x: float = 1.0, B_u: float = 1.0, w: float = 1e-6,
+                 B_terminal: float = 0.0) -> None:
+        super().__init__(A_x, alpha_x, A_u, alpha_u, B_x, B_u, 1.0, w, B_terminal)
+
+
+def cost_from_config(cc) -> _Cost:
+    """Cost from an :class:`engine.config.CostConfig`."""
+    if cc.kind == "tamed":
+        return TamedPowerCost(A_x=cc.A_x, alpha_x=cc.alpha_x, A_u=cc.A_u, alpha_u=cc.alpha_u,
+                              B_x=cc.B_x, B_u=cc.B_u, M=cc.M, w=cc.w, B_terminal=cc.B_terminal)
+    return PowerCost(A_x=cc.A_x, alpha_x=cc.alpha_x, A_u=cc.A_u, alpha_u=cc.alpha_u,
+                     B_x=cc.B_x, B_u=cc.B_u, w=cc.w, B_terminal=cc.B_terminal)
