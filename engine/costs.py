@@ -49,9 +49,9 @@ def h_derivs(e, kind, A, alpha, M, w):
         D = 1.0 + M * z**alpha
         c1 = M * alpha / A
         d1 = c1 * s * za1 / D
-        d2 = (M * alpha * (alpha - 1.0) / (A * A)) * s * s * za2 / D - c1 * c1 * s * s * za1 * za1 / (
-            D * D
-        )
+        s2 = s * s
+        d2 = (M * alpha * (alpha - 1.0) / (A * A)) * s2 * za2 / D
+        d2 -= c1 * c1 * s2 * za1 * za1 / (D * D)
     else:
         d1 = (alpha / A) * s * za1
         d2 = (alpha * (alpha - 1.0) / (A * A)) * s * s * za2
@@ -99,7 +99,8 @@ class _Cost:
 
     def __repr__(self) -> str:
         names = ("A_x", "alpha_x", "A_u", "alpha_u", "B_x", "B_u", "M", "w", "B_terminal")
-        return f"{type(self).__name__}(" + ", ".join(f"{n}={getattr(self, n)!r}" for n in names) + ")"
+        args = ", ".join(f"{n}={getattr(self, n)!r}" for n in names)
+        return f"{type(self).__name__}({args})"
 
 
 class TamedPowerCost(_Cost):

@@ -258,7 +258,8 @@ class HorizonProblem:
             raise ValueError(f"model: expected an engine Plant (e.g. Duffing), got {model!r}")
         if not isinstance(cost, _Cost):
             raise ValueError(f"cost: expected TamedPowerCost or PowerCost, got {cost!r}")
-        if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not np.isfinite(dt) or dt <= 0:
+        if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not dt > 0 \
+                or not np.isfinite(dt):
             raise ValueError(f"dt: must be a finite number > 0, got {dt!r}")
         xn = _as_finite_array("x_nominal", x_nominal)
         if xn.shape[0] + 2 < 4:

@@ -127,7 +127,9 @@ def check_derivatives(plant: Plant, points: np.ndarray | None = None, h: float =
     worst = 0.0
     for x, v, u in points:
         p = plant.partials(x, v, u)
-        fx = lambda dx, dv, du: plant.partials(x + dx, v + dv, u + du)  # noqa: E731
+        def fx(dx, dv, du, x=x, v=v, u=u):
+            return plant.partials(x + dx, v + dv, u + du)
+
         first = [(fx(h, 0, 0)[0] - fx(-h, 0, 0)[0]) / (2 * h),
                  (fx(0, h, 0)[0] - fx(0, -h, 0)[0]) / (2 * h),
                  (fx(0, 0, h)[0] - fx(0, 0, -h)[0]) / (2 * h)]
