@@ -1,0 +1,154 @@
+"""The ``figures`` and ``summary`` commands, and the paper-output writer.
+
+``add_analysis_parsers(subparsers)`` registers both sub-commands on the
+``fptmpc`` parser (studies/cli.py); each parser gets ``func=handler`` where
+``handler(args) -> int`` is the exit code.  ``python -m analysis.cli`` runs
+them stand-alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from analysis.figures import PAPER_SCENARIOS, save_figure_set
+from analysis.reader import Study, open_study
+from analysis.tables import summary_markdown, write_summary
+
+__all__ = ["add_analysis_parsers", "write_paper_outputs", "write_figures", "main"]
+
+
+def _check_paper(study: Study) -> None:
+    missing = [n for n in PAPER_SCENARIOS if n not in study]
+    if missing:
+        raise ValueError(
+            f"{study.path}: not a complete paper study; missing scenario(s) "
+            f"{', '.join(missing)} (run `fptmpc run studies/paper.toml`)")
+    pending = [n for n in PAPER_SCENARIOS if study.scenario(n).status == "pending"]
+    if pending:
+        raise ValueError(
+            f"{study.path}: paper scenario(s) {', '.join(pending)} not finished yet "
+            f"(status pending); resume the study with `fptmpc run` on the same file")
+
+
+def write_paper_outputs(h5_path: str | Path, out_dir: str | Path, *,
+                        formats: tuple[str, ...] = ("png", "pdf"), dpi: int = 110
+                        ) -> list[Path]:
+    """Write the paper's figure set (Figs. 2–25, ``figNN_<scenario>_<kind>.<fmt>``)
+    and the study summary (summary.csv, summary.md, summary_metrics.<fmt>) into
+    ``out_dir``; returns every written path.  Raises ValueError naming the paper
+    scenarios the file lacks or has not finished."""
+    paths: list[Path] = []
+    with open_study(h5_path) as study:
+        _check_paper(study)
+        for name in PAPER_SCENARIOS:
+            paths += save_figure_set(study.scenario(name), out_dir, formats=formats, dpi=dpi,
+                                     paper=True)
+        paths += write_summary(study, out_dir, formats=formats, dpi=dpi)
+    return paths
+
+
+def write_figures(h5_path: str | Path, out_dir: str | Path, *,
+                  scenarios: Sequence[str] | None = None,
+                  formats: tuple[str, ...] = ("png", "pdf"), dpi: int = 110) -> list[Path]:
+    """Figure sets of a study.  A study holding all 8 paper scenarios (and no
+    selection) gets the paper's numbered set; otherwise one set per scenario
+    (``<name>_<kind>.<fmt>``) for the ``scenarios`` named, or for every
+    finished scenario."""
+    paths: list[Path] = []
+    with open_study(h5_path) as study:
+        is_paper = all(n in study for n in PAPER_SCENARIOS)
+        if scenarios:
+            missing = [n for n in scenarios if n not in study]
+            if missing:
+                raise ValueError(f"{h5_path}: no scenario named {', '.join(missing)}")
+            chosen = [study.scenario(n) for n in scenarios]
+        elif is_paper:
+            _check_paper(study)
+            chosen = [study.scenario(n) for n in PAPER_SCENARIOS]
+        else:
+            chosen = [s for s in study if s.status != "pending"]
+            if not chosen:
+                raise ValueError(f"{h5_path}: no finished scenario to plot (all pending)")
+        for scn in chosen:
+            paths += save_figure_set(scn, out_dir, formats=formats, dpi=dpi,
+                                     paper=is_paper and scn.name in PAPER_SCENARIOS)
+    return paths
+
+
+def _formats(text: str) -> tuple[str, ...]:
+    fmts = tuple(f.strip().lower() for f in text.split(",") if f.strip())
+    bad = [f for f in fmts if f not in ("png", "pdf", "svg")]
+    if bad or not fmts:
+        raise argparse.ArgumentTypeError(f"--formats: use png, pdf and/or svg, got {text!r}")
+    return fmts
+
+
+def _figures_handler(args: argparse.Namespace) -> int:
+    try:
+        paths = write_figures(args.file, args.output, scenarios=args.scenario,
+                              formats=args.formats, dpi=args.dpi)
+    except (ValueError, KeyError) as exc:
+        print(f"fptmpc figures: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {len(paths)} figure files to {Path(args.output).resolve()}")
+    return 0
+
+
+def _summary_handler(args: argparse.Namespace) -> int:
+    try:
+        with open_study(args.file) as study:
+            if args.output is None:
+                print(summary_markdown(study), end="")
+                return 0
+            paths = write_summary(study, args.output, formats=args.formats, dpi=args.dpi)
+    except (ValueError, KeyError) as exc:
+        print(f"fptmpc summary: error: {exc}", file=sys.stderr)
+        return 2
+    for p in paths:
+        print(p)
+    return 0
+
+
+def add_analysis_parsers(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``figures FILE.h5 -o DIR`` and ``summary FILE.h5 [-o DIR]``."""
+    fig = subparsers.add_parser(
+        "figures", help="draw figures from a study file",
+        description="Draw figures from a study file: the paper's Figs. 2-25 for the paper "
+                    "study, else one set (trajectories, gradient norm, JtJ eigenvalues) "
+                    "per scenario.")
+    fig.add_argument("file", metavar="FILE.h5", help="study file written by `fptmpc run`")
+    fig.add_argument("-o", "--output", required=True, metavar="DIR", help="output directory")
+    fig.add_argument("--scenario", action="append", metavar="NAME",
+                     help="only this scenario (repeatable)")
+    fig.add_argument("--formats", type=_formats, default=("png", "pdf"),
+                     help="comma-separated: png,pdf,svg (default png,pdf)")
+    fig.add_argument("--dpi", type=int, default=110, help="PNG resolution (default 110)")
+    fig.set_defaults(func=_figures_handler)
+
+    summ = subparsers.add_parser(
+        "summary", help="summarize a study file (table + metric plots)",
+        description="Table of every scenario's parameters and metrics. Without -o the "
+                    "Markdown table goes to stdout; with -o DIR summary.csv, summary.md and "
+                    "summary_metrics.png/pdf are written.")
+    summ.add_argument("file", metavar="FILE.h5", help="study file written by `fptmpc run`")
+    summ.add_argument("-o", "--output", metavar="DIR", default=None, help="output directory")
+    summ.add_argument("--formats", type=_formats, default=("png", "pdf"),
+                      help="comma-separated: png,pdf,svg (default png,pdf)")
+    summ.add_argument("--dpi", type=int, default=110, help="PNG resolution (default 110)")
+    summ.set_defaults(func=_summary_handler)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Stand-alone entry: ``python -m analysis.cli figures|summary …``."""
+    parser = argparse.ArgumentParser(prog="python -m analysis.cli")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_analysis_parsers(sub)
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

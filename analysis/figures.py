@@ -1,0 +1,382 @@
+"""The paper's figure set (Figs. 2–25) from stored results.
+
+Every plotting function takes stored data — a :class:`analysis.reader.Scenario`
+or any mapping of array name -> ndarray with the shapes of engine/result.py —
+never runs a solver, and returns ``(fig, axes)``.  Figures are plain
+:class:`matplotlib.figure.Figure` objects (no pyplot state), so batch use
+leaks nothing and notebooks display them with ``display(fig)``.
+
+Per paper scenario (METHOD.md §4, numbering of the §2 grid table):
+(a) trajectories and differences, (b) gradient norm over the iterations of
+every horizon, (c) the eigenvalues of JᵀJ over time.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import warnings
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib import colors
+from matplotlib.cm import ScalarMappable
+from matplotlib.collections import LineCollection
+from matplotlib.figure import Figure
+
+__all__ = [
+    "PAPER_SCENARIOS",
+    "FIGURE_KINDS",
+    "paper_figure_number",
+    "paper_caption",
+    "plot_trajectories",
+    "plot_gradient_norm",
+    "plot_jtj_eigenvalues",
+    "figure_set",
+    "figure_filename",
+    "save_figure_set",
+    "final_grad_norm",
+]
+
+#: the 8 paper scenarios in the paper's figure order (= engine.presets.PAPER_SCENARIOS)
+PAPER_SCENARIOS = (
+    "fast-loose-sharp",
+    "fast-loose-soft",
+    "fast-strict-sharp",
+    "fast-strict-soft",
+    "slow-loose-sharp",
+    "slow-loose-soft",
+    "slow-strict-sharp",
+    "slow-strict-soft",
+)
+#: the three figures of a scenario, in the paper's order (a), (b), (c)
+FIGURE_KINDS = ("trajectories", "gradient-norm", "jtj-eigenvalues")
+
+_NOMINAL = dict(color="0.35", lw=2.6, alpha=0.55)
+_OPTIMIZED = dict(color="tab:blue", lw=1.4)
+_REALIZED = dict(color="tab:red", lw=1.0, ls=(0, (4, 2)))
+
+
+def paper_figure_number(name: str, kind: str) -> int:
+    """Paper figure number of ``kind`` for paper scenario ``name`` (2 … 25)."""
+    if name not in PAPER_SCENARIOS:
+        raise ValueError(f"{name!r}: not a paper scenario; paper scenarios: "
+                         f"{', '.join(PAPER_SCENARIOS)}")
+    if kind not in FIGURE_KINDS:
+        raise ValueError(f"kind: must be one of {', '.join(FIGURE_KINDS)}, got {kind!r}")
+    return 2 + 3 * PAPER_SCENARIOS.index(name) + FIGURE_KINDS.index(kind)
+
+
+def _words(name: str) -> str:
+    a, b, c = name.split("-")
+    return f"{a}, {b}, and {c}"
+
+
+def paper_caption(name: str, kind: str, iterations: int | None = 100) -> str:
+    """The paper's caption of that figure, with the typos of METHOD.md §3 item 20
+    corrected (Fig. 4 "JᵀJ", Fig. 9/10, and Figs. 24/25 "slow, strict, and soft")."""
+    n = paper_figure_number(name, kind)
+    what = {
+        "trajectories": "The Nominal, Optimized, and Realized Trajectory and Difference",
+        "gradient-norm": "The Norm of the Gradient: Iterations="
+        + (str(iterations) if iterations is not None else "?"),
+        "jtj-eigenvalues": "The Real Part of the JᵀJ Eigenvalues",
+    }[kind]
+    return f"Fig. {n}. {what} for {_words(name)} tracking"
+
+
+def _meta(data: Any) -> dict[str, Any]:
+    """Name/status of a Scenario (empty for plain mappings)."""
+    out = {}
+    for key in ("name", "status", "reason", "diverged_step"):
+        v = getattr(data, key, None) if not isinstance(data, Mapping) else None
+        if v is not None and not isinstance(v, np.ndarray):
+            out[key] = v
+    return out
+
+
+def _array(data: Any, name: str) -> np.ndarray:
+    try:
+        return np.asarray(data[name], dtype=float)
+    except KeyError as exc:
+        raise ValueError(f"stored data lacks the array {name!r} (engine/result.py)") from exc
+
+
+def _status_note(data: Any) -> str:
+    meta = _meta(data)
+    status = meta.get("status", "ok")
+    if status in ("ok", ""):
+        return ""
+    note = f"status: {status}"
+    if meta.get("reason"):
+        note += f" ({meta['reason'][:80]})"
+    return note
+
+
+def _title(fig: Figure, title: str | None, data: Any) -> None:
+    note = _status_note(data)
+    text = title or _meta(data).get("name", "")
+    if note:
+        text = f"{text}\n{note}" if text else note
+    if text:
+        fig.suptitle(text, fontsize=11)
+
+
+def _no_data(ax, what: str) -> None:
+    ax.text(0.5, 0.5, f"no finite {what} stored", ha="center", va="center",
+            transform=ax.transAxes, color="0.4")
+
+
+# ---------------------------------------------------------------------------- (a)
+def plot_trajectories(data: Any, *, title: str | None = None,
+                      figsize: tuple[float, float] = (8.0, 6.0)) -> tuple[Figure, np.ndarray]:
+    """(a) Nominal, optimized and realized position over time (top) and their
+    differences x^N − x^O, x^N − x, x − x^O (bottom).
+
+    Uses ``t`` (S+1,) [s] and ``x_nominal``, ``x_optimized``, ``x_realized``
+    (S+1,) [m].  Returns ``(fig, axes)`` with ``axes = [top, bottom]``.
+    """
+    t = _array(data, "t")
+    xn, xo, xr = (_array(data, k) for k in ("x_nominal", "x_optimized", "x_realized"))
+    fig = Figure(figsize=figsize, layout="constrained")
+    top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(3, 2))
+    top.plot(t, xn, label=r"nominal $x^N$", **_NOMINAL)
+    top.plot(t, xo, label=r"optimized $x^O$", **_OPTIMIZED)
+    top.plot(t, xr, label=r"realized $x$", **_REALIZED)
+    top.set_ylabel("position x [m]")
+    top.legend(loc="upper right", ncols=3, fontsize=8, framealpha=0.85)
+    bottom.plot(t, xn - xo, color="tab:blue", lw=1.2, label=r"$x^N - x^O$ (nominal − optimized)")
+    bottom.plot(t, xn - xr, color="tab:red", lw=0.9, ls=(0, (4, 2)),
+                label=r"$x^N - x$ (nominal − realized)")
+    bottom.plot(t, xr - xo, color="tab:green", lw=1.0, label=r"$x - x^O$ (realized − optimized)")
+    bottom.axhline(0.0, color="0.6", lw=0.6)
+    bottom.set_ylabel("difference [m]")
+    bottom.set_xlabel("time t [s]")
+    bottom.legend(loc="upper right", fontsize=8, framealpha=0.85)
+    for ax in (top, bottom):
+        ax.grid(True, lw=0.4, alpha=0.5)
+    finite_t = t[np.isfinite(t)]
+    if finite_t.size:
+        top.set_xlim(finite_t[0], finite_t[-1])
+    step = _meta(data).get("diverged_step", -1)
+    if isinstance(step, (int, np.integer)) and 0 <= step < t.size and np.isfinite(t[step]):
+        for ax in (top, bottom):
+            ax.axvline(t[step], color="k", lw=0.8, ls=":")
+        top.annotate("diverged", (t[step], 1.0), xycoords=("data", "axes fraction"),
+                     ha="right", va="top", fontsize=8)
+    if not np.isfinite(xr).any():
+        _no_data(top, "trajectories")
+    _title(fig, title, data)
+    return fig, np.array([top, bottom])
+
+
+# ---------------------------------------------------------------------------- (b)
+def final_grad_norm(grad_norm: np.ndarray) -> np.ndarray:
+    """‖∇Φ‖ at each horizon's final iterate: the last finite entry of every row of
+    ``grad_norm`` (H, K) (rows are NaN-padded); NaN for an all-NaN row.  (H,)."""
+    g = np.asarray(grad_norm, dtype=float)
+    finite = np.isfinite(g)
+    last = np.where(finite.any(axis=1), g.shape[1] - 1 - np.argmax(finite[:, ::-1], axis=1), 0)
+    out = g[np.arange(g.shape[0]), last]
+    out[~finite.any(axis=1)] = np.nan
+    return out
+
+
+def _log_limits(values: np.ndarray) -> tuple[float, float] | None:
+    v = values[np.isfinite(values) & (values > 0)]
+    if v.size == 0:
+        return None
+    lo, hi = float(v.min()), float(v.max())
+    if lo == hi:
+        return lo / 2.0, hi * 2.0
+    pad = (math.log10(hi) - math.log10(lo)) * 0.05
+    return lo / 10**pad, hi * 10**pad
+
+
+def plot_gradient_norm(data: Any, *, title: str | None = None, cmap: str = "viridis",
+                       figsize: tuple[float, float] = (11.0, 4.6)) -> tuple[Figure, np.ndarray]:
+    """(b) ‖∇Φ‖ over the iterations of every horizon, overlaid and coloured by the
+    horizon's start time (log y), with the median over horizons (left); the
+    final norm of each horizon over time (right).
+
+    Uses ``grad_norm`` (H, K) and ``t_horizon`` (H,) [s].  The left axes hold one
+    :class:`LineCollection` (segments = the finite, positive part of each row;
+    ``get_array()`` = their start times) and the median line; returns
+    ``(fig, axes)`` with ``axes = [iterations, final]``.
+    """
+    g = _array(data, "grad_norm")
+    th = _array(data, "t_horizon")
+    if g.ndim != 2 or th.shape != (g.shape[0],):
+        raise ValueError(f"grad_norm must be (H, K) and t_horizon (H,); got {g.shape}, {th.shape}")
+    H, K = g.shape
+    it = np.arange(K, dtype=float)
+    fig = Figure(figsize=figsize, layout="constrained")
+    left, right = fig.subplots(1, 2, width_ratios=(1.35, 1.0))
+    segments, times = [], []
+    for h in range(H):
+        ok = np.isfinite(g[h]) & (g[h] > 0)
+        if ok.sum() >= 1 and np.isfinite(th[h]):
+            segments.append(np.column_stack([it[ok], g[h, ok]]))
+            times.append(th[h])
+    finite_t = th[np.isfinite(th)]
+    norm = colors.Normalize(vmin=float(finite_t.min()) if finite_t.size else 0.0,
+                            vmax=float(finite_t.max()) if finite_t.size else 1.0)
+    lines = LineCollection(segments, cmap=cmap, norm=norm, linewidths=0.7, alpha=0.55)
+    lines.set_array(np.asarray(times, dtype=float))
+    left.add_collection(lines)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        median = np.nanmedian(np.where(g > 0, g, np.nan), axis=0) if H else np.full(K, np.nan)
+    left.plot(it, median, color="k", lw=2.0, label="median over horizons")
+    left.set_yscale("log")
+    left.set_xlim(0, max(K - 1, 1))
+    lims = _log_limits(g)
+    if lims:
+        left.set_ylim(*lims)
+    else:
+        _no_data(left, "gradient norms")
+    left.set_xlabel("iteration within the horizon")
+    left.set_ylabel(r"gradient norm $\|\nabla\Phi\|$ [–]")
+    left.set_title(f"{len(segments)} horizons overlaid", fontsize=9)
+    left.legend(loc="upper right", fontsize=8)
+    cbar = fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=left, pad=0.01)
+    cbar.set_label("horizon start time t [s]")
+
+    final = final_grad_norm(g) if H else np.zeros(0)
+    right.plot(th, final, color="tab:purple", lw=0.9, marker=".", ms=3,
+               label=r"$\|\nabla\Phi\|$ at the final iterate")
+    right.set_yscale("log")
+    lims = _log_limits(final)
+    if lims:
+        right.set_ylim(*lims)
+    else:
+        _no_data(right, "final norms")
+    right.set_xlabel("horizon start time t [s]")
+    right.set_ylabel(r"final $\|\nabla\Phi\|$ [–]")
+    right.set_title("final norm per horizon", fontsize=9)
+    right.legend(loc="upper right", fontsize=8)
+    if finite_t.size:
+        right.set_xlim(finite_t[0], finite_t[-1] if finite_t[-1] > finite_t[0] else
+                       finite_t[0] + 1.0)
+    for ax in (left, right):
+        ax.grid(True, which="major", lw=0.4, alpha=0.5)
+    _title(fig, title, data)
+    return fig, np.array([left, right])
+
+
+# ---------------------------------------------------------------------------- (c)
+def plot_jtj_eigenvalues(data: Any, *, title: str | None = None, cmap: str = "plasma",
+                         figsize: tuple[float, float] = (8.5, 4.8)
+                         ) -> tuple[Figure, np.ndarray]:
+    """(c) The n eigenvalues of JᵀJ (real, ≥ 0) at each horizon's final iterate
+    over time, log y, one line per eigenvalue index (ascending order, colour =
+    index).
+
+    Uses ``jtj_eigenvalues`` (H, n) and ``t_horizon`` (H,) [s]; line ``j`` of
+    ``axes[0].get_lines()`` is column ``j``.  Returns ``(fig, axes)``.
+    """
+    ev = _array(data, "jtj_eigenvalues")
+    th = _array(data, "t_horizon")
+    if ev.ndim != 2 or th.shape != (ev.shape[0],):
+        raise ValueError(f"jtj_eigenvalues must be (H, n) and t_horizon (H,); got "
+                         f"{ev.shape}, {th.shape}")
+    n = ev.shape[1]
+    fig = Figure(figsize=figsize, layout="constrained")
+    ax = fig.subplots()
+    cm = colors.ListedColormap(
+        [colors.to_hex(c) for c in _cmap(cmap)(np.linspace(0.0, 0.9, max(n, 1)))])
+    for j in range(n):
+        ax.plot(th, ev[:, j], color=cm(j), lw=1.0, marker="." if ev.shape[0] < 40 else None)
+    ax.set_yscale("log")
+    lims = _log_limits(ev)
+    if lims:
+        ax.set_ylim(*lims)
+    else:
+        _no_data(ax, "eigenvalues (run with eigenvalues = true)")
+    finite_t = th[np.isfinite(th)]
+    if finite_t.size and finite_t[-1] > finite_t[0]:
+        ax.set_xlim(finite_t[0], finite_t[-1])
+    ax.set_xlabel("horizon start time t [s]")
+    ax.set_ylabel(r"Re $\lambda_i(J^TJ)$ [–]")
+    ax.grid(True, which="major", lw=0.4, alpha=0.5)
+    if n:
+        bounds = np.arange(0.5, n + 1.5)
+        sm = ScalarMappable(norm=colors.BoundaryNorm(bounds, cm.N), cmap=cm)
+        cbar = fig.colorbar(sm, ax=ax, pad=0.01, ticks=np.arange(1, n + 1))
+        cbar.set_label("eigenvalue index i (1 = smallest)")
+    _title(fig, title, data)
+    return fig, np.array([ax])
+
+
+def _cmap(name: str):
+    import matplotlib
+
+    return matplotlib.colormaps[name]
+
+
+# ---------------------------------------------------------------------------- sets
+_PLOTTERS = {
+    "trajectories": plot_trajectories,
+    "gradient-norm": plot_gradient_norm,
+    "jtj-eigenvalues": plot_jtj_eigenvalues,
+}
+_PLAIN_TITLES = {
+    "trajectories": "Nominal, optimized and realized trajectory and differences",
+    "gradient-norm": "Norm of the gradient over the iterations",
+    "jtj-eigenvalues": "Real part of the JᵀJ eigenvalues",
+}
+
+
+def _iterations(scn: Any) -> int | None:
+    try:
+        return int(np.asarray(scn["grad_norm"]).shape[1]) - 1
+    except (KeyError, IndexError, TypeError):
+        return None
+
+
+def figure_set(scn: Any, *, paper: bool | None = None) -> dict[str, tuple[Figure, np.ndarray]]:
+    """The three figures (a), (b), (c) of one stored scenario, keyed by kind.
+
+    ``paper=None`` uses the paper's captions when the scenario's name is a paper
+    scenario; otherwise titles are "<what> — <name>".
+    """
+    name = getattr(scn, "name", "") if not isinstance(scn, Mapping) else ""
+    use_paper = (name in PAPER_SCENARIOS) if paper is None else paper
+    out = {}
+    for kind, plot in _PLOTTERS.items():
+        if use_paper:
+            title = paper_caption(name, kind, _iterations(scn) if kind == "gradient-norm" else 100)
+        else:
+            title = f"{_PLAIN_TITLES[kind]} — {name}" if name else _PLAIN_TITLES[kind]
+        out[kind] = plot(scn, title=title)
+    return out
+
+
+def _safe(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._+-]+", "_", name).strip("_") or "scenario"
+
+
+def figure_filename(name: str, kind: str, ext: str = "png", *, paper: bool = True) -> str:
+    """``fig02_fast-loose-sharp_trajectories.png`` for paper scenarios, else
+    ``<name>_<kind>.<ext>``."""
+    if paper and name in PAPER_SCENARIOS:
+        return f"fig{paper_figure_number(name, kind):02d}_{name}_{kind}.{ext}"
+    return f"{_safe(name)}_{kind}.{ext}"
+
+
+def save_figure_set(scn: Any, out_dir: str | Path, *, formats: tuple[str, ...] = ("png", "pdf"),
+                    dpi: int = 110, paper: bool | None = None) -> list[Path]:
+    """Draw and write the three figures of ``scn`` into ``out_dir``; returns the paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    name = getattr(scn, "name", "scenario")
+    use_paper = (name in PAPER_SCENARIOS) if paper is None else paper
+    paths = []
+    for kind, (fig, _axes) in figure_set(scn, paper=use_paper).items():
+        for ext in formats:
+            path = out / figure_filename(name, kind, ext, paper=use_paper)
+            fig.savefig(path, dpi=dpi)
+            paths.append(path)
+    return paths
