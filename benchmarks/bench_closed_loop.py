@@ -56,7 +56,8 @@ class NumpyReferencePlanner:
     """Plain-NumPy fpt horizon solver for the Duffing generator model (METHOD.md §1.4–1.6).
 
     Dense ∇Φ and J per iteration, h = J ∇Φ, paper eq. (44) step with φ = g·tanh,
-    safe A_opt = −κ/(φ'(ξ*) λ_max(JᵀJ)) from the starting point, eig(JᵀJ) = eig(J)².
+    safe A_opt = −κ/(φ'(ξ*) λ_max(JᵀJ)) with the largest λ_max seen along the iteration
+    (as engine.solvers), eig(JᵀJ) = eig(J)².
     """
 
     def __init__(self, cfg: ScenarioConfig, timings: dict[str, float]) -> None:
@@ -87,7 +88,7 @@ class NumpyReferencePlanner:
         return np.concatenate(([x1, x2], z[self.ix]))
 
     def gradient_jacobian(self, z, x1, x2, xn):
-        c, s = self.cfg.cost, self.cfg.solver
+        c = self.cfg.cost
         m, k, l, b, dt, n = self.m, self.k, self.l, self.b, self.dt, self.n
         X = self._grid(z, x1, x2)
         u, lam = z[self.iu], z[self.il]
@@ -127,7 +128,6 @@ class NumpyReferencePlanner:
         J[self.iu, self.iu] = c.B_u * hu2
         J[self.il, self.iu] = gu
         J[self.iu, self.il] = gu
-        del s
         return grad, J, g
 
     def plan(self, x1, x2, xn, z0):
@@ -140,13 +140,12 @@ class NumpyReferencePlanner:
         else:
             z = z0.copy()
         grad, J, g = self.gradient_jacobian(z, x1, x2, xn)
-        if s.A_opt_mode == "safe":
-            lmax = float(np.max(np.linalg.eigvalsh(J) ** 2))
-            A = -s.kappa / (self.dphi * lmax)
-        else:
-            A = s.A_opt
+        A, lam_seen = s.A_opt, 0.0
         hist = [float(np.linalg.norm(grad))]
         for _ in range(s.iterations):
+            if s.A_opt_mode == "safe":  # λ_max(JᵀJ) along the iteration, never relaxed
+                lam_seen = max(lam_seen, float(np.max(np.linalg.eigvalsh(J) ** 2)))
+                A = -s.kappa / (self.dphi * lam_seen)
             h = J @ grad
             nh = float(np.linalg.norm(h))
             if nh < 1e-300:

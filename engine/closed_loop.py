@@ -91,14 +91,19 @@ class EnginePlanner:
     """
 
     def __init__(self, cfg: ScenarioConfig, timings: dict[str, float] | None = None) -> None:
-        import engine  # the horizon solver is exported from the package
+        from engine.costs import cost_from_config
+        from engine.horizon import HorizonProblem
+        from engine.models import model_from_config
+        from engine.solvers import solve_horizon
+        from engine.spectrum import jtj_eigenvalues
 
         self.cfg = cfg
-        self.engine = engine
-        self.model = engine.model_from_config(cfg.generator)
-        self.cost = engine.cost_from_config(cfg.cost)
+        self._solve = solve_horizon
+        self._eig = jtj_eigenvalues
+        self.model = model_from_config(cfg.generator)
+        self.cost = cost_from_config(cfg.cost)
         n = cfg.N - 2
-        self.prob = engine.HorizonProblem(model=self.model, cost=self.cost, dt=cfg.dt_h,
+        self.prob = HorizonProblem(model=self.model, cost=self.cost, dt=cfg.dt_h,
                                           x_init=(cfg.q0, cfg.q0 + cfg.dt_h * cfg.v0),
                                           x_nominal=np.zeros(n))
         s = cfg.solver
@@ -122,12 +127,12 @@ class EnginePlanner:
              z0: np.ndarray | None) -> PlanOutput:
         t0 = time.perf_counter()
         self.prob.set_boundary((x1, x2), x_nominal)
-        sol = self.engine.solve_horizon(self.prob, z0=z0, **self.kwargs)
+        sol = self._solve(self.prob, z0=z0, **self.kwargs)
         g = self.prob.constraints(sol.z) if np.all(np.isfinite(sol.z)) else np.full(1, np.nan)
         t1 = time.perf_counter()
         eig = None
         if self.cfg.eigenvalues and np.all(np.isfinite(sol.z)):
-            eig = self.engine.jtj_eigenvalues(self.prob, sol.z)
+            eig = self._eig(self.prob, sol.z)
         self.timings["solver"] += t1 - t0
         self.timings["eigenvalues"] += time.perf_counter() - t1
         return PlanOutput(x=sol.x, u=sol.u, lam=sol.lam, z=sol.z,
