@@ -207,8 +207,9 @@ def main(argv: list[str] | None = None) -> None:
           f"{(t_eng - sum(split.values())) * 1e3:.1f} ms)")
     print(f"engine, no eigenvalues: {t_noeig * 1e3:8.1f} ms")
     print(f"one-Δt reading        : {t_lit * 1e3:8.1f} ms  status {res_lit.status} at step "
-          f"{res_lit.diverged_step} of {literal.n_steps} (solver {split_lit['solver'] * 1e3:.1f} ms,"
-          f" eigenvalues {split_lit['eigenvalues'] * 1e3:.1f} ms, controller "
+          f"{res_lit.diverged_step} of {literal.n_steps} "
+          f"(solver {split_lit['solver'] * 1e3:.1f} ms, "
+          f"eigenvalues {split_lit['eigenvalues'] * 1e3:.1f} ms, controller "
           f"{split_lit['controller'] * 1e3:.2f} ms)")
     print(f"NumPy reference loop  : {t_ref * 1e3:8.1f} ms  status {res_ref.status}  "
           f"(solver {split_ref['solver'] * 1e3:.1f} ms, eigenvalues "
