@@ -239,8 +239,32 @@ def solver_kernels(derivs):
     cost_gradient = hk["cost_gradient"]
 
     @njit(cache=False, nogil=True)
+    def safe_lambda(z, x1, x2, xn, cp, th, dt, band, gn, hv, hn, pkind, gain, xi, kappa, dphi,
+                    it, lam_seen, pv, work, zt, gt, bt):
+        """λ_max(JᵀJ) for the safe A_opt, tracked along the iteration and never relaxed.
+
+        J changes with z: at the paper's start (e = 0) the softened h_q'' is 0 and
+        grows at once, so the first step is checked once: while it would raise ‖∇Φ‖
+        the λ estimate is doubled (A_opt halved).  Modified in place: pv, work, zt, gt, bt.
+        """
+        lam = max(lam_seen, power_lambda_max(band, pv, work, 60 if it == 0 else 3, it > 0),
+                  1e-300)
+        if it > 0:
+            return lam
+        for _ in range(60):
+            A = -kappa / (dphi * lam)
+            step = (phi_eval(pkind, gain, A * hn + xi) - xi) / hn
+            for i in range(z.shape[0]):
+                zt[i] = z[i] + step * hv[i]
+            evaluate(zt, x1, x2, xn, cp, th, dt, gt, bt, False)
+            if _norm(gt) <= gn:
+                break
+            lam *= 2.0
+        return lam
+
+    @njit(cache=False, nogil=True)
     def fpt(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, dphi,
-            hist, grad, band, hv, work, pv):
+            hist, grad, band, hv, work, pv, zt, gt, bt):
         """Paper eq. (44) on J∇Φ, in place on z. Returns (status, iterations, A_used).
 
         hist (iters+1,) receives ‖∇Φ‖ at every iterate (NaN after an early stop).
@@ -260,16 +284,14 @@ def solver_kernels(derivs):
                 return 0, it, A
             if it == iters:
                 break
-            if A_opt > 0.0:
-                # safe A_opt: λ_max(JᵀJ) tracked along the iteration (J changes with z;
-                # e.g. the softened h_q'' is 0 at the paper's start e = 0), never relaxed
-                lmax = power_lambda_max(band, pv, work, 60 if it == 0 else 3, it > 0)
-                lam_seen = max(lam_seen, lmax)
-                A = -kappa / (dphi * max(lam_seen, 1e-300))
             band_matvec(band, grad, hv)
             hn = _norm(hv)
             if hn == 0.0:
                 return 5, it, A
+            if A_opt > 0.0:
+                lam_seen = safe_lambda(z, x1, x2, xn, cp, th, dt, band, gn, hv, hn, pkind, gain,
+                                       xi, kappa, dphi, it, lam_seen, pv, work, zt, gt, bt)
+                A = -kappa / (dphi * lam_seen)
             step = (phi_eval(pkind, gain, A * hn + xi) - xi) / hn
             for i in range(z.shape[0]):
                 z[i] += step * hv[i]
@@ -277,7 +299,8 @@ def solver_kernels(derivs):
 
     @njit(cache=False, nogil=True)
     def anderson(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, dphi,
-                 mem, hist, grad, band, hv, work, pv, Fh, Gh, fprev, gprev, gz, M, rhs):
+                 mem, hist, grad, band, hv, work, pv, zt, gt, bt, Fh, Gh, fprev, gprev, gz, M,
+                 rhs):
         """Anderson-accelerated eq. (44) map, in place on z. Returns (status, iters, A_used).
 
         Fh, Gh (mem, n) hold differences of residuals f = G(z) − z and of G(z).
@@ -311,16 +334,14 @@ def solver_kernels(derivs):
             if it == iters:
                 break
             last_gn = gn
-            if A_opt > 0.0:
-                # safe A_opt: λ_max(JᵀJ) tracked along the iteration (J changes with z;
-                # e.g. the softened h_q'' is 0 at the paper's start e = 0), never relaxed
-                lmax = power_lambda_max(band, pv, work, 60 if it == 0 else 3, it > 0)
-                lam_seen = max(lam_seen, lmax)
-                A = -kappa / (dphi * max(lam_seen, 1e-300))
             band_matvec(band, grad, hv)
             hn = _norm(hv)
             if hn == 0.0:
                 return 5, it, A
+            if A_opt > 0.0:
+                lam_seen = safe_lambda(z, x1, x2, xn, cp, th, dt, band, gn, hv, hn, pkind, gain,
+                                       xi, kappa, dphi, it, lam_seen, pv, work, zt, gt, bt)
+                A = -kappa / (dphi * lam_seen)
             step = (phi_eval(pkind, gain, A * hn + xi) - xi) / hn
             # gz = G(z), f = gz − z = step·hv
             for i in range(n):
@@ -591,16 +612,17 @@ def solve_horizon(
         a_arg = float(A_opt)
     hist = np.empty(iterations + 1)
     pk = _PHI_KINDS[phi]
+    # hv, work, pv, zt, gt (n3,) and bt (9, n3)
+    work = (*(np.empty(n3) for _ in range(5)), np.empty((BANDWIDTH + 1, n3)))
     if method == "fpt":
         status, its, A_used = kern["fpt"](z, *args, iterations, float(tol), pk, float(phi_gain),
                                           xi, a_arg, float(kappa), dphi, hist, grad, band,
-                                          np.empty(n3), np.empty(n3), np.empty(n3))
+                                          *work)
     else:
         _number("memory", memory, lo=1, hi=50, integer=True)
         status, its, A_used = kern["anderson"](
             z, *args, iterations, float(tol), pk, float(phi_gain), xi, a_arg, float(kappa), dphi,
-            memory, hist, grad, band, np.empty(n3), np.empty(n3), np.empty(n3),
-            np.zeros((memory, n3)),
+            memory, hist, grad, band, *work, np.zeros((memory, n3)),
             np.zeros((memory, n3)), np.empty(n3), np.empty(n3), np.empty(n3),
             np.empty((memory, memory)), np.empty(memory))
     return HorizonSolution(z=z, x=z[0::3].copy(), u=z[1::3].copy(), lam=z[2::3].copy(),

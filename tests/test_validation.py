@@ -1,0 +1,111 @@
+"""Bad arguments raise ValueError naming the argument and the allowed range."""
+
+import numpy as np
+import pytest
+
+import engine
+
+GEN = engine.Duffing(m=0.9, k=90.0, l=0.4, b=0.7)
+COST = engine.TamedPowerCost()
+XN = np.zeros(4)
+
+
+def make(**kw):
+    args = dict(model=GEN, cost=COST, dt=0.05, x_init=(0.0, 0.0), x_nominal=XN)
+    args.update(kw)
+    return engine.HorizonProblem(**args)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"x_nominal": np.zeros(1)}, r"x_nominal: .*N must be >= 4"),
+        ({"dt": 0.0}, r"dt: must be a finite number > 0"),
+        ({"dt": -1e-3}, r"dt: must be a finite number > 0"),
+        ({"dt": float("nan")}, r"dt: must be a finite number > 0"),
+        ({"x_init": (0.0, np.inf)}, r"x_init: all values must be finite"),
+        ({"x_init": (0.0,)}, r"x_init: expected length 2"),
+        ({"x_nominal": [0.0, np.nan, 0.0, 0.0]}, r"x_nominal: all values must be finite"),
+        ({"model": "duffing"}, r"model: expected an engine Plant"),
+        ({"cost": None}, r"cost: expected TamedPowerCost or PowerCost"),
+    ],
+)
+def test_horizon_problem_rejects(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        make(**kwargs)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"A_x": 0.0}, r"A_x: must be > 0"),
+        ({"A_u": -1.0}, r"A_u: must be > 0"),
+        ({"alpha_x": 0.5}, r"alpha_x: must be >= 1"),
+        ({"alpha_u": float("inf")}, r"alpha_u: must be finite"),
+        ({"M": 0.0}, r"M: must be > 0"),
+        ({"w": -1e-6}, r"w: must be > 0"),
+        ({"B_x": -1.0}, r"B_x: must be >= 0"),
+    ],
+)
+def test_cost_rejects(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        engine.TamedPowerCost(**kwargs)
+
+
+def test_models_reject_bad_mass_and_non_numbers():
+    with pytest.raises(ValueError, match=r"m: must be > 0"):
+        engine.Duffing(m=0.0)
+    with pytest.raises(ValueError, match=r"k: must be finite"):
+        engine.VanDerPol(k=float("nan"))
+    with pytest.raises(ValueError, match=r"b: expected a number"):
+        engine.Duffing(b="1.2")
+
+
+def test_pack_length_mismatch_names_the_part():
+    p = make()
+    with pytest.raises(ValueError, match=r"u: expected length 4, got 3"):
+        p.pack(np.zeros(4), np.zeros(3), np.zeros(4))
+    with pytest.raises(ValueError, match=r"z: expected length 12, got 11"):
+        p.gradient(np.zeros(11))
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"method": "sqp"}, r"method: must be one of fpt, anderson, newton"),
+        ({"A_opt": 0.1}, r"A_opt: must be < 0"),
+        ({"A_opt": "auto"}, r"A_opt: must be 'safe' or a negative number"),
+        ({"kappa": 2.5}, r"kappa: must be in \(0, 2\)"),
+        ({"iterations": 0}, r"iterations: must be >= 1"),
+        ({"tol": -1.0}, r"tol: must be >= 0"),
+        ({"phi": "sin"}, r"phi: must be one of tanh, algebraic"),
+        ({"phi_gain": 1.0}, r"phi_gain: must be a finite number > 1"),
+        ({"method": "anderson", "memory": 0}, r"memory: must be >= 1"),
+        ({"method": "newton", "max_iter": 0}, r"max_iter: must be >= 1"),
+        ({"z0": np.zeros(5)}, r"z: expected length 12"),
+    ],
+)
+def test_solve_horizon_rejects(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        engine.solve_horizon(make(), **kwargs)
+
+
+@pytest.mark.parametrize(
+    "changes, match",
+    [
+        ({"N": 3}, r"N: must be >= 4"),
+        ({"dt": 0.0}, r"dt: must be > 0"),
+        ({"dt_h": 0.0015}, r"dt_h: must be a whole multiple of dt"),
+        ({"cost.A_x": -0.1}, r"cost.A_x: must be > 0"),
+        ({"cost.alpha_x": 0.5}, r"cost.alpha_x: must be >= 1"),
+        ({"controller.A": 3.0}, r"controller.A: must be < 0"),
+        ({"solver.method": "sqp"}, r"solver.method: must be one of"),
+        ({"solver.kappa": 2.0}, r"solver.kappa: must be in \(0, 2\)"),
+        ({"exact.m": float("nan")}, r"exact.m: must be finite"),
+        ({"cost.Ax": 0.1}, r"cost.Ax: unknown field"),
+        ({"N": 6.5}, r"N: expected int"),
+    ],
+)
+def test_scenario_config_rejects(changes, match):
+    with pytest.raises(ValueError, match=match):
+        engine.config_replace(engine.ScenarioConfig(), changes)
