@@ -1,0 +1,190 @@
+"""Study files: parsing, validation messages and expansion (no cluster, no HDF5)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from engine.config import ScenarioConfig, config_replace, config_to_flat
+from engine.presets import PAPER_SCENARIOS, paper_scenario
+from studies.spec import StudyError, load_study, parse_study, scenario_id, study_fingerprint
+
+STUDIES = Path(__file__).resolve().parents[1] / "studies"
+
+HEAD = '[study]\nname = "t"\n'
+
+
+def err(text: str) -> str:
+    with pytest.raises(StudyError) as info:
+        parse_study(text, source="bad.toml").expand()
+    return str(info.value)
+
+
+# ------------------------------------------------------------------ validation messages
+
+
+def test_unknown_key_names_file_key_and_closest_path():
+    msg = err(HEAD + "[base]\ncost.Ax = 0.1\n")
+    assert msg.startswith("bad.toml: [base] cost.Ax: no such scenario field")
+    assert "did you mean cost.A_x?" in msg
+
+
+def test_axis_over_field_that_does_not_exist():
+    msg = err(HEAD + '[grid]\n"controler.A" = [-3.0, -0.3]\n')
+    assert "bad.toml: [grid] controler.A: no such scenario field" in msg
+    assert "did you mean controller.A?" in msg
+
+
+def test_axis_over_a_group_is_refused_with_a_field_example():
+    msg = err(HEAD + "[grid]\ncost = [1, 2]\n")
+    assert "bad.toml: [grid] cost: is a group of fields, not a field" in msg
+    assert "cost.kind" in msg
+
+
+def test_wrong_type_says_what_to_write():
+    msg = err(HEAD + "[base]\nN = 6.5\n")
+    assert msg.startswith("bad.toml: [base] N: expected int, got 6.5")
+    assert "whole number" in msg
+    msg = err(HEAD + '[grid]\n"cost.A_x" = [0.1, "wide"]\n')
+    assert "bad.toml: [grid] cost.A_x: expected float, got 'wide'" in msg
+
+
+def test_empty_axis():
+    msg = err(HEAD + '[grid]\n"cost.A_x" = []\n')
+    assert msg == ("bad.toml: [grid] cost.A_x: empty axis; give at least one value or "
+                   "remove the axis")
+
+
+def test_axis_must_be_a_list():
+    msg = err(HEAD + '[grid]\n"cost.A_x" = 0.1\n')
+    assert "bad.toml: [grid] cost.A_x: an axis is a list of values" in msg
+
+
+def test_value_out_of_range_reuses_engine_text():
+    msg = err(HEAD + '[grid]\n"controller.A" = [-3.0, 0.5]\n')
+    assert msg == "bad.toml: [grid] controller.A: must be < 0, got 0.5"
+    msg = err(HEAD + '[base]\nsolver.method = "simplex"\n')
+    assert msg.startswith("bad.toml: [base] solver.method: must be one of fpt, anderson, newton")
+
+
+def test_cross_field_error_names_the_scenario():
+    msg = err(HEAD + "[grid]\nT = [1.0, 0.01]\n")
+    assert "bad.toml: scenario t-00001 (T=0.01): T: must be >= dt_h" in msg
+
+
+def test_zip_axes_of_unequal_length():
+    msg = err(HEAD + '[zip]\nN = [6, 8]\n"solver.iterations" = [50, 100, 150]\n')
+    assert "bad.toml: [zip]: all zipped axes must have the same length" in msg
+    assert "N has 2, solver.iterations has 3" in msg
+
+
+def test_unknown_table_and_study_keys():
+    assert "bad.toml: unknown table [grids] (did you mean grid?)" in err(
+        HEAD + "[grids]\nN = [6]\n")
+    assert "bad.toml: [study] repeat: unknown key (did you mean repeats?)" in err(
+        '[study]\nname = "t"\nrepeat = 2\n')
+    assert "bad.toml: missing [study] table" in err("[base]\nN = 6\n")
+    assert "bad.toml: [study] name: must be a string" in err('[study]\nname = "a b"\n')
+    assert "bad.toml: [study] repeats: must be a whole number >= 1, got 0" in err(
+        '[study]\nname = "t"\nrepeats = 0\n')
+
+
+def test_duplicate_values_and_conflicting_axes():
+    assert "value 6 appears twice" in err(HEAD + "[grid]\nN = [6, 6]\n")
+    assert "bad.toml: [zip] N: also a [grid] axis" in err(
+        HEAD + "[grid]\nN = [6, 8]\n[zip]\nN = [6, 8]\n")
+    assert "name used twice" in err(
+        HEAD + '[[scenario]]\nname = "a"\n[[scenario]]\nname = "a"\n')
+
+
+def test_toml_syntax_error_and_missing_file(tmp_path):
+    assert err("[study\n").startswith("bad.toml: not valid TOML")
+    with pytest.raises(StudyError, match="cannot read the study file"):
+        load_study(tmp_path / "nope.toml")
+
+
+def test_no_code_is_evaluated():
+    # a string where a number belongs stays a string and is rejected, never evaluated
+    msg = err(HEAD + '[base]\nT = "__import__(\'os\').getcwd()"\n')
+    assert "bad.toml: [base] T: expected float" in msg
+
+
+# ---------------------------------------------------------------------------- expansion
+
+
+def test_grid_zip_repeats_expand_in_order_with_distinct_ids():
+    study = parse_study(HEAD + """repeats = 2
+[base]
+T = 0.5
+[grid]
+"controller.A" = [-3.0, -0.3]
+"cost.A_x" = [0.1, 0.05, 0.02]
+[zip]
+N = [6, 8]
+"solver.iterations" = [50, 80]
+""", source="g.toml")
+    sc = study.expand()
+    assert len(sc) == study.n_scenarios() == 2 * 3 * 2 * 2
+    assert study.axes == ["controller.A", "cost.A_x", "N", "solver.iterations"]
+    assert [s.index for s in sc] == list(range(len(sc)))
+    assert len({s.id for s in sc}) == len(sc)
+    # innermost: repeat, then zip, then grid in file order
+    first = [(s.config.controller.A, s.config.cost.A_x, s.config.N,
+              s.config.solver.iterations, s.repeat) for s in sc[:5]]
+    assert first == [(-3.0, 0.1, 6, 50, 0), (-3.0, 0.1, 6, 50, 1), (-3.0, 0.1, 8, 80, 0),
+                     (-3.0, 0.1, 8, 80, 1), (-3.0, 0.05, 6, 50, 0)]
+    assert sc[0].name == "t-00000" and sc[1].name == "t-00000-r1" and sc[2].name == "t-00001"
+    # a repeat has the same configuration and an id that records the repeat index
+    assert sc[0].config_json == sc[1].config_json
+    assert sc[1].id == scenario_id(sc[1].config_json, 1) != sc[0].id
+    for s in sc:
+        assert s.config.T == 0.5
+        assert s.config_json == json.dumps(config_to_flat(s.config), sort_keys=True)
+        assert s.id == scenario_id(s.config_json, s.repeat)
+
+
+def test_named_scenarios_times_grid():
+    study = parse_study(HEAD + """[grid]
+N = [6, 8]
+[[scenario]]
+name = "a"
+controller.A = -1.0
+[[scenario]]
+name = "b"
+"cost.alpha_x" = 3.0
+""", source="n.toml")
+    names = [s.name for s in study.expand()]
+    assert names == ["a-00000", "a-00001", "b-00000", "b-00001"]
+    assert study.axes == ["N", "controller.A", "cost.alpha_x"]
+
+
+def test_fingerprint_changes_with_any_scenario_field():
+    a = parse_study(HEAD + "[base]\nT = 0.5\n").expand()
+    b = parse_study(HEAD + "[base]\nT = 0.6\n").expand()
+    assert study_fingerprint(a) == study_fingerprint(parse_study(HEAD + "[base]\nT = 0.5\n")
+                                                     .expand())
+    assert study_fingerprint(a) != study_fingerprint(b)
+
+
+def test_paper_study_is_the_eight_presets_in_figure_order():
+    study = load_study(STUDIES / "paper.toml")
+    sc = study.expand()
+    assert [s.name for s in sc] == list(PAPER_SCENARIOS)
+    for s in sc:
+        assert s.config == paper_scenario(s.name)
+        assert s.config.T == 10.0
+    assert sc[0].config == config_replace(ScenarioConfig(), {"name": "fast-loose-sharp"})
+
+
+def test_sensitivity_study_is_a_large_grid_over_controller_and_cost():
+    study = load_study(STUDIES / "sensitivity.toml")
+    assert study.n_scenarios() >= 1000
+    for axis in ("controller.A", "cost.A_x", "cost.alpha_x", "controller.Lambda", "N",
+                 "solver.method"):
+        assert axis in study.grid and len(study.grid[axis]) >= 2
+    sc = study.expand()
+    assert len(sc) == study.n_scenarios()
+    assert len({s.id for s in sc}) == len(sc)
+    assert {s.config.T for s in sc} == {study.base["T"]}
