@@ -1,5 +1,7 @@
 """∇Φ and J against central finite differences; plant partials against differences."""
 
+import textwrap
+
 import numpy as np
 import pytest
 
@@ -88,3 +90,21 @@ def test_softened_second_derivative_is_zero_at_zero_for_alpha_2():
     # METHOD.md §1.3: by design the softened h''(0) = 0 while the exact value is 2M/A²
     assert TamedPowerCost(A_x=0.1, alpha_x=2.0).tracking(0.0)[2] == 0.0
     assert TamedPowerCost(A_x=0.1, alpha_x=2.0).tracking(1e-3)[2] == pytest.approx(2.0, rel=1e-3)
+
+
+def test_a_new_plant_is_one_small_class_and_the_horizon_kernels_are_generic():
+    # the example of the engine.models docstring, run through the generic horizon code
+    namespace: dict = {}
+    doc = engine.models.__doc__
+    start = doc.rindex("\n", 0, doc.index("from numba import njit")) + 1
+    code = textwrap.dedent(doc[start: doc.index("``engine.check_derivatives")])
+    exec(compile(code, "engine.models docstring", "exec"), namespace)
+    pendulum = namespace["Pendulum"](g_over_l=9.81, c=0.3)
+    assert engine.check_derivatives(pendulum) < 1e-7
+    prob, z = _random_problem(pendulum, COSTS["tamed"], 12, seed=9)
+    h = 1e-6
+    eye = np.eye(z.size)
+    J_fd = np.array([(prob.gradient(z + h * e) - prob.gradient(z - h * e)) / (2 * h) for e in eye])
+    np.testing.assert_allclose(prob.jacobian(z), J_fd.T, rtol=1e-6, atol=1e-6)
+    sol = engine.solve_horizon(prob, method="newton", z0=prob.initial_guess(0.0))
+    assert np.linalg.norm(prob.gradient(sol.z)) < 1e-9
