@@ -135,7 +135,7 @@ def open_client(scheduler: str | None = None, workers: int = 2) -> Iterator[Clie
         raise ValueError(f"--workers: must be >= 1, got {workers}")
     with dask.config.set({"distributed.scheduler.allowed-failures": 5}):
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               host="127.0.0.1", dashboard_address=None,
+                               host="127.0.0.1", dashboard_address="127.0.0.1:0",
                                silence_logs=logging.ERROR)
         client = Client(cluster)
         try:

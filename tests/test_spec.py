@@ -175,7 +175,10 @@ def test_paper_study_is_the_eight_presets_in_figure_order():
     for s in sc:
         assert s.config == paper_scenario(s.name)
         assert s.config.T == 10.0
-    assert sc[0].config == config_replace(ScenarioConfig(), {"name": "fast-loose-sharp"})
+    # the study file states the preset's one departure from the engine defaults
+    assert study.base == {"T": 10.0, "controller.phi_gain": 3.0}
+    assert sc[0].config == config_replace(ScenarioConfig(), {"name": "fast-loose-sharp",
+                                                             "controller.phi_gain": 3.0})
 
 
 def test_sensitivity_study_is_a_large_grid_over_controller_and_cost():

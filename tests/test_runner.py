@@ -1,0 +1,197 @@
+"""Dask execution with real parts: an embedded LocalCluster, an external `dask scheduler`
++ `dask worker` pair, and a worker killed mid-study."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from engine.closed_loop import run_scenario
+from studies.cli import main
+from studies.runner import open_client, run_batch, run_study
+from studies.spec import load_study, parse_study
+from studies.store import StudyStore, open_reader
+
+GRID = """
+[study]
+name = "grid"
+[base]
+T = 0.3
+[grid]
+"controller.A" = [-3.0, -1.0, -0.3]
+"cost.A_x" = [0.1, 0.05]
+"cost.alpha_x" = [6.0, 2.0]
+bound_x = [100.0, 0.05]       # 0.05 m is below the 0.4 m nominal amplitude: diverges
+"""
+
+
+@pytest.fixture(scope="module")
+def client():
+    with open_client(None, workers=2) as c:
+        yield c
+
+
+def stored_equals_direct(path: Path, scenarios) -> int:
+    """Assert every stored row equals run_scenario run here; return the number checked."""
+    with open_reader(path) as f:
+        t = f["scenarios"]
+        status = t["status"].asstr()[:]
+        for s in scenarios:
+            res = run_scenario(s.config)
+            i = s.index
+            assert status[i] == res.status, s.name
+            assert t["reason"].asstr()[i] == res.reason
+            assert t["diverged_step"][i] == res.diverged_step
+            g, r = int(t["group"][i]), int(t["row"][i])
+            for name, arr in res.arrays.items():
+                np.testing.assert_array_equal(f[f"arrays/g{g}/{name}"][r],
+                                              np.asarray(arr, dtype=np.float64))
+            for m, v in res.metrics.items():
+                if m != "wall_time_s":
+                    np.testing.assert_array_equal(t[f"metrics/{m}"][i], v)
+    return len(scenarios)
+
+
+def test_local_cluster_study_equals_direct_runs(client, tmp_path):
+    study = parse_study(GRID, source="grid.toml")
+    sc = study.expand()
+    assert len(sc) == 24
+    path = tmp_path / "grid.h5"
+    with StudyStore.open(path, study, sc) as store:
+        report = run_study(sc, store, client, progress_every_s=0.0)
+    assert report.ran == 24 and report.skipped == 0
+    assert report.counts == {"ok": 12, "diverged": 12}
+    assert report.n_tasks < 24  # scenarios travelled in batches
+    assert max(report.batch_sizes) > 1
+    assert stored_equals_direct(path, sc) == 24
+    with open_reader(path) as f:
+        t = f["scenarios"]
+        status = t["status"].asstr()[:]
+        bound = t["params/bound_x"][:]
+        # every diverging row is the tiny-bound one, with its reason and NaN padding
+        assert ((status == "diverged") == (bound == 0.05)).all()
+        for i in np.flatnonzero(status == "diverged"):
+            assert "bound_x = 0.05" in t["reason"].asstr()[i]
+            g, r = int(t["group"][i]), int(t["row"][i])
+            assert np.isnan(f[f"arrays/g{g}/x_realized"][r][-1])
+        for i in np.flatnonzero(status == "ok"):
+            g, r = int(t["group"][i]), int(t["row"][i])
+            assert np.isfinite(f[f"arrays/g{g}/x_realized"][r]).all()
+            assert t["wall_time_s"][i] > 0
+    # the same study again: nothing left to do
+    with StudyStore.open(path, study, sc) as store:
+        again = run_study(sc, store, client)
+    assert again.ran == 0 and again.skipped == 24
+
+
+def test_a_raising_scenario_is_recorded_and_the_batch_goes_on():
+    """run_scenario never raises, but the task guards anyway: a raising run function
+    yields a failed row with the error text while its batch neighbours complete."""
+    sc = parse_study(GRID, source="grid.toml").expand()[:3]
+
+    def flaky(cfg):
+        if cfg.controller.A == -3.0 and cfg.cost.alpha_x == 2.0:
+            raise RuntimeError("boom")
+        return run_scenario(cfg)
+
+    items = [(s.index, s.config) for s in sc]
+    rows, _, pid = run_batch(items, flaky)
+    assert pid == os.getpid()
+    assert [r[1].status for r in rows] == ["ok", "diverged", "failed"]
+    assert rows[2][1].reason == "RuntimeError: boom"
+    assert rows[2][1].arrays["x_realized"].shape == rows[0][1].arrays["x_realized"].shape
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_scheduler_option_uses_an_external_dask_cluster(tmp_path, capsys):
+    port = _free_port()
+    addr = f"tcp://127.0.0.1:{port}"
+    dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
+    sched = subprocess.Popen(dask + ["--host", "127.0.0.1", "--port", str(port),
+                                     "--no-dashboard"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", addr,
+                               "--nthreads", "1", "--nworkers", "1", "--host", "127.0.0.1",
+                               "--no-dashboard", "--name", "external-worker"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        study_file = tmp_path / "ext.toml"
+        study_file.write_text(GRID.replace('name = "grid"', 'name = "ext"').replace(
+            '"cost.alpha_x" = [6.0, 2.0]\n', ""))
+        out = tmp_path / "ext.h5"
+        deadline = time.time() + 30
+        while time.time() < deadline:  # wait until the scheduler listens
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            time.sleep(0.2)
+        rc = main(["run", str(study_file), "-o", str(out), "--scheduler", addr])
+        printed = capsys.readouterr().out
+        assert rc == 0, printed
+        assert f"to run on {addr}" in printed and "ran 12 scenarios" in printed
+        sc = load_study(study_file).expand()
+        assert stored_equals_direct(out, sc) == 12
+        from distributed import Client
+
+        with Client(addr, timeout="10s") as c:  # the work really ran on that worker
+            info = c.scheduler_info()["workers"]
+            assert [w["name"] for w in info.values()] == ["external-worker"]
+    finally:
+        for p in (worker, sched):
+            p.send_signal(signal.SIGTERM)
+        for p in (worker, sched):
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def test_unreachable_scheduler_is_a_clear_error(tmp_path, capsys):
+    study_file = tmp_path / "u.toml"
+    study_file.write_text(GRID.replace('name = "grid"', 'name = "u"'))
+    rc = main(["run", str(study_file), "-o", str(tmp_path / "u.h5"), "--scheduler",
+               "127.0.0.1:1"])
+    assert rc == 2
+    assert "--scheduler: expected an address like tcp://HOST:PORT" in capsys.readouterr().err
+
+
+def test_study_completes_when_a_worker_is_killed(client, tmp_path):
+    """SIGKILL one worker process after the first batch: its tasks are rescheduled on
+    the restarted/remaining worker and every scenario still finishes."""
+    study = parse_study(GRID.replace("T = 0.3", "T = 0.5").replace('name = "grid"',
+                                                                     'name = "kill"'))
+    sc = study.expand()
+    killed: list[int] = []
+
+    def kill_one(report):
+        if not killed:
+            pids = client.run(os.getpid)
+            victim = sorted(pids.values())[0]
+            os.kill(victim, signal.SIGKILL)
+            killed.append(victim)
+
+    path = tmp_path / "kill.h5"
+    with StudyStore.open(path, study, sc) as store:
+        report = run_study(sc, store, client, batch_size=2, on_batch=kill_one)
+        assert store.pending() == []
+    assert killed and report.ran == len(sc) == 24
+    assert report.counts == {"ok": 12, "diverged": 12}
+    deadline = time.time() + 30
+    while time.time() < deadline and len(client.run(os.getpid)) < 2:
+        time.sleep(0.5)  # the nanny restarts the killed worker
+    assert killed[0] not in client.run(os.getpid).values()
+    assert stored_equals_direct(path, sc[:6]) == 6
