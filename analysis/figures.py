@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from matplotlib import colors
+from matplotlib import colors, ticker
 from matplotlib.cm import ScalarMappable
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
@@ -142,15 +142,15 @@ def plot_trajectories(data: Any, *, title: str | None = None,
     xn, xo, xr = (_array(data, k) for k in ("x_nominal", "x_optimized", "x_realized"))
     fig = Figure(figsize=figsize, layout="constrained")
     top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(3, 2))
-    top.plot(t, xn, label=r"nominal $x^N$", **_NOMINAL)
-    top.plot(t, xo, label=r"optimized $x^O$", **_OPTIMIZED)
-    top.plot(t, xr, label=r"realized $x$", **_REALIZED)
+    top.plot(t, xn, label="nominal xᴺ", **_NOMINAL)
+    top.plot(t, xo, label="optimized xᴼ", **_OPTIMIZED)
+    top.plot(t, xr, label="realized x", **_REALIZED)
     top.set_ylabel("position x [m]")
     top.legend(loc="upper right", ncols=3, fontsize=8, framealpha=0.85)
-    bottom.plot(t, xn - xo, color="tab:blue", lw=1.2, label=r"$x^N - x^O$ (nominal − optimized)")
+    bottom.plot(t, xn - xo, color="tab:blue", lw=1.2, label="xᴺ − xᴼ (nominal − optimized)")
     bottom.plot(t, xn - xr, color="tab:red", lw=0.9, ls=(0, (4, 2)),
-                label=r"$x^N - x$ (nominal − realized)")
-    bottom.plot(t, xr - xo, color="tab:green", lw=1.0, label=r"$x - x^O$ (realized − optimized)")
+                label="xᴺ − x (nominal − realized)")
+    bottom.plot(t, xr - xo, color="tab:green", lw=1.0, label="x − xᴼ (realized − optimized)")
     bottom.axhline(0.0, color="0.6", lw=0.6)
     bottom.set_ylabel("difference [m]")
     bottom.set_xlabel("time t [s]")
@@ -182,6 +182,37 @@ def final_grad_norm(grad_norm: np.ndarray) -> np.ndarray:
     out = g[np.arange(g.shape[0]), last]
     out[~finite.any(axis=1)] = np.nan
     return out
+
+
+_SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+def _power_label(v: float, _pos: Any = None) -> str:
+    """Tick label 10ⁿ in plain Unicode (mathtext is slow and not needed)."""
+    if v <= 0 or not math.isfinite(v):
+        return ""
+    e = math.log10(v)
+    if abs(e - round(e)) < 1e-9:
+        return "10" + str(int(round(e))).translate(_SUPERSCRIPT)
+    return f"{v:.3g}"
+
+
+def _log_axis(ax, lims: tuple[float, float] | None) -> None:
+    """Log y axis with limits ``lims``: decade ticks labelled 10ⁿ, or, when the data
+    span less than a decade, ~5 plainly labelled ticks."""
+    ax.set_yscale("log")
+    if not lims:
+        return
+    lo, hi = lims
+    ax.set_ylim(lo, hi)
+    if math.log10(hi / lo) < 1.0:
+        ticks = [v for v in ticker.MaxNLocator(5).tick_values(lo, hi) if lo <= v <= hi]
+        ax.yaxis.set_major_locator(ticker.FixedLocator(ticks))
+        ax.yaxis.set_major_formatter(ticker.FuncFormatter(lambda v, _p: f"{v:.4g}"))
+    else:
+        ax.yaxis.set_major_locator(ticker.LogLocator(base=10.0, numticks=12))
+        ax.yaxis.set_major_formatter(ticker.FuncFormatter(_power_label))
+    ax.yaxis.set_minor_formatter(ticker.NullFormatter())
 
 
 def _log_limits(values: np.ndarray) -> tuple[float, float] | None:
@@ -230,15 +261,13 @@ def plot_gradient_norm(data: Any, *, title: str | None = None, cmap: str = "viri
         warnings.simplefilter("ignore", RuntimeWarning)
         median = np.nanmedian(np.where(g > 0, g, np.nan), axis=0) if H else np.full(K, np.nan)
     left.plot(it, median, color="k", lw=2.0, label="median over horizons")
-    left.set_yscale("log")
     left.set_xlim(0, max(K - 1, 1))
     lims = _log_limits(g)
-    if lims:
-        left.set_ylim(*lims)
-    else:
+    _log_axis(left, lims)
+    if not lims:
         _no_data(left, "gradient norms")
     left.set_xlabel("iteration within the horizon")
-    left.set_ylabel(r"gradient norm $\|\nabla\Phi\|$ [–]")
+    left.set_ylabel("gradient norm ‖∇Φ‖ [–]")
     left.set_title(f"{len(segments)} horizons overlaid", fontsize=9)
     left.legend(loc="upper right", fontsize=8)
     cbar = fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=left, pad=0.01)
@@ -246,15 +275,13 @@ def plot_gradient_norm(data: Any, *, title: str | None = None, cmap: str = "viri
 
     final = final_grad_norm(g) if H else np.zeros(0)
     right.plot(th, final, color="tab:purple", lw=0.9, marker=".", ms=3,
-               label=r"$\|\nabla\Phi\|$ at the final iterate")
-    right.set_yscale("log")
+               label="‖∇Φ‖ at the final iterate")
     lims = _log_limits(final)
-    if lims:
-        right.set_ylim(*lims)
-    else:
+    _log_axis(right, lims)
+    if not lims:
         _no_data(right, "final norms")
     right.set_xlabel("horizon start time t [s]")
-    right.set_ylabel(r"final $\|\nabla\Phi\|$ [–]")
+    right.set_ylabel("final ‖∇Φ‖ [–]")
     right.set_title("final norm per horizon", fontsize=9)
     right.legend(loc="upper right", fontsize=8)
     if finite_t.size:
@@ -289,17 +316,15 @@ def plot_jtj_eigenvalues(data: Any, *, title: str | None = None, cmap: str = "pl
         [colors.to_hex(c) for c in _cmap(cmap)(np.linspace(0.0, 0.9, max(n, 1)))])
     for j in range(n):
         ax.plot(th, ev[:, j], color=cm(j), lw=1.0, marker="." if ev.shape[0] < 40 else None)
-    ax.set_yscale("log")
     lims = _log_limits(ev)
-    if lims:
-        ax.set_ylim(*lims)
-    else:
+    _log_axis(ax, lims)
+    if not lims:
         _no_data(ax, "eigenvalues (run with eigenvalues = true)")
     finite_t = th[np.isfinite(th)]
     if finite_t.size and finite_t[-1] > finite_t[0]:
         ax.set_xlim(finite_t[0], finite_t[-1])
     ax.set_xlabel("horizon start time t [s]")
-    ax.set_ylabel(r"Re $\lambda_i(J^TJ)$ [–]")
+    ax.set_ylabel("Re λᵢ(JᵀJ) [–]")
     ax.grid(True, which="major", lw=0.4, alpha=0.5)
     if n:
         bounds = np.arange(0.5, n + 1.5)
@@ -375,8 +400,10 @@ def save_figure_set(scn: Any, out_dir: str | Path, *, formats: tuple[str, ...] =
     use_paper = (name in PAPER_SCENARIOS) if paper is None else paper
     paths = []
     for kind, (fig, _axes) in figure_set(scn, paper=use_paper).items():
-        for ext in formats:
+        for i, ext in enumerate(formats):
             path = out / figure_filename(name, kind, ext, paper=use_paper)
             fig.savefig(path, dpi=dpi)
+            if i == 0:  # keep the constrained layout of the first save for the others
+                fig.set_layout_engine("none")
             paths.append(path)
     return paths

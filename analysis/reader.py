@@ -207,16 +207,17 @@ class Study:
         return self.column(f"metrics/{metric}")
 
     def varying_params(self) -> list[str]:
-        """Grid axes first, then any other parameter whose values differ between rows."""
-        axes = [a for a in self.axes if a in self.param_names]
-        extra = []
-        for p in self.param_names:
-            if p in axes:
-                continue
+        """Parameters whose values differ between rows: the grid axes first (file
+        order; an axis with a single value is left out), then any other."""
+        def varies(p: str) -> bool:
             col = self.column(p)
-            if len(col) > 1 and any(not _same(col[0], v) for v in col[1:]):
-                extra.append(p)
-        return axes + extra
+            return len(col) > 1 and any(not _same(col[0], v) for v in col[1:])
+
+        axes = [a for a in self.axes if a in self.param_names]
+        if len(self) <= 1:
+            return axes
+        return [a for a in axes if varies(a)] + [
+            p for p in self.param_names if p not in axes and varies(p)]
 
     # ------------------------------------------------------------------ lookup
     @property

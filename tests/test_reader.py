@@ -74,13 +74,17 @@ def _fixed(strings, dtype) -> np.ndarray:
 
 def write_synthetic_study(path, configs: list[ScenarioConfig], names: list[str], *,
                           axes: list[str], study_name: str = "synthetic",
-                          statuses: list[str] | None = None, compression: str = "lzf"
-                          ) -> Path:
+                          statuses: list[str] | None = None, compression: str = "lzf",
+                          results: list | None = None) -> Path:
     """Write a study file following docs/hdf5-schema.md (one group: equal shapes).
 
     Row ``k`` gets ``synthetic_arrays(cfg_k, k)`` and metric ``m`` = 1000·k + j
     (j = index of m in METRIC_NAMES).  Arrays are chunked one row per chunk.
+    ``results`` (engine ScenarioResult per row) replaces the synthetic arrays,
+    metrics and statuses by real ones.
     """
+    if results is not None:
+        statuses = [r.status for r in results]
     S = len(configs)
     statuses = statuses or ["ok"] * S
     sdt = h5py.string_dtype("utf-8", 64)
@@ -119,11 +123,14 @@ def write_synthetic_study(path, configs: list[ScenarioConfig], names: list[str],
                 params.create_dataset(key, data=np.array(vals))
         met = sc.create_group("metrics")
         for j, m in enumerate(METRIC_NAMES):
-            met.create_dataset(m, data=1000.0 * np.arange(S) + j)
+            vals = (1000.0 * np.arange(S) + j if results is None else
+                    np.array([r.metrics.get(m, np.nan) for r in results]))
+            met.create_dataset(m, data=vals)
         g = f.create_group("arrays/g0")
         g.attrs["n_rows"] = S
         g.create_dataset("scenario_index", data=np.arange(S, dtype=np.int64))
-        per_row = [synthetic_arrays(c, k) for k, c in enumerate(configs)]
+        per_row = ([synthetic_arrays(c, k) for k, c in enumerate(configs)] if results is None
+                   else [r.arrays for r in results])
         for name in per_row[0]:
             stacked = np.stack([r[name] for r in per_row])
             ds = g.create_dataset(name, data=stacked, chunks=(1, *stacked.shape[1:]),
