@@ -172,12 +172,14 @@ def run_reference(cfg: ScenarioConfig):
 
 # --------------------------------------------------------------------------- timing
 def _best(fn, repeat: int):
-    best, out = math.inf, None
+    best, best_out = math.inf, None
     for _ in range(repeat):
         t0 = time.perf_counter()
         out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
+        el = time.perf_counter() - t0
+        if el < best:
+            best, best_out = el, out
+    return best, best_out
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -185,6 +187,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--scenario", default="fast-loose-sharp")
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--reference-repeat", type=int, default=2)
+    ap.add_argument("--table", action="store_true",
+                    help="also print the metrics and run time of all 8 paper scenarios")
     args = ap.parse_args(argv)
     cfg = paper_scenario(args.scenario)
     literal = config_replace(cfg, {"dt_h": cfg.dt, "chaining": "block"})
@@ -216,9 +220,33 @@ def main(argv: list[str] | None = None) -> None:
           f"{split_ref['eigenvalues'] * 1e3:.1f} ms)")
     print(f"ratio reference/engine: {t_ref / t_eng:8.1f}x")
     d = np.nanmax(np.abs(res.arrays["x_realized"] - res_ref.arrays["x_realized"]))
-    print(f"max |x_realized(engine) - x_realized(reference)| = {d:.3e} m; "
-          f"rms realized-nominal engine {res.metrics['rms_realized_nominal']:.5f}, "
-          f"reference {res_ref.metrics['rms_realized_nominal']:.5f}")
+    print(f"max |x_realized(engine) - x_realized(reference)| = {d:.3e} m (safe A_opt: power "
+          f"iteration vs exact λ_max); rms realized-nominal engine "
+          f"{res.metrics['rms_realized_nominal']:.5f}, reference "
+          f"{res_ref.metrics['rms_realized_nominal']:.5f}")
+    for T in (1.0, cfg.T):  # same fixed A_opt: the two loops agree to round-off at first
+        fixed = config_replace(cfg, {"solver.A_opt_mode": "fixed", "solver.A_opt": -0.05, "T": T})
+        a, b = run_scenario_timed(fixed)[0], run_reference(fixed)[0]
+        print(f"fixed A_opt = -0.05, T = {T:g} s: max |Δx_realized| = "
+              f"{np.nanmax(np.abs(a.arrays['x_realized'] - b.arrays['x_realized'])):.3e} m, "
+              f"max |Δx_plan| = {np.nanmax(np.abs(a.arrays['x_plan'] - b.arrays['x_plan'])):.3e} m")
+    if args.table:
+        _table()
+
+
+def _table() -> None:
+    from engine.presets import PAPER_SCENARIOS
+
+    keys = ("rms_realized_nominal", "rms_optimized_nominal", "rms_realized_optimized",
+            "max_abs_realized_nominal", "max_abs_force", "final_grad_norm_median",
+            "constraint_residual_max")
+    print("| scenario | status | " + " | ".join(keys) + " | run time [ms] |")
+    print("|---" * (len(keys) + 3) + "|")
+    for name in PAPER_SCENARIOS:
+        cfg = paper_scenario(name)
+        t, (res, _) = _best(lambda cfg=cfg: run_scenario_timed(cfg), 3)
+        vals = " | ".join(f"{res.metrics[k]:.4g}" for k in keys)
+        print(f"| {name} | {res.status} | {vals} | {t * 1e3:.0f} |")
 
 
 if __name__ == "__main__":
