@@ -215,6 +215,11 @@ def main(argv: list[str] | None = None) -> None:
           f"(solver {split_lit['solver'] * 1e3:.1f} ms, "
           f"eigenvalues {split_lit['eigenvalues'] * 1e3:.1f} ms, controller "
           f"{split_lit['controller'] * 1e3:.2f} ms)")
+    H_lit = int(np.sum(res_lit.arrays["solver_status"] >= 0))
+    H_all = res_lit.arrays["t_horizon"].shape[0]
+    print(f"one-Δt reading per horizon: {t_lit / H_lit * 1e6:.0f} µs over {H_lit} horizons "
+          f"(a full bounded run would need {H_all} horizons ≈ {t_lit / H_lit * H_all:.2f} s); "
+          f"default reading per horizon: {t_eng / H * 1e6:.0f} µs")
     print(f"NumPy reference loop  : {t_ref * 1e3:8.1f} ms  status {res_ref.status}  "
           f"(solver {split_ref['solver'] * 1e3:.1f} ms, eigenvalues "
           f"{split_ref['eigenvalues'] * 1e3:.1f} ms)")
