@@ -280,3 +280,28 @@ def test_cli_scenario_text_and_bad_name(capsys):
         _cli(["scenario", "medium-loose-sharp"])
     assert exc.value.code == 2
     assert "invalid choice" in capsys.readouterr().err
+
+
+def _vanderpol(cfg, approx_equals_exact=False):
+    ch = {}
+    params = {"exact": (1.0, 4.0, 1.0), "approximate": (1.2, 5.0, 1.3),
+              "generator": (0.9, 3.5, 0.8)}
+    if approx_equals_exact:
+        params["approximate"] = params["exact"]
+    for part, (m, k, mu) in params.items():
+        ch.update({f"{part}.kind": "vanderpol", f"{part}.m": m, f"{part}.k": k,
+                   f"{part}.mu": mu})
+    return config_replace(cfg, {"nominal.omega": 2.0, **ch})
+
+
+def test_loop_is_generic_over_the_plant():
+    """Van der Pol plant, controller model and generator: bounded, and with Approximate =
+    Exact and adaptation off the realized acceleration is the desired one to round-off."""
+    base = config_replace(paper_scenario("slow-loose-soft"), {"T": 2.0})
+    res = run_scenario(_vanderpol(base))
+    assert res.status == "ok", res.reason
+    assert res.metrics["rms_realized_optimized"] < 0.2 * res.metrics["rms_realized_nominal"]
+    exact = run_scenario(_vanderpol(config_replace(base, {"controller.adaptive": False}),
+                                    approx_equals_exact=True))
+    assert exact.status == "ok"
+    np.testing.assert_allclose(exact.acc_realized, exact.acc_desired, rtol=0, atol=1e-9)
