@@ -85,16 +85,20 @@ def test_constraint_residual_is_that_of_the_plan(paper_results):
 
 def test_paper_scenarios_bounded_with_the_paper_orderings(paper_results):
     """All 8 bounded over T = 10 s; strict tighter than loose on optimized−nominal; fast
-    tighter than slow on realized−optimized; realized follows optimized closely; the
-    optimized/realized curves approach the nominal after the initial jump."""
+    tighter than slow on realized−optimized; realized follows optimized closely; after the
+    initial jump the realized curve stays within the cost width of the nominal."""
     for name, res in paper_results.items():
         assert res.status == "ok", (name, res.reason)
         m = res.metrics
         assert m["max_abs_realized_nominal"] < 0.2, name
         assert m["rms_realized_optimized"] < 0.2 * m["rms_realized_nominal"], name
+        # after the initial transient the realized motion stays within the cost width A_x of
+        # the nominal, and the realized−optimized error is well below its initial jump
+        cfg = paper_scenario(name)
         late = np.abs(res.x_realized[2000:] - res.x_nominal[2000:]).max()
-        early = np.abs(res.x_realized[:1000] - res.x_nominal[:1000]).max()
-        assert late < 0.1 and early > 0.0, name
+        assert late < cfg.cost.A_x, name
+        d_ro = np.abs(res.x_realized - res.x_optimized)
+        assert d_ro[2000:].max() < 0.7 * d_ro[:1000].max(), name
     for speed in ("fast", "slow"):
         for shape in ("sharp", "soft"):
             strict = paper_results[f"{speed}-strict-{shape}"].metrics["rms_optimized_nominal"]
