@@ -37,7 +37,7 @@ from engine.result import METRIC_NAMES, ScenarioResult, horizon_count, result_sh
 from studies.spec import Scenario
 from studies.store import StudyStore
 
-__all__ = ["open_client", "run_study", "run_batch", "RunReport", "cost_units"]
+__all__ = ["open_client", "run_study", "run_batch", "warm_up", "RunReport", "cost_units"]
 
 log = logging.getLogger("fptmpc")
 
@@ -112,6 +112,30 @@ def run_batch(items: list[tuple[int, ScenarioConfig]],
         res = _guarded(fn, cfg)
         rows.append((idx, res, time.perf_counter() - t0))
     return rows, warm, os.getpid()
+
+
+def _warm_only(configs: list[ScenarioConfig],
+               run_fn: Callable[[ScenarioConfig], ScenarioResult] | None = None) -> float:
+    t0 = time.perf_counter()
+    for cfg in configs:
+        if _warm_key(cfg) not in _WARMED:
+            run_batch([(-1, config_replace(cfg, {"T": cfg.dt_h}))], run_fn)
+    return time.perf_counter() - t0
+
+
+def warm_up(client: Client, scenarios: list[Scenario],
+            run_fn: Callable[[ScenarioConfig], ScenarioResult] | None = None
+            ) -> dict[str, float]:
+    """Compile the kernels every kind of scenario in ``scenarios`` needs on every current
+    worker (one pinned task per worker); returns seconds per worker address.  Optional:
+    :func:`run_batch` warms up by itself; this just moves the cost before a timed run."""
+    kinds: dict[tuple, ScenarioConfig] = {}
+    for s in scenarios:
+        kinds.setdefault(_warm_key(s.config), s.config)
+    futs = {addr: client.submit(_warm_only, list(kinds.values()), run_fn, workers=[addr],
+                                allow_other_workers=False, pure=False)
+            for addr in client.scheduler_info()["workers"]}
+    return {addr: f.result() for addr, f in futs.items()}
 
 
 # ---------------------------------------------------------------------- client side

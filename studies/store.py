@@ -60,6 +60,12 @@ ARRAY_META: dict[str, tuple[str, str, tuple[str, ...]]] = {
 }
 
 
+#: arrays stored with lzf + shuffle: those that shrink to <= 60 % (time grids, the
+#: NaN-padded gradient history, integer codes).  Dense float trajectories shrink only to
+#: ~80 % at ~5-7x the write time, so the rest is stored uncompressed (benchmarks/RESULTS.md).
+COMPRESSED = frozenset({"t", "t_horizon", "grad_norm", "solver_status", "solver_iterations"})
+
+
 class StoreError(ValueError):
     """The output file cannot be used for this study (message says why and what to do)."""
 
@@ -209,11 +215,19 @@ class StudyStore:
         self._group = sc["group"][:]
         self._row = sc["row"][:]
         self.created = False
+        # dataset handles, looked up once (h5py lookups cost ~0.1 ms each)
+        self._arrays = {int(g[1:]): {name: f[f"arrays/{g}/{name}"] for name in ARRAY_META}
+                        for g in f["arrays"]}
+        self._shapes = {g: {name: ds.shape[1:] for name, ds in dsets.items()}
+                        for g, dsets in self._arrays.items()}
+        cols = ("status", "reason", "diverged_step", "wall_time_s")
+        self._cols = {c: sc[c] for c in cols}
+        self._cols.update({f"metrics/{m}": sc[f"metrics/{m}"] for m in METRIC_NAMES})
 
     # -------------------------------------------------------------- open / create
     @classmethod
     def open(cls, path: str | Path, study: Study, scenarios: list[Scenario], *,
-             overwrite: bool = False, compression: str = "lzf") -> StudyStore:
+             overwrite: bool = False, compression: str | None = "lzf") -> StudyStore:
         """Create ``path`` for ``study`` or resume it; raises :class:`StoreError`.
 
         A file of another study (fingerprint mismatch) or a non-study file is refused
@@ -279,36 +293,37 @@ class StudyStore:
             return
         f = self._f
         rows = sorted(rows, key=lambda r: r[0])
-        checked = []
-        for idx, res, wall in rows:
-            checked.append((idx, _conform(res, self._shapes_of(idx)), wall))
+        checked = [(idx, _conform(res, self._shapes[int(self._group[idx])]), wall)
+                   for idx, res, wall in rows]
         by_group: dict[int, list[tuple[int, ScenarioResult]]] = {}
         for idx, res, _ in checked:
             by_group.setdefault(int(self._group[idx]), []).append((int(self._row[idx]), res))
         for g, items in by_group.items():
-            grp = f[f"arrays/g{g}"]
-            for name in ARRAY_META:
-                ds = grp[name]
+            for name, ds in self._arrays[g].items():
                 for r0, chunk in _runs(items):
                     block = np.stack([np.asarray(res.arrays[name], dtype=np.float64)
                                       for _, res in chunk])
                     ds[r0:r0 + len(chunk)] = block
-        idxs = [idx for idx, _, _ in checked]
-        sc = f["scenarios"]
+        table = list(enumerate(checked))
+        cols = self._cols
         for m in METRIC_NAMES:
-            sc[f"metrics/{m}"][idxs] = np.array(
-                [float(res.metrics.get(m, np.nan)) for _, res, _ in checked])
-        sc["reason"][idxs] = _enc([_clip(res.reason or "") for _, res, _ in checked])
-        sc["diverged_step"][idxs] = np.array([int(res.diverged_step) for _, res, _ in checked],
-                                             dtype=np.int64)
-        sc["wall_time_s"][idxs] = np.array([float(w) for _, _, w in checked])
+            self._put(cols[f"metrics/{m}"], table, np.array(
+                [float(res.metrics.get(m, np.nan)) for _, res, _ in checked]))
+        self._put(cols["reason"], table, _enc([_clip(res.reason or "") for _, res, _ in checked]))
+        self._put(cols["diverged_step"], table, np.array(
+            [int(res.diverged_step) for _, res, _ in checked], dtype=np.int64))
+        self._put(cols["wall_time_s"], table, np.array([float(w) for _, _, w in checked]))
         f.flush()
-        sc["status"][idxs] = _enc([res.status for _, res, _ in checked])
+        self._put(cols["status"], table, _enc([res.status for _, res, _ in checked]))
         f.flush()
 
-    def _shapes_of(self, idx: int) -> dict[str, tuple[int, ...]]:
-        grp = self._f[f"arrays/g{int(self._group[idx])}"]
-        return {name: grp[name].shape[1:] for name in ARRAY_META}
+    @staticmethod
+    def _put(ds: h5py.Dataset, table: list, values: np.ndarray) -> None:
+        """Write ``values`` (one per row of ``table``) in runs of consecutive indices."""
+        items = [(idx, k) for k, (idx, _, _) in table]
+        for i0, run in _runs(items):
+            ks = [k for _, k in run]
+            ds[i0:i0 + len(run)] = values[ks[0]:ks[-1] + 1]
 
 
 def _runs(items: list[tuple[int, ScenarioResult]]):
@@ -370,11 +385,11 @@ def _check_existing(path: Path, study: Study, fingerprint: str) -> None:
 
 
 def _create(path: Path, study: Study, scenarios: list[Scenario], fingerprint: str,
-            compression: str) -> None:
+            compression: str | None) -> None:
     """Write the complete, empty study file to a temporary name, then rename it."""
     tmp = path.with_name(f".{path.name}.creating-{os.getpid()}")
     S = len(scenarios)
-    comp = dict(compression=compression, shuffle=True)
+    comp = dict(compression=compression, shuffle=True) if compression else {}
     try:
         with h5py.File(tmp, "w", libver="latest") as f:
             f.attrs["schema"] = SCHEMA
@@ -405,10 +420,12 @@ def _create(path: Path, study: Study, scenarios: list[Scenario], fingerprint: st
                 counts[g] += 1
 
             sc = f.create_group("scenarios")
-            tchunk = (min(S, 1024),)
+
+            def tchunk(dtype: Any) -> tuple[int]:  # ~8 KiB chunks of table rows
+                return (int(min(S, max(16, 8192 // np.dtype(dtype).itemsize))),)
 
             def col(name: str, data: Any, dtype: Any, fill: Any = None) -> None:
-                sc.create_dataset(name, data=data, dtype=dtype, chunks=tchunk,
+                sc.create_dataset(name, data=data, dtype=dtype, chunks=tchunk(dtype),
                                   fillvalue=fill, **comp)
 
             ids = [s.id for s in scenarios]
@@ -428,10 +445,10 @@ def _create(path: Path, study: Study, scenarios: list[Scenario], fingerprint: st
             params = sc.create_group("params")
             for p, typ in field_paths().items():
                 data, dt = _param_column([fl[p] for fl in flat], typ)
-                params.create_dataset(p, data=data, dtype=dt, chunks=tchunk, **comp)
+                params.create_dataset(p, data=data, dtype=dt, chunks=tchunk(dt), **comp)
             metrics = sc.create_group("metrics")
             for m in METRIC_NAMES:
-                metrics.create_dataset(m, data=np.full(S, np.nan), chunks=tchunk,
+                metrics.create_dataset(m, data=np.full(S, np.nan), chunks=tchunk(np.float64),
                                        fillvalue=np.nan, **comp)
 
             arrays = f.create_group("arrays")
@@ -445,7 +462,8 @@ def _create(path: Path, study: Study, scenarios: list[Scenario], fingerprint: st
                     ds = grp.create_dataset(
                         name, shape=(n_g, *shape), dtype=np.float64,
                         chunks=(_chunk_rows(n_g, shape), *shape) if all(shape) else None,
-                        fillvalue=np.nan, **(comp if all(shape) else {}))
+                        fillvalue=np.nan,
+                        **(comp if all(shape) and name in COMPRESSED else {}))
                     ds.attrs["units"] = units
                     ds.attrs["long_name"] = long_name
                     for d, label in enumerate(("scenario", *dims)):

@@ -21,6 +21,7 @@ from engine.result import METRIC_NAMES, result_shapes
 from studies.spec import parse_study, study_fingerprint
 from studies.store import (
     ARRAY_META,
+    COMPRESSED,
     SCHEMA,
     StoreError,
     StudyStore,
@@ -94,7 +95,8 @@ def test_created_file_follows_the_schema(tmp_path, study):
                 assert ds.shape[1:] == shape and ds.dtype == np.float64
                 assert ds.attrs["units"] == ARRAY_META[name][0]
                 assert ds.dims[0].label == "scenario"
-                assert ds.chunks[1:] == shape and ds.compression == "lzf"
+                assert ds.chunks[1:] == shape
+                assert ds.compression == ("lzf" if name in COMPRESSED else None)
                 assert np.isnan(ds[r]).all()  # fill value NaN until written
         big = f["arrays/g0/x_realized"]
         assert big.chunks[0] == 1  # one scenario per chunk for a 301-sample row
