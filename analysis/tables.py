@@ -196,8 +196,10 @@ def plot_metric_grid(study: Study, metrics: list[str] | None = None, *,
     others = [a for a in axes_names if a != x_axis]
     xcol = study.column(x_axis)
     xvals = _axis_values(xcol)
-    numeric_x = _is_numeric(xcol)
+    # few values (a typical grid axis, often log-spaced): evenly spaced categories
+    numeric_x = _is_numeric(xcol) and len(xvals) > 8
     xpos = {v: (v if numeric_x else i) for i, v in enumerate(xvals)}
+    short = _short_names(axes_names)
     combos = list(itertools.product(*(_axis_values(study.column(a)) for a in others)))
     aggregate = len(combos) > max_lines
     if aggregate:
@@ -212,12 +214,13 @@ def plot_metric_grid(study: Study, metrics: list[str] | None = None, *,
             if aggregate:
                 mask = (np.ones(len(study), bool) if line_axis is None
                         else _eq(study.column(line_axis), key))
-                label = f"{line_axis} = {_fmt(key)}" if line_axis else "all"
+                label = f"{short[line_axis]} = {_fmt(key)}" if line_axis else "all"
             else:
                 mask = np.ones(len(study), bool)
                 for a, v in zip(others, key, strict=True):
                     mask &= _eq(study.column(a), v)
-                label = ", ".join(f"{a} = {_fmt(v)}" for a, v in zip(others, key, strict=True))
+                label = ", ".join(f"{short[a]} = {_fmt(v)}"
+                                  for a, v in zip(others, key, strict=True))
             xs, ys, lo, hi = [], [], [], []
             for xv in xvals:
                 sel = mask & _eq(xcol, xv)
@@ -239,17 +242,24 @@ def plot_metric_grid(study: Study, metrics: list[str] | None = None, *,
         _style_panel(ax, m, y, x_axis)
         if not numeric_x:
             ax.set_xticks(range(len(xvals)), [_fmt(v) for v in xvals])
-        elif len(xvals) <= 6:
-            ax.set_xticks(xvals, [_fmt(v) for v in xvals])
+            ax.set_xlim(-0.3, len(xvals) - 0.7)
     handles, labels = panels[0].get_legend_handles_labels()
     if labels:
         title = (f"median (band: min–max) over {', '.join(a for a in others if a != line_axis)}"
                  if aggregate and len(others) > 1 else None)
-        fig.legend(handles, labels, loc="outside lower center", ncols=min(len(labels), 4),
+        width = max(len(lb) for lb in labels)  # characters; ~6 px each at fontsize 8
+        ncols = int(max(1, min(len(labels), (fig.get_figwidth() * 100) // (width * 6 + 40))))
+        fig.legend(handles, labels, loc="outside lower center", ncols=ncols,
                    fontsize=8, title=title, title_fontsize=8)
     fig.suptitle(f"Metrics of study {study.name!r} across its grid axes "
                  f"(x = {x_axis})", fontsize=11)
     return fig, panels[:n]
+
+
+def _short_names(paths: list[str]) -> dict[str, str]:
+    """Last component of each dotted path ("cost.A_x" -> "A_x") where unambiguous."""
+    last = [p.rsplit(".", 1)[-1] for p in paths]
+    return {p: (s if last.count(s) == 1 else p) for p, s in zip(paths, last, strict=True)}
 
 
 def _eq(col: np.ndarray, value: Any) -> np.ndarray:

@@ -220,13 +220,13 @@ def test_summary_table_and_small_multiples(syn, tmp_path):
         got = {ln.get_label(): list(ln.get_ydata()) for ln in ax.get_lines()}
         for k in range(4):
             cfg = paper_configs()[k]
-            label = f"cost.A_x = {cfg.cost.A_x:.4g}, cost.alpha_x = {cfg.cost.alpha_x:.4g}"
+            label = f"A_x = {cfg.cost.A_x:.4g}, alpha_x = {cfg.cost.alpha_x:.4g}"
             assert got[label] == [1000.0 * k + j, 1000.0 * (k + 4) + j]
         fig, axes = plot_metric_grid(st, ["rms_force"], x_axis="cost.A_x", max_lines=1,
                                      line_axis="controller.A")
         got = {ln.get_label(): list(ln.get_ydata()) for ln in axes[0].get_lines()}
         # aggregated: median over the remaining axis (alpha_x) per (A, A_x)
-        assert got["controller.A = -3"] == [np.median([2000.0 + j, 3000.0 + j]),
+        assert got["A = -3"] == [np.median([2000.0 + j, 3000.0 + j]),
                                             np.median([0.0 + j, 1000.0 + j])]
         with pytest.raises(ValueError, match="x_axis='nope'"):
             plot_metric_grid(st, x_axis="nope")
