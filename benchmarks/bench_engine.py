@@ -8,7 +8,7 @@
    all three are compared.
 3. Scaling of the fpt iteration and of the Newton solve with N (log-log fitted exponent),
    the fpt iteration's streamed bytes per second against an ``np.copyto`` bandwidth, and
-   ``jtj_eigenvalues`` (banded, O(N²)) vs ``extreme_jtj_eigenvalues`` (Lanczos).
+   ``jtj_eigenvalues`` (banded, O(N²)) vs ``extreme_jtj_eigenvalues`` (inertia bisection, O(N)).
 
 Engine solvers are timed by calling the jitted kernels directly, exactly as
 ``engine.solve_horizon`` calls them (buffers allocated once; z reset by ``np.copyto``

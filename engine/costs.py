@@ -43,10 +43,10 @@ def h_derivs(e, kind, A, alpha, M, w):
         h = z_true**alpha
     if z <= 0.0:
         return h, 0.0, 0.0
-    za1 = z ** (alpha - 1.0)
-    za2 = z ** (alpha - 2.0)
+    za2 = z ** (alpha - 2.0)  # one pow for the three powers (z > 0 here)
+    za1 = za2 * z
     if kind == 0.0:
-        D = 1.0 + M * z**alpha
+        D = 1.0 + M * za1 * z
         c1 = M * alpha / A
         d1 = c1 * s * za1 / D
         s2 = s * s
@@ -56,6 +56,15 @@ def h_derivs(e, kind, A, alpha, M, w):
         d1 = (alpha / A) * s * za1
         d2 = (alpha * (alpha - 1.0) / (A * A)) * s * s * za2
     return h, d1, d2
+
+
+@njit(cache=False, nogil=True)
+def h_value(e, kind, A, alpha, M):
+    """h of one cost term at e (the true |e|, no softened sign): h_derivs(...)[0]."""
+    z_true = abs(e) / A
+    if kind == 0.0:
+        return math.log1p(M * z_true**alpha)
+    return z_true**alpha
 
 
 def _check(name: str, value: float, lo: float, strict: bool) -> float:

@@ -25,7 +25,7 @@ from collections.abc import Sequence
 import numpy as np
 from numba import njit
 
-from engine.costs import _Cost, h_derivs
+from engine.costs import _Cost, h_derivs, h_value
 from engine.models import Plant
 
 __all__ = ["HorizonProblem", "BANDWIDTH", "horizon_kernels"]
@@ -145,7 +145,7 @@ def horizon_kernels(derivs):
         """(cost, ‖g‖₁, ‖g‖₂) at z — the parts of the ℓ1 merit function."""
         n = xn.shape[0]
         kind, A_x, al_x, B_x = cp[0], cp[1], cp[2], cp[3]
-        A_u, al_u, B_u, M, w, B_T = cp[4], cp[5], cp[6], cp[7], cp[8], cp[9]
+        A_u, al_u, B_u, M, B_T = cp[4], cp[5], cp[6], cp[7], cp[9]
         dt2 = dt * dt
         cost = 0.0
         g1 = 0.0
@@ -160,8 +160,8 @@ def horizon_kernels(derivs):
             g1 += abs(g)
             g2 += g * g
             wq = B_x + (B_T if k == n - 1 else 0.0)
-            cost += wq * h_derivs(xn[k] - xc, kind, A_x, al_x, M, w)[0]
-            cost += B_u * h_derivs(u, kind, A_u, al_u, M, w)[0]
+            cost += wq * h_value(xn[k] - xc, kind, A_x, al_x, M)
+            cost += B_u * h_value(u, kind, A_u, al_u, M)
         return cost, g1, np.sqrt(g2)
 
     @njit(cache=False, nogil=True)

@@ -401,8 +401,14 @@ def solver_kernels(derivs):
         delta_last = 0.0
         delta = 0.0
         scale = 1.0
+        fresh = False  # grad, band already hold ∇Φ, J at z (from the accepted full step)
+        have_obj = False  # cost0, g10 already hold the cost and ‖g‖₁ at z
+        cost0 = 0.0
+        g10 = 0.0
         for it in range(max_iter + 1):
-            evaluate(z, x1, x2, xn, cp, th, dt, grad, band, True)
+            if not fresh:
+                evaluate(z, x1, x2, xn, cp, th, dt, grad, band, True)
+            fresh = False
             gn = _norm(grad)
             hist[it] = gn
             if not math.isfinite(gn):
@@ -446,7 +452,9 @@ def solver_kernels(derivs):
                 lam_max = max(lam_max, abs(z[3 * k + 2] + p[3 * k + 2]))
             if nu < 1.1 * lam_max:
                 nu = 1.1 * lam_max + 1e-8
-            cost0, g10, _ = objective(z, x1, x2, xn, cp, th, dt)
+            if not have_obj:
+                cost0, g10, _ = objective(z, x1, x2, xn, cp, th, dt)
+            have_obj = False
             cost_gradient(z, xn, cp, cg)
             dd = 0.0
             for i in range(n3):
@@ -460,24 +468,30 @@ def solver_kernels(derivs):
                     zt[i] = z[i] + alpha * p[i]
                 c1, g11, _ = objective(zt, x1, x2, xn, cp, th, dt)
                 m1 = c1 + nu * g11
-                if math.isfinite(m1) and m1 <= m0 + 1e-4 * alpha * min(dd, 0.0):
+                merit_ok = math.isfinite(m1) and m1 <= m0 + 1e-4 * alpha * min(dd, 0.0)
+                if _ls == 0:
+                    # ∇Φ and J at the full step: the next iteration's if it is accepted.
+                    # Near a solution the merit test drowns in round-off; a full step that
+                    # halves ‖∇Φ‖ is accepted as well (filter-style second criterion).
+                    evaluate(zt, x1, x2, xn, cp, th, dt, grad, band, True)
+                    if merit_ok or _norm(grad) <= 0.5 * gn:
+                        accepted = True
+                        fresh = True
+                        break
+                elif merit_ok:
                     accepted = True
                     break
-                if _ls == 0:
-                    # near a solution the merit test drowns in round-off; a full step that
-                    # halves ‖∇Φ‖ is accepted as well (filter-style second criterion)
-                    evaluate(zt, x1, x2, xn, cp, th, dt, grad, band, False)
-                    if _norm(grad) <= 0.5 * gn:
-                        accepted = True
-                        break
                 alpha *= 0.5
+            if accepted:
+                cost0, g10, have_obj = c1, g11, True
             if not accepted:
                 # merit stagnates at round-off near a solution: accept a step that lowers ‖∇Φ‖
                 for i in range(n3):
                     zt[i] = z[i] + p[i]
-                evaluate(zt, x1, x2, xn, cp, th, dt, grad, band, False)
+                evaluate(zt, x1, x2, xn, cp, th, dt, grad, band, True)
                 if _norm(grad) < gn:
                     accepted = True
+                    fresh = True
                 else:
                     evaluate(z, x1, x2, xn, cp, th, dt, grad, band, True)
                     a, b, c0 = band_ldlt(band, 0.0, 0.0, W, piv_tol)

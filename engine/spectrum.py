@@ -4,18 +4,24 @@ J = ∂∇Φ/∂X is symmetric, so JᵀJ = J² and eig(JᵀJ) = eig(J)²: the ei
 come from a symmetric eigensolver applied to J itself (never by forming JᵀJ,
 which squares the condition number).  Small problems use the dense LAPACK
 solver; large ones the banded one (O(n² b), ANCHORS §4.1); for very large N
-:func:`extreme_jtj_eigenvalues` gives only λ_min and λ_max at O(n b) per
-Lanczos step (shift-invert at 0 with a banded LU for λ_min).
+:func:`extreme_jtj_eigenvalues` gives only λ_min and λ_max in O(n b²) per
+bisection step: Sylvester's law of inertia on banded LDLᵀ factors of J − σI
+counts the eigenvalues of J below σ, so the extreme |eig J| are bracketed to a
+relative tolerance in a fixed number of factorizations whatever the spectrum
+looks like.  (Lanczos, the first version, needed a number of steps that grew with
+N: the top of eig J is a dense cluster; benchmarks/RESULTS.md.)
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import scipy.linalg as sla
-import scipy.sparse.linalg as spla
+from numba import njit
 
-from engine.horizon import BANDWIDTH, HorizonProblem, band_matvec, band_to_dense
-from engine.solvers import phi_fixed_point
+from engine.horizon import HorizonProblem, band_to_dense
+from engine.solvers import band_ldlt, phi_fixed_point
 
 __all__ = ["jtj_eigenvalues", "extreme_jtj_eigenvalues", "contraction_factor"]
 
@@ -32,49 +38,71 @@ def jtj_eigenvalues(prob: HorizonProblem, z: np.ndarray) -> np.ndarray:
     return np.sort(ev * ev)
 
 
-def _operator(band: np.ndarray) -> spla.LinearOperator:
-    n = band.shape[1]
-    out = np.empty(n)
+@njit(cache=False, nogil=True)
+def _count_below(band, sigma, W, piv_tol):
+    """Number of eigenvalues of J below σ: the negative pivots of LDLᵀ(J − σI).
 
-    def mv(v):
-        band_matvec(band, np.ascontiguousarray(v, dtype=np.float64).ravel(), out)
-        return out.copy()
-
-    return spla.LinearOperator((n, n), matvec=mv, dtype=np.float64)
+    A pivot with |d| ≤ piv_tol is replaced by ±piv_tol (its sign kept, +0 positive)."""
+    _, nneg, _ = band_ldlt(band, -sigma, sigma, W, piv_tol)
+    return nneg
 
 
-def _general_band(band: np.ndarray) -> np.ndarray:
-    """Symmetric lower band (b+1, n) -> LAPACK general band (2b+1, n) for solve_banded."""
+@njit(cache=False, nogil=True)
+def _extreme_abs_eigs(band, W, rtol):
+    """(min |eig J|, max |eig J|) by bisection on inertia counts, each to ``rtol``.
+
+    Pivots below 1e-14 × the Gershgorin radius (σ within round-off of an eigenvalue of a
+    leading block) are clamped as in LAPACK's bisection (pivmin); that moves the count by
+    at most one, only at such σ.
+    """
     b = band.shape[0] - 1
     n = band.shape[1]
-    ab = np.zeros((2 * b + 1, n))
-    for d in range(b + 1):
-        ab[b + d, : n - d] = band[d, : n - d]  # sub-diagonal d: J[j+d, j]
-        ab[b - d, d:] = band[d, : n - d]  # super-diagonal d: J[j, j+d]
-    return ab
+    radius = 0.0  # Gershgorin bound on |eig J|
+    for i in range(n):
+        r = 0.0
+        for j in range(max(0, i - b), min(n, i + b + 1)):
+            r += abs(band[abs(i - j), min(i, j)])
+        radius = max(radius, r)
+    if radius == 0.0:
+        return 0.0, 0.0
+    pt = 1e-14 * radius
+    # largest |λ|: sup{σ ≥ 0 : some eigenvalue outside (−σ, σ)}
+    lo, hi = 0.0, radius * (1.0 + 1e-12)
+    while hi - lo > rtol * hi:
+        mid = 0.5 * (lo + hi)
+        if _count_below(band, -mid, W, pt) + n - _count_below(band, mid, W, pt) >= 1:
+            lo = mid
+        else:
+            hi = mid
+    big = 0.5 * (lo + hi)
+    # smallest |λ|: inf{σ > 0 : some eigenvalue inside (−σ, σ)}, bisected geometrically
+    hi = big * (1.0 + 1e-12)
+    lo = big * 1e-18
+    if _count_below(band, lo, W, pt) - _count_below(band, -lo, W, pt) >= 1:
+        return 0.0, big  # singular to working precision
+    while hi > lo * (1.0 + rtol):
+        mid = math.sqrt(lo * hi)
+        if _count_below(band, mid, W, pt) - _count_below(band, -mid, W, pt) >= 1:
+            hi = mid
+        else:
+            lo = mid
+    return math.sqrt(lo * hi), big
 
 
-def extreme_jtj_eigenvalues(prob: HorizonProblem, z: np.ndarray, tol: float = 1e-8,
+def extreme_jtj_eigenvalues(prob: HorizonProblem, z: np.ndarray, rtol: float = 1e-10,
                             ) -> tuple[float, float]:
-    """(λ_min, λ_max) of JᵀJ at z without a full eigendecomposition.
+    """(λ_min, λ_max) of JᵀJ at z without a full eigendecomposition; O(n b²) per step.
 
-    λ_max = (largest |eig J|)² by Lanczos on the banded J; λ_min = (smallest
-    |eig J|)² by shift-invert Lanczos at σ = 0 with a banded LU of J (O(n b²)).
+    λ = (min |eig J|)², (max |eig J|)², each |eig J| bracketed by bisection to the
+    relative tolerance ``rtol`` (about 2·rtol on λ) in ≈ 2·log₂(1/rtol) banded LDLᵀ
+    factorizations of J − σI; memory O(n b).
     """
+    if isinstance(rtol, bool) or not isinstance(rtol, float) or not 1e-15 <= rtol < 1.0:
+        raise ValueError(f"rtol: must be a float in [1e-15, 1), got {rtol!r}")
     band = prob.jacobian_band(z)
-    n = prob.size
-    if n <= 12:  # ARPACK needs k < n; tiny problems go dense
-        ev = jtj_eigenvalues(prob, z)
-        return float(ev[0]), float(ev[-1])
-    op = _operator(band)
-    v0 = np.ones(n)
-    big = spla.eigsh(op, k=1, which="LM", tol=tol, v0=v0, return_eigenvectors=False)
-    ab = _general_band(band)
-    lu_solve = lambda v: sla.solve_banded((BANDWIDTH, BANDWIDTH), ab, v, check_finite=False)
-    opinv = spla.LinearOperator((n, n), matvec=lu_solve, dtype=np.float64)
-    small = spla.eigsh(op, k=1, sigma=0.0, which="LM", OPinv=opinv, tol=tol, v0=v0,
-                       return_eigenvectors=False)
-    return float(small[0] ** 2), float(big[0] ** 2)
+    W = np.empty_like(band)
+    small, big = _extreme_abs_eigs(band, W, rtol)
+    return float(small * small), float(big * big)
 
 
 def contraction_factor(prob: HorizonProblem, z: np.ndarray, A_opt: float, phi: str = "tanh",

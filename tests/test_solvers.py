@@ -213,10 +213,25 @@ def test_banded_and_extreme_eigenvalue_paths_agree_with_dense():
     lo, hi = engine.extreme_jtj_eigenvalues(prob, z)
     assert lo == pytest.approx(dense[0], rel=1e-6)
     assert hi == pytest.approx(dense[-1], rel=1e-8)
+    with pytest.raises(ValueError, match="rtol"):
+        engine.extreme_jtj_eigenvalues(prob, z, rtol=0.0)
     _, dphi = engine.phi_fixed_point("tanh", 2.0)
     rho = engine.contraction_factor(prob, z, A_opt=-0.05)
     assert rho == pytest.approx(max(abs(1 - 0.05 * dphi * dense[0]),
                                     abs(1 - 0.05 * dphi * dense[-1])), rel=1e-9)
+
+
+@pytest.mark.parametrize("N", [5, 6, 13, 40])
+def test_extreme_eigenvalue_bisection_at_random_points(N):
+    """Inertia-count bisection brackets min/max |eig J| at indefinite, far-from-optimal z."""
+    prob = paper_problem(N, 6.0, 0.1)
+    rng = np.random.default_rng(N)
+    for scale in (0.1, 3.0, 30.0):
+        z = prob.initial_guess(10.0) + scale * rng.standard_normal(prob.size)
+        dense = np.sort(np.linalg.eigvalsh(prob.jacobian(z)) ** 2)
+        lo, hi = engine.extreme_jtj_eigenvalues(prob, z, rtol=1e-12)
+        assert lo == pytest.approx(dense[0], rel=1e-7)
+        assert hi == pytest.approx(dense[-1], rel=1e-10)
 
 
 def test_phi_fixed_points():
