@@ -400,7 +400,7 @@ def bench_scaling(fpt_sizes: list[int], newton_sizes: list[int], repeat: int,
     return table(hdr, rows) + "\n\n" + fit + "\n\n" + bytes_note()
 
 
-def bench_spectrum(sizes: list[int], repeat: int) -> str:
+def bench_spectrum(sizes: list[int], extreme_only: list[int], repeat: int) -> str:
     rows = []
     tf, te = [], []
     for N in sizes:
@@ -417,11 +417,22 @@ def bench_spectrum(sizes: list[int], repeat: int) -> str:
         te.append(t_ext)
         rows.append([N, 3 * (N - 2), fmt_t(t_full), fmt_t(t_ext), f"{t_full / t_ext:.2f}",
                      f"{abs(lo / ev[0] - 1):.1e}", f"{abs(hi / ev[-1] - 1):.1e}"])
+    te_big = []
+    for N in extreme_only:
+        prob = paper_problem(N)
+        z = engine.solve_horizon(prob, method="newton").z
+        t_ext = best_time(lambda prob=prob, z=z: engine.extreme_jtj_eigenvalues(prob, z), 1,
+                          min_time=0.0)
+        te_big.append(t_ext)
+        rows.append([N, 3 * (N - 2), "–", fmt_t(t_ext), "–", "–", "–"])
     hdr = ["N", "unknowns", "jtj_eigenvalues (all)", "extreme_jtj_eigenvalues", "ratio",
            "rel. diff λ_min", "rel. diff λ_max"]
-    fit = (f"Fitted exponents: jtj_eigenvalues p = {loglog_slope(sizes, tf):.2f}, "
-           f"extreme_jtj_eigenvalues p = {loglog_slope(sizes, te):.2f} (at the Newton solution "
-           "z; the smallest sizes use the dense path below 240 unknowns).")
+    all_n = sizes + extreme_only
+    fit = (f"Fitted exponents: jtj_eigenvalues p = {loglog_slope(sizes, tf):.2f} "
+           f"(N = {sizes[0]} … {sizes[-1]}), extreme_jtj_eigenvalues p = "
+           f"{loglog_slope(all_n, te + te_big):.2f} (N = {all_n[0]} … {all_n[-1]}); at the "
+           "Newton solution z; the smallest sizes use the dense path below 240 unknowns; "
+           "extremes by bisection to rtol = 1e-10 on |eig J|.")
     return table(hdr, rows) + "\n\n" + fit
 
 
@@ -438,12 +449,12 @@ def main(argv: list[str] | None = None) -> None:
     if a.quick:
         nlp_sizes, caps = [6, 100], {6: 100, 100: 100}
         fpt_sizes, newton_sizes = [100, 1000, 10000], [100, 1000, 10000]
-        spec_sizes = [100, 300]
+        spec_sizes, spec_big = [100, 300], [1000]
     else:
         nlp_sizes, caps = [6, 1000], {6: 100, 1000: 30}
         fpt_sizes = [100, 1000, 10_000, 100_000, 1_000_000]
         newton_sizes = [100, 1000, 10_000, 100_000] + ([1_000_000] if a.big else [])
-        spec_sizes = [100, 300, 1000, 3000]
+        spec_sizes, spec_big = [100, 300, 1000, 3000], [10_000, 100_000]
     t_start = time.perf_counter()
     # JIT warm-up of every kernel used below
     warm = paper_problem(6)
@@ -468,7 +479,7 @@ def main(argv: list[str] | None = None) -> None:
     print("## 3. scaling with N\n")
     print(bench_scaling(fpt_sizes, newton_sizes, repeat, bw_copy), "\n", flush=True)
     print("## 4. JᵀJ spectrum: all eigenvalues vs extremes only\n")
-    print(bench_spectrum(spec_sizes, repeat), "\n")
+    print(bench_spectrum(spec_sizes, spec_big, repeat), "\n")
     print(f"total wall time {time.perf_counter() - t_start:.0f} s")
 
 
