@@ -267,11 +267,17 @@ def run_study(scenarios: list[Scenario], store: StudyStore, client: Client, *,
               run_fn: Callable[[ScenarioConfig], ScenarioResult] | None = None,
               target_task_s: float = 1.0, batch_size: int | None = None,
               progress_stream=None, progress_every_s: float = 10.0,
+              write_every_s: float = 1.0,
               on_batch: Callable[[RunReport], None] | None = None) -> RunReport:
     """Run every pending row of ``store`` on ``client`` and write results as they arrive.
 
-    Finished rows (ok/diverged/failed) are skipped.  ``on_batch`` is called after each
-    batch is written (used by tests to disturb a run).  Returns a :class:`RunReport`.
+    Finished rows (ok/diverged/failed) are skipped.  Arriving results are written in
+    groups, at most every ``write_every_s`` seconds (0: every batch at once), and always
+    before returning or raising: each write costs two HDF5 flushes (arrays, then status),
+    a fixed ~4 ms that per-batch writes made the client's largest CPU cost on two cores
+    (benchmarks/RESULTS.md).  A SIGKILL loses at most the last ``write_every_s`` of
+    results, which a resume recomputes.  ``on_batch`` is called after each batch arrives
+    (used by tests to disturb a run).  Returns a :class:`RunReport`.
     """
     t_start = time.perf_counter()
     todo = deque(store.pending())
@@ -303,6 +309,18 @@ def run_study(scenarios: list[Scenario], store: StudyStore, client: Client, *,
             k = sizer.size(units[todo[0]], len(todo), n_workers())
             submit([todo.popleft() for _ in range(min(k, len(todo)))])
 
+    buffered: list[tuple[int, ScenarioResult, float]] = []
+    last_write = time.monotonic()
+
+    def flush_rows() -> None:
+        nonlocal last_write
+        if buffered:
+            t0 = time.perf_counter()
+            store.write(buffered)
+            report.write_s += time.perf_counter() - t0
+            buffered.clear()
+        last_write = time.monotonic()
+
     fill()
     try:
         for fut in ac:
@@ -319,9 +337,7 @@ def run_study(scenarios: list[Scenario], store: StudyStore, client: Client, *,
                 rows = [(idxs[0], _failed_result(scenarios[idxs[0]].config, exc), math.nan)]
                 warm = 0.0
             fut.release()
-            t0 = time.perf_counter()
-            store.write(rows)
-            report.write_s += time.perf_counter() - t0
+            buffered.extend(rows)
             report.warmup_s += warm
             bad = 0
             for i, res, wall in rows:
@@ -332,11 +348,16 @@ def run_study(scenarios: list[Scenario], store: StudyStore, client: Client, *,
                     sizer.observe(units[i], wall)
             report.ran += len(rows)
             progress.update(len(rows), bad)
+            fill()
+            if not items_of or time.monotonic() - last_write >= write_every_s:
+                flush_rows()
             if on_batch is not None:
                 on_batch(report)
-            fill()
     finally:
-        progress.close()
+        try:
+            flush_rows()
+        finally:
+            progress.close()
         if items_of:
             with contextlib.suppress(Exception):
                 client.cancel([f for _, _, f in items_of.values()])

@@ -60,10 +60,11 @@ ARRAY_META: dict[str, tuple[str, str, tuple[str, ...]]] = {
 }
 
 
-#: arrays stored with lzf + shuffle: those that shrink to <= 60 % (time grids, the
-#: NaN-padded gradient history, integer codes).  Dense float trajectories shrink only to
-#: ~80 % at ~5-7x the write time, so the rest is stored uncompressed (benchmarks/RESULTS.md).
-COMPRESSED = frozenset({"t", "t_horizon", "grad_norm", "solver_status", "solver_iterations"})
+#: arrays stored with lzf + shuffle: those that shrink to <= 30 % (time grids, integer
+#: codes).  Dense float trajectories shrink only to ~80 %, and the gradient history of a
+#: 100-iteration fpt run to ~70 %, while lzf was the largest single cost of a write
+#: (benchmarks/RESULTS.md), so the rest is stored uncompressed.
+COMPRESSED = frozenset({"t", "t_horizon", "solver_status", "solver_iterations"})
 
 
 class StoreError(ValueError):
@@ -223,6 +224,7 @@ class StudyStore:
         cols = ("status", "reason", "diverged_step", "wall_time_s")
         self._cols = {c: sc[c] for c in cols}
         self._cols.update({f"metrics/{m}": sc[f"metrics/{m}"] for m in METRIC_NAMES})
+        self._staging: dict[tuple[str, tuple[int, ...]], np.ndarray] = {}
 
     # -------------------------------------------------------------- open / create
     @classmethod
@@ -301,8 +303,9 @@ class StudyStore:
         for g, items in by_group.items():
             for name, ds in self._arrays[g].items():
                 for r0, chunk in _runs(items):
-                    block = np.stack([np.asarray(res.arrays[name], dtype=np.float64)
-                                      for _, res in chunk])
+                    block = self._block(name, ds.shape[1:], len(chunk))
+                    np.stack([np.asarray(res.arrays[name], dtype=np.float64)
+                              for _, res in chunk], out=block)
                     ds[r0:r0 + len(chunk)] = block
         table = list(enumerate(checked))
         cols = self._cols
@@ -316,6 +319,16 @@ class StudyStore:
         f.flush()
         self._put(cols["status"], table, _enc([res.status for _, res, _ in checked]))
         f.flush()
+
+    def _block(self, name: str, shape: tuple[int, ...], k: int) -> np.ndarray:
+        """A reused (k, *shape) float64 staging buffer (fresh 4 MB buffers per write cost
+        more in page faults than the copy itself)."""
+        key = (name, shape)
+        buf = self._staging.get(key)
+        if buf is None or buf.shape[0] < k:
+            buf = np.empty((max(k, 2 * (0 if buf is None else buf.shape[0])), *shape))
+            self._staging[key] = buf
+        return buf[:k]
 
     @staticmethod
     def _put(ds: h5py.Dataset, table: list, values: np.ndarray) -> None:
