@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import re
+import textwrap
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
@@ -121,6 +122,9 @@ def _title(fig: Figure, title: str | None, data: Any) -> None:
     if note:
         text = f"{text}\n{note}" if text else note
     if text:
+        # wrap a caption wider than the figure (~0.55 em per character at 11 pt)
+        width = max(20, int(fig.get_figwidth() * 72 / (11 * 0.55)))
+        text = "\n".join(textwrap.fill(line, width) for line in text.split("\n"))
         fig.suptitle(text, fontsize=11)
 
 
