@@ -191,3 +191,28 @@ def test_sensitivity_study_is_a_large_grid_over_controller_and_cost():
     assert len(sc) == study.n_scenarios()
     assert len({s.id for s in sc}) == len(sc)
     assert {s.config.T for s in sc} == {study.base["T"]}
+
+
+def test_departures_study_is_the_paper_grid_under_each_reading():
+    sc = load_study(STUDIES / "departures.toml").expand()
+    assert len(sc) == 11 * 8
+    by_variant: dict[str, list] = {}
+    for s in sc:
+        by_variant.setdefault(s.name.rsplit("-", 1)[0], []).append(s.config)
+    presets = {(c.controller.A, c.cost.A_x, c.cost.alpha_x): c for c in by_variant["preset"]}
+    paper = {(c.controller.A, c.cost.A_x, c.cost.alpha_x): c
+             for c in map(paper_scenario, PAPER_SCENARIOS)}
+    assert presets.keys() == paper.keys()
+    for key, cfg in presets.items():  # "preset" is the paper preset, field for field
+        assert config_replace(cfg, {"name": paper[key].name}) == paper[key]
+    literal = by_variant["literal"]
+    assert {(c.dt_h, c.chaining) for c in literal} == {(1e-3, "block")}
+    for variant, cfgs in by_variant.items():  # each variant changes only its own fields
+        assert len(cfgs) == 8, variant
+        for c in cfgs:
+            base = presets[(c.controller.A, c.cost.A_x, c.cost.alpha_x)]
+            diff = {k for k, v in config_to_flat(c).items() if config_to_flat(base)[k] != v}
+            assert diff <= {"name", "dt_h", "chaining", "controller.accel_source",
+                            "solver.method", "solver.warm_start", "controller.adaptive",
+                            "controller.phi_gain"}, (variant, diff)
+            assert (diff - {"name"}) or variant == "preset", variant
