@@ -32,15 +32,20 @@ TAMED, POWER = 0.0, 1.0
 
 
 @njit(cache=False, nogil=True)
+def h_value(e, kind, A, alpha, M):
+    """h of one cost term at e (the true |e|, no softened sign): h_derivs(...)[0]."""
+    z_true = abs(e) / A
+    if kind == 0.0:
+        return math.log1p(M * z_true**alpha)
+    return z_true**alpha
+
+
+@njit(cache=False, nogil=True)
 def h_derivs(e, kind, A, alpha, M, w):
     """(h, h', h'') of one cost term at argument e (METHOD.md §1.3)."""
-    z_true = abs(e) / A
+    h = h_value(e, kind, A, alpha, M)
     s = math.tanh(e / w)
     z = s * e / A
-    if kind == 0.0:
-        h = math.log1p(M * z_true**alpha)
-    else:
-        h = z_true**alpha
     if z <= 0.0:
         return h, 0.0, 0.0
     za2 = z ** (alpha - 2.0)  # one pow for the three powers (z > 0 here)
@@ -56,15 +61,6 @@ def h_derivs(e, kind, A, alpha, M, w):
         d1 = (alpha / A) * s * za1
         d2 = (alpha * (alpha - 1.0) / (A * A)) * s * s * za2
     return h, d1, d2
-
-
-@njit(cache=False, nogil=True)
-def h_value(e, kind, A, alpha, M):
-    """h of one cost term at e (the true |e|, no softened sign): h_derivs(...)[0]."""
-    z_true = abs(e) / A
-    if kind == 0.0:
-        return math.log1p(M * z_true**alpha)
-    return z_true**alpha
 
 
 def _check(name: str, value: float, lo: float, strict: bool) -> float:

@@ -484,7 +484,7 @@ def solver_kernels(derivs):
                 alpha *= 0.5
             if accepted:
                 cost0, g10, have_obj = c1, g11, True
-            if not accepted:
+            else:
                 # merit stagnates at round-off near a solution: accept a step that lowers ‖∇Φ‖
                 for i in range(n3):
                     zt[i] = z[i] + p[i]

@@ -86,6 +86,19 @@ def _guarded(fn: Callable[[ScenarioConfig], ScenarioResult],
         return ScenarioResult("failed", f"{type(exc).__name__}: {exc}", -1, arrays, metrics)
 
 
+def _ensure_warm(cfg: ScenarioConfig, fn: Callable[[ScenarioConfig], ScenarioResult]) -> float:
+    """Run a two-horizon copy of ``cfg`` the first time this process sees its kind of
+    scenario, so numba compiles outside timed runs; returns the seconds it took."""
+    key = _warm_key(cfg)
+    if key in _WARMED:
+        return 0.0
+    t0 = time.perf_counter()
+    short = min(cfg.T, 2 * cfg.dt_h * (1 if cfg.chaining == "first-interval" else cfg.N - 2))
+    _guarded(fn, config_replace(cfg, {"T": short}))
+    _WARMED.add(key)
+    return time.perf_counter() - t0
+
+
 def run_batch(items: list[tuple[int, ScenarioConfig]],
               run_fn: Callable[[ScenarioConfig], ScenarioResult] | None = None,
               ) -> tuple[list[tuple[int, ScenarioResult, float]], float, int]:
@@ -96,16 +109,7 @@ def run_batch(items: list[tuple[int, ScenarioConfig]],
     timed runs (``warmup_s``).
     """
     fn = run_fn or _default_run_fn()
-    warm = 0.0
-    for _, cfg in items:
-        key = _warm_key(cfg)
-        if key not in _WARMED:
-            t0 = time.perf_counter()
-            short = min(cfg.T, 2 * cfg.dt_h * (1 if cfg.chaining == "first-interval"
-                                               else cfg.N - 2))
-            _guarded(fn, config_replace(cfg, {"T": short}))
-            _WARMED.add(key)
-            warm += time.perf_counter() - t0
+    warm = sum(_ensure_warm(cfg, fn) for _, cfg in items)
     rows = []
     for idx, cfg in items:
         t0 = time.perf_counter()
@@ -116,11 +120,8 @@ def run_batch(items: list[tuple[int, ScenarioConfig]],
 
 def _warm_only(configs: list[ScenarioConfig],
                run_fn: Callable[[ScenarioConfig], ScenarioResult] | None = None) -> float:
-    t0 = time.perf_counter()
-    for cfg in configs:
-        if _warm_key(cfg) not in _WARMED:
-            run_batch([(-1, config_replace(cfg, {"T": cfg.dt_h}))], run_fn)
-    return time.perf_counter() - t0
+    fn = run_fn or _default_run_fn()
+    return sum(_ensure_warm(cfg, fn) for cfg in configs)
 
 
 def warm_up(client: Client, scenarios: list[Scenario],
