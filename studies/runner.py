@@ -467,7 +467,9 @@ def run_study(scenarios: list[Scenario], store: StudyStore, client: Client | InP
         nonlocal last_write
         if buffered:
             t0 = time.perf_counter()
-            store.write(buffered)
+            for _, given in store.write(buffered) or []:  # recorded as failed instead
+                report.counts[given] -= 1
+                report.counts["failed"] = report.counts.get("failed", 0) + 1
             report.write_s += time.perf_counter() - t0
             buffered.clear()
         last_write = time.monotonic()

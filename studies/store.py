@@ -197,6 +197,8 @@ class _Group:
     time: np.ndarray
     t_horizon: np.ndarray
     nominal: np.ndarray | None  # the group's shared x_nominal once known
+    committed: bool = True  # False: no finished row yet, so the shared values written so
+    # far (time grid, horizon times, nominal) are not known to have reached the disk
 
 
 class StudyStore:
@@ -219,9 +221,11 @@ class StudyStore:
         self._run_row = -1
         self._groups: dict[int, _Group] = {}
         if "arrays" in f:
+            finished = np.isin(self.statuses(), FINISHED)
             for gname, grp in f["arrays"].items():
                 g = int(gname[1:])
                 self._groups[g] = self._load_group(g, grp, result_shape_of[g])
+                self._groups[g].committed = bool(finished[self._group == g].any())
         cols = ("status", "reason", "diverged_step", "wall_time_s")
         self._cols = {c: sc[c] for c in cols}
         self._cols.update({f"metrics/{m}": sc[f"metrics/{m}"] for m in METRIC_NAMES
@@ -381,18 +385,20 @@ class StudyStore:
         return int(np.isin(self.statuses(), FINISHED).sum())
 
     # ------------------------------------------------------------------ writing
-    def write(self, rows: list[tuple[int, ScenarioResult, float]]) -> None:
+    def write(self, rows: list[tuple[int, ScenarioResult, float]]) -> list[tuple[int, str]]:
         """Write finished rows ``(index, result, wall_time_s)``: arrays and metrics,
         flush, then status/reason/diverged_step/wall time, flush.
 
+        Returns ``(index, status it came with)`` for each row recorded as ``failed``
+        instead because it did not fit the file (see ``_conform``; the reason is stored).
         Raises :class:`StoreDiskFull` if the disk fills up (rows whose status was not
         yet written stay pending and are recomputed by the next run)."""
         if not rows:
-            return
+            return []
         if self._broken is not None:
             raise self._broken
         try:
-            self._write(rows)
+            return self._write(rows)
         except (OSError, RuntimeError) as exc:  # h5py raises RuntimeError from flush
             if not _is_disk_full(exc):
                 raise
@@ -407,10 +413,13 @@ class StudyStore:
         except OSError:
             return -1
 
-    def _write(self, rows: list[tuple[int, ScenarioResult, float]]) -> None:
+    def _write(self, rows: list[tuple[int, ScenarioResult, float]]) -> list[tuple[int, str]]:
         f = self._f
         rows = sorted(rows, key=lambda r: r[0])
         checked = [(idx, self._conform(idx, res), wall) for idx, res, wall in rows]
+        refused = [(idx, res.status)
+                   for (idx, res, _), (_, kept, _) in zip(rows, checked, strict=True)
+                   if kept.status != res.status]
         by_group: dict[int, list[tuple[int, ScenarioResult]]] = {}
         for idx, res, _ in checked:
             g = int(self._group[idx])
@@ -455,6 +464,7 @@ class StudyStore:
                                               STATUS_BYTES))
         f.flush()
         self.rows_written += len(checked)
+        return refused
 
     def _conform(self, idx: int, res: ScenarioResult) -> ScenarioResult:
         """``res``, or a ``failed`` result if it does not fit the file: arrays of other
@@ -499,6 +509,8 @@ class StudyStore:
         reduced = res.stored_as is not None
         t = np.asarray(res.arrays["t"], dtype=np.float64)
         t = t if reduced else t[::k]
+        if not grp.committed:
+            self._commit_shared(grp, res, t)
         if not _agrees(t, grp.time):
             return "t differs from the time grid of its array group (stored once per group)"
         if not _agrees(np.asarray(res.arrays["t_horizon"], dtype=np.float64), grp.t_horizon):
@@ -516,6 +528,22 @@ class StudyStore:
         if not _agrees(xn, grp.nominal):
             return "x_nominal differs from the nominal shared by its array group"
         return ""
+
+    def _commit_shared(self, grp: _Group, res: ScenarioResult, t: np.ndarray) -> None:
+        """(Re)write a group's shared values from its first result of this run.
+
+        Until a row of the group is finished, what an earlier run wrote there may not
+        have reached the disk (after ENOSPC a late-allocated dataset reads back as zeros,
+        not NaN), so it is not compared against: it is written again, and the status
+        flush of the rows that follow makes it durable."""
+        th = np.asarray(res.arrays["t_horizon"], dtype=np.float64)
+        if t.shape != grp.time.shape or th.shape != grp.t_horizon.shape or not (
+                np.isfinite(t).all() and np.isfinite(th).all()):
+            return  # a failed result without a time grid: wait for one that has it
+        self._f[f"arrays/g{grp.index}/time"][:] = t
+        grp.datasets["t_horizon"][:] = th
+        grp.time, grp.t_horizon, grp.nominal = t.copy(), th.copy(), None
+        grp.committed = True
 
     def _block(self, name: str, shape: tuple[int, ...], dtype: str, k: int) -> np.ndarray:
         """A reused (k, *shape) staging buffer (fresh large buffers per write cost more

@@ -274,10 +274,61 @@ def test_nominal_stored_per_row_when_it_varies_and_checked_when_shared(tmp_path)
                                             "x_nominal": good.arrays["x_nominal"] + 1.0})
     path1 = tmp_path / "one.h5"
     with StudyStore.open(path1, st1, sc1, options=opts(st1, "full")) as store:
-        store.write([(0, good, 0.1), (1, bad, 0.1)])
+        assert store.write([(0, good, 0.1), (1, bad, 0.1)]) == [(1, "ok")]  # as refused
     s = read_status(path1)
     assert s.counts["ok"] == 1 and s.counts["failed"] == 1
     assert "x_nominal differs" in s.problems[0][2]
+
+
+_SHIFT = {"n": 0}
+
+
+def _nominal_shifted_per_call(cfg):
+    """A run_fn whose every result carries another nominal (the 2nd contradicts the 1st)."""
+    res = run_scenario(cfg)
+    _SHIFT["n"] += 1
+    return dataclasses.replace(res, arrays={**res.arrays,
+                                            "x_nominal": res.arrays["x_nominal"] + _SHIFT["n"]})
+
+
+def test_shared_values_are_rewritten_until_a_row_of_the_group_is_finished(tmp_path):
+    """A run that died of ENOSPC before its first finished row can leave the group's
+    shared datasets reading back as zeros: the resumed run must not fail every row
+    against them, but write them again from its first result."""
+    st = parse_study('[study]\nname = "sh"\nrepeats = 3\n[base]\nT = 0.2\n', "sh.toml")
+    sc = st.expand()
+    good = run_scenario(sc[0].config)
+    path = tmp_path / "sh.h5"
+    StudyStore.open(path, st, sc, options=opts(st, "full")).close()
+    with h5py.File(path, "r+") as f:  # what the disk kept of a write that never finished
+        for name in ("x_nominal", "time", "t_horizon"):
+            f[f"arrays/g0/{name}"][...] = 0.0
+    with StudyStore.open(path, st, sc, options=opts(st, "full")) as store:
+        assert store.write([(0, good, 0.1), (1, good, 0.1)]) == []
+    with open_reader(path) as f:
+        assert f["scenarios/status"].asstr()[:2].tolist() == ["ok", "ok"]
+        np.testing.assert_array_equal(f["arrays/g0/x_nominal"][:], good.arrays["x_nominal"])
+        np.testing.assert_array_equal(f["arrays/g0/time"][:], good.arrays["t"])
+        np.testing.assert_array_equal(f["arrays/g0/t_horizon"][:], good.arrays["t_horizon"])
+    # once a row is finished the shared values are the group's: a contradiction fails
+    bad = dataclasses.replace(good, arrays={**good.arrays, "t_horizon": good.arrays[
+        "t_horizon"] + 1.0})
+    with StudyStore.open(path, st, sc, options=opts(st, "full")) as store:
+        assert store.write([(2, bad, 0.1)]) == [(2, "ok")]
+    assert "t_horizon differs" in read_status(path).problems[0][2]
+
+
+def test_run_report_counts_what_the_store_recorded(tmp_path):
+    """A row the store records as failed (it contradicts its group) is counted failed in
+    the run's report, not as the status its result came with."""
+    from fptmpc.studies.runner import InProcess, run_study
+    st = parse_study('[study]\nname = "cnt"\nrepeats = 2\n[base]\nT = 0.2\n', "c.toml")
+    sc = st.expand()
+    with StudyStore.open(tmp_path / "c.h5", st, sc, options=opts(st, "full")) as store:
+        report = run_study(sc, store, InProcess(), run_fn=_nominal_shifted_per_call,
+                           batch_size=2, progress_every_s=1e9)
+    assert report.counts.get("ok") == 1 and report.counts.get("failed") == 1
+    assert read_status(tmp_path / "c.h5").counts["failed"] == 1
 
 
 def test_resume_same_study_refuse_other_study_or_level_overwrite(tmp_path, study, results):
