@@ -1,0 +1,56 @@
+"""The banded kernels of fptmpc.engine.linalg against dense NumPy and a plain reference."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fptmpc.engine.linalg import band_matvec
+
+
+def _random_band(rng: np.random.Generator, b: int, n: int) -> np.ndarray:
+    band = rng.standard_normal((b + 1, n))
+    for d in range(b + 1):
+        band[d, n - d:] = 0.0  # entries outside the matrix
+    band[rng.random(band.shape) < 0.1] = 0.0  # exact zeros (signed zeros in products)
+    return band
+
+
+def _matvec_columns(band: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """The column loop in plain Python floats: the order of additions band_matvec keeps."""
+    n, nb = v.shape[0], band.shape[0] - 1
+    out = [float(band[0, i]) * float(v[i]) for i in range(n)]
+    for c in range(n):
+        acc = 0.0
+        for d in range(1, nb + 1):
+            r = c + d
+            if r >= n:
+                break
+            out[r] += float(band[d, c]) * float(v[c])
+            acc += float(band[d, c]) * float(v[r])
+        out[c] += acc
+    return np.array(out)
+
+
+@pytest.mark.parametrize("b", [8, 3])
+@pytest.mark.parametrize("n", [1, 5, 8, 9, 10, 12, 17, 40, 301])
+def test_band_matvec_is_the_dense_product_bit_for_bit_in_column_order(b, n):
+    rng = np.random.default_rng(1000 * b + n)
+    band = _random_band(rng, b, n)
+    v = rng.standard_normal(n)
+    v[rng.random(n) < 0.1] = -0.0
+    out = np.full(n, np.nan)
+    band_matvec(band, v, out)
+    ref = _matvec_columns(band, v)
+    assert np.array_equal(out, ref) and np.array_equal(np.signbit(out), np.signbit(ref))
+    J = _dense(band)
+    np.testing.assert_allclose(out, J @ v, rtol=1e-13, atol=1e-13 * np.abs(J).sum())
+
+
+def _dense(band: np.ndarray) -> np.ndarray:
+    nb, n = band.shape[0] - 1, band.shape[1]
+    J = np.zeros((n, n))
+    for d in range(nb + 1):
+        for c in range(n - d):
+            J[c + d, c] = J[c, c + d] = band[d, c]
+    return J
