@@ -20,9 +20,9 @@ not a kernel.
 
 A run whose plan or plant state leaves ``|x| <= cfg.bound_x`` or becomes
 non-finite stops with status "diverged" and keeps what it computed (NaN after);
-a solver whose iterate or ‖∇Φ‖ becomes non-finite, a non-finite constraint
-residual or a NaN metric gives status "failed" with the reason, as does any
-exception.  Neither raises.
+a solver whose iterate or ‖∇Φ‖ becomes non-finite, a horizon the solver gave up on
+(IPOPT's ``solver_failed``), a non-finite constraint residual or a NaN metric gives
+status "failed" with the reason, as does any exception.  Neither raises.
 """
 
 from __future__ import annotations
@@ -44,6 +44,7 @@ from fptmpc.engine.linalg import norm2
 from fptmpc.engine.loop_common import N_METRICS
 from fptmpc.engine.models import model_from_config
 from fptmpc.engine.result import METRIC_NAMES, ScenarioResult, result_shapes
+from fptmpc.engine.solver_kernels import ST_FAILED
 
 __all__ = ["run_scenario", "run_scenario_timed", "simulate", "nominal_trajectory",
            "PlanOutput", "Planner", "EnginePlanner", "STATUS_NOT_SOLVED", "shift_iterate",
@@ -52,6 +53,7 @@ __all__ = ["run_scenario", "run_scenario_timed", "simulate", "nominal_trajectory
 
 #: solver_status of a horizon that was never solved (after a divergence)
 STATUS_NOT_SOLVED = lk.STATUS_NOT_SOLVED
+STATUS_SOLVER_FAILED = ST_FAILED  # ipopt: another IPOPT return status
 _EIG_DENSE_MAX = 240  # unknowns up to which the kernel records eig(JᵀJ) itself
 
 
@@ -143,6 +145,12 @@ def _outcome(inp: LoopInputs, code: int, where: int, metrics: dict[str, float]
                 f"generator.params and cost)", -1)
     g_res = inp.arrays["constraint_residual"]
     solved = inp.arrays["solver_status"] != STATUS_NOT_SOLVED
+    broken = np.flatnonzero(inp.arrays["solver_status"] == STATUS_SOLVER_FAILED)
+    if broken.size:  # ipopt gave up on a horizon: its plan is not a solution of anything
+        h = int(broken[0])
+        return ("failed", f"horizon {h} (t = {h * span * cfg.dt:.4g} s): the "
+                f"{cfg.solver.method} solver failed (solver status solver_failed) on "
+                f"{broken.size} of {int(solved.sum())} horizons", -1)
     bad = np.flatnonzero(solved & ~np.isfinite(g_res))
     if bad.size:
         return ("failed", f"constraint residual of horizon {int(bad[0])} is not finite", -1)

@@ -701,7 +701,10 @@ def _replace_plant(group: PlantConfig, sub: dict[str, Any], prefix: str) -> Plan
 
 
 def config_replace(cfg: ScenarioConfig, changes: Mapping[str, Any]) -> ScenarioConfig:
-    """Return a copy of ``cfg`` with dotted-path ``changes`` applied and validated."""
+    """Return a copy of ``cfg`` with dotted-path ``changes`` applied and validated (a
+    table value is a group of them: ``{"generator.params": {"k": 90.0}}`` is
+    ``{"generator.params.k": 90.0}``)."""
+    changes = _flatten(changes)
     paths = field_paths()
     top: dict[str, Any] = {}
     groups: dict[str, dict[str, Any]] = {}

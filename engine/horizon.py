@@ -88,7 +88,7 @@ class HorizonProblem:
         self._th = model.theta
         self.grad_buf = np.zeros(self.size)
         self.band_buf = np.zeros((BANDWIDTH + 1, self.size))
-        self.x_nominal = xn
+        self.x_nominal = xn.copy()  # the problem's own (solve(x_nominal=...) writes it)
         self.set_boundary(x_init, xn)
 
     # -- boundary data ------------------------------------------------------

@@ -78,31 +78,82 @@ def _h(ca: Any, e: Any, kind: float, A: Any, alpha: Any, M: Any) -> Any:
     return z**alpha
 
 
+def _casadi_functions(ca: Any) -> dict[str, Any]:
+    """CasADi's counterparts of the expression functions (fptmpc.engine.expression_tree)."""
+    return {"sin": ca.sin, "cos": ca.cos, "tan": ca.tan, "asin": ca.asin, "acos": ca.acos,
+            "atan": ca.atan, "sinh": ca.sinh, "cosh": ca.cosh, "tanh": ca.tanh,
+            "exp": ca.exp, "log": ca.log, "sqrt": ca.sqrt, "abs": ca.fabs, "sign": ca.sign,
+            "atan2": ca.atan2, "min": ca.fmin, "max": ca.fmax}
+
+
+def _expression_f(ca: Any, text: str, names: tuple[str, ...], sx: Any, sv: Any, su: Any,
+                  sth: Any) -> Any:
+    """An expression plant's f on CasADi symbols, built from its validated tree (the same
+    whitelist as its numba kernel; θ ordered as the kernel's ``names``)."""
+    from fptmpc.engine.expression_tree import parse_expression
+
+    fns = _casadi_functions(ca)
+    var = {"x": sx, "v": sv, "u": su}
+    par = {name: sth[i] for i, name in enumerate(names)}
+
+    def build(node: tuple) -> Any:
+        tag = node[0]
+        if tag == "n":
+            return node[1]
+        if tag == "var":
+            return var[node[1]]
+        if tag == "par":
+            return par[node[1]]
+        if tag == "neg":
+            return -build(node[1])
+        if tag == "fn":
+            return fns[node[1]](*(build(a) for a in node[2]))
+        a, b = build(node[1]), build(node[2])
+        return {"+": lambda: a + b, "-": lambda: a - b, "*": lambda: a * b,
+                "/": lambda: a / b, "**": lambda: a ** b}[tag]()
+
+    return build(parse_expression(text).tree)
+
+
 def _traced_plant(ca: Any, derivs: Any, n_theta: int) -> Any:
-    """The plant's f(x, v, u, θ) as a CasADi Function, traced from the Python body of its
-    jitted ``derivs`` and checked against the jitted plant at a few points (a body CasADi
-    cannot follow — ``math.sin`` turns a symbol into NaN — is refused by name)."""
+    """The plant's f(x, v, u, θ) as a CasADi Function and checked against the jitted plant
+    at a few points.  An expression plant's f is built from its expression; any other
+    plant's is traced from the Python body of its jitted ``derivs`` (a body CasADi cannot
+    follow — ``math.sin`` turns a symbol into NaN — is refused by name)."""
     py = getattr(derivs, "py_func", None)
     if py is None:
         raise ValueError(f"derivs: expected a numba-jitted plant function, got {derivs!r}")
     name = f"{py.__module__}.{py.__qualname__}"
     sx, sv, su = ca.SX.sym("x"), ca.SX.sym("v"), ca.SX.sym("u")
     sth = ca.SX.sym("theta", n_theta)
+    glb = getattr(py, "__globals__", {})
+    expression = glb.get("EXPRESSION") if "PARAMS" in glb else None
     why = ""
     try:
         with warnings.catch_warnings():
             # numpy functions on CasADi symbols (np.sin in a plant) work; CasADi announces a
             # future change of that behaviour once per process
             warnings.simplefilter("ignore", FutureWarning)
-            f = ca.Function("fptmpc_plant", [sx, sv, su, sth], [py(sx, sv, su, sth)[0]])
+            if isinstance(expression, str):
+                body = _expression_f(ca, expression, tuple(glb["PARAMS"]), sx, sv, su, sth)
+            else:
+                body = py(sx, sv, su, sth)[0]
+            f = ca.Function("fptmpc_plant", [sx, sv, su, sth], [body])
         theta = np.linspace(0.8, 1.3, n_theta)
-        for x, v, u in ((0.3, -0.7, 2.0), (-0.45, 1.1, -3.0), (0.05, 0.2, 0.5)):
+        compared = 0
+        for x, v, u in ((0.3, -0.7, 2.0), (-0.45, 1.1, -3.0), (0.05, 0.2, 0.5),
+                        (0.7, 0.4, 1.5)):
             want = float(derivs(x, v, u, theta)[0])
             got = float(f(x, v, u, theta))
+            if not np.isfinite(want):  # outside the plant's domain (log(x) at x < 0)
+                continue
+            compared += 1
             if not (np.isfinite(got) and abs(got - want) <= 1e-9 * max(1.0, abs(want))):
                 why = (f"the traced f({x}, {v}, {u}) = {got!r} differs from the plant's "
                        f"{want!r}")
                 break
+        if not why and not compared:
+            why = "the plant's f is not finite at any of the check points"
     except Exception as exc:  # noqa: BLE001 - a plant body CasADi cannot trace
         why = f"{type(exc).__name__}: {exc}"
     if why:

@@ -406,8 +406,8 @@ def newton(z, x1, x2, xn, cp, th, dt, max_iter, tol, hist, grad, band, W, K, p, 
         if it == max_iter:
             break
         delta, code = kkt_factor(band, z, xn, cp, K, W, delta_last, piv_tol)
-        if code < 0:
-            return ST_NONFINITE, it, delta
+        if code < 0:  # no usable KKT factor (δ > 1e40): the solver gives up
+            return ST_FAILED, it, delta
         if code == 2:
             delta_last = delta
         for i in range(n3):
@@ -519,8 +519,8 @@ def fpt_newton(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, ka
             break
         piv_tol = 1e-13 * max(band_scale(band), 1.0)
         delta, code = kkt_factor(band, z, xn, cp, K, W, delta_last, piv_tol)
-        if code < 0:
-            return ST_NONFINITE, it, A0, delta
+        if code < 0:  # no usable KKT factor (δ > 1e40): the solver gives up
+            return ST_FAILED, it, A0, delta
         if code == 2:
             delta_last = delta
         for i in range(n3):

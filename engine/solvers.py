@@ -54,6 +54,7 @@ __all__ = [
     "STATUS_NONFINITE",
     "STATUS_STATIONARY",
     "STATUS_FAILED",
+    "STATUS_INACCURATE",
     "STATUS_NAMES",
 ]
 
@@ -63,7 +64,11 @@ STATUS_LINESEARCH = sk.ST_LINESEARCH  #: newton, fpt-newton: no acceptable step 
 STATUS_NOT_MINIMUM = sk.ST_NOT_MINIMUM  #: newton, ipopt: a KKT point that is not a minimum
 STATUS_NONFINITE = sk.ST_NONFINITE  #: an iterate became non-finite
 STATUS_STATIONARY = sk.ST_STATIONARY  #: the fpt family: no step lowers its residual
-STATUS_FAILED = sk.ST_FAILED  #: ipopt: another IPOPT return status (see ``detail``)
+#: the solver gave up: ipopt's other return statuses (see ``detail``); newton and fpt-newton
+#: when no inertia correction δ ≤ 1e40 gives a usable KKT factor
+STATUS_FAILED = sk.ST_FAILED
+#: ipopt: IPOPT reported success by its own (scaled) criteria, but ‖∇Φ‖ >= tol
+STATUS_INACCURATE = 7
 STATUS_NAMES = {
     STATUS_CONVERGED: "converged",
     STATUS_MAX_ITER: "max_iter",
@@ -72,6 +77,7 @@ STATUS_NAMES = {
     STATUS_NONFINITE: "nonfinite",
     STATUS_STATIONARY: "stationary",
     STATUS_FAILED: "solver_failed",
+    STATUS_INACCURATE: "tolerance_not_met",
 }
 #: method name -> kernel code (ipopt's code is refused by the kernel: it runs in CasADi)
 METHODS = {"fpt": sk.FPT, "anderson": sk.ANDERSON, "newton": sk.NEWTON,
@@ -103,7 +109,7 @@ def method_options(method: str) -> tuple[str, ...]:
 
 
 def _check_method(method: Any) -> str:
-    if method not in _OPTIONS:
+    if not isinstance(method, str) or method not in _OPTIONS:
         raise ValueError(f"method: must be one of {', '.join(_OPTIONS)}; got {method!r}")
     return method
 
@@ -180,16 +186,19 @@ class HorizonSolution:
     entries.  status : STATUS_* code, ``message`` its name; converged : status is
     STATUS_CONVERGED (‖∇Φ‖ < tol; newton and ipopt: also at a minimum).
     objective : the NLP's cost at z (Φ without the λ·g terms); time_s : wall time of the
-    solve [s].  A_opt : the optimizer A used (the fixed-point methods).
-    inertia : (n_pos, n_neg, n_small) of J at z (newton and ipopt always, the fpt family
-    when converged); is_minimum : None unless the solve converged (newton, ipopt: also
-    False at a KKT point that is not a minimum), else whether the inertia is
-    (2(N−2), N−2, 0), i.e. the reduced Hessian is positive definite.  regularization :
+    solve [s] (the kernel's run or IPOPT's call: building the HorizonSolver compiles or
+    loads the kernel, so that is not in it).
+    A_opt : the optimizer A used (the fixed-point methods).
+    inertia : (n_pos, n_neg, n_small) of J at z (newton always, ipopt whenever z is
+    finite, the fpt family when converged); is_minimum : None unless the solve converged
+    (newton, ipopt: also False at a KKT point that is not a minimum), else whether the
+    inertia is (2(N−2), N−2, 0), i.e. the reduced Hessian is positive definite.  regularization :
     the last δ of the KKT matrix (newton, fpt-newton).  contraction : the certificate's
     predicted contraction factor per iteration at z and iterations_to_tol : the
     iterations it predicts to the certificate tolerance (NaN unless ``certificate``);
     contraction_observed : the observed factor of ‖∇Φ‖ over the last ≤ 10 iterations.
-    detail : IPOPT's return status (ipopt), else "".
+    detail : IPOPT's return status (ipopt; with ‖∇Φ‖ when it is above tol), why a newton
+    solve gave up (solver_failed), else "".
     """
 
     z: np.ndarray
@@ -230,6 +239,12 @@ class HorizonSolution:
 # ---------------------------------------------------------------------------
 # option checks
 # ---------------------------------------------------------------------------
+#: budgets beyond these would only allocate (the history holds one float per iterate);
+#: the same bounds as the study fields solver.iterations and solver.*_max_iter
+MAX_ITERATIONS = 1_000_000
+MAX_NEWTON_ITER = 100_000
+
+
 def _number(name: str, value, *, lo=None, hi=None, lo_open=False, integer=False):
     """``value`` checked as a (NumPy or Python) real number; ValueError naming ``name``."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
@@ -263,7 +278,8 @@ def _checked_options(method: str, options: dict[str, Any]) -> dict[str, Any]:
     o["u_ini"] = _number("u_ini", o["u_ini"])
     if fixed_point:
         o["tol"] = _number("tol", o["tol"], lo=0.0)
-        o["iterations"] = _number("iterations", o["iterations"], lo=1, integer=True)
+        o["iterations"] = _number("iterations", o["iterations"], lo=1, hi=MAX_ITERATIONS,
+                                  integer=True)
         phi_fixed_point(o["phi"], o["phi_gain"])  # validates phi and phi_gain
         o["phi_gain"] = float(o["phi_gain"])
         A_opt = o["A_opt"]
@@ -290,7 +306,8 @@ def _checked_options(method: str, options: dict[str, Any]) -> dict[str, Any]:
                              f"{o['step_norm']!r}")
     else:
         o["tol"] = _number("tol", o["tol"], lo=0.0, lo_open=True)
-        o["max_iter"] = _number("max_iter", o["max_iter"], lo=1, integer=True)
+        o["max_iter"] = _number("max_iter", o["max_iter"], lo=1, hi=MAX_NEWTON_ITER,
+                                integer=True)
     return o
 
 
@@ -325,12 +342,27 @@ class HorizonSolver:
                                                              if method == "anderson" else 1)
         self._z = np.empty(n3)
         self._u_ini = o["u_ini"]
+        self._tol = float(o.get("tol") or 0.0)
         self._ipopt = None
         if method == "ipopt":
             from fptmpc.engine.ipopt import ipopt_for
 
             self._ipopt = ipopt_for(type(prob.model).derivs, prob._th.shape[0], prob.N,
                                     float(prob._cp[0]), o["tol"], o["max_iter"], history=True)
+        elif not prob._k.solve.signatures:
+            self._load_kernel()
+
+    def _load_kernel(self) -> None:
+        """Compile (or load from the cache) the solver kernel now, so that ``time_s`` of
+        the first solve is the solve's: a zero-iteration call with the same types."""
+        prob, opts = self.prob, self._opts.copy()
+        opts[sk.O_ITERATIONS] = 0.0
+        opts[sk.O_MAX_ITER] = 0.0
+        opts[sk.O_CERTIFICATE] = 0.0
+        z = prob.initial_guess(self._u_ini)
+        prob._k.solve(self._code, z, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th,
+                      prob.dt, opts, self._hist.copy(), self._ws, self._wb, self._wm,
+                      self._info.copy())
 
     def solve(self, x_init: Any = None, x_nominal: Any = None,
               z0: Any = None) -> HorizonSolution:
@@ -338,16 +370,17 @@ class HorizonSolver:
         the start (x_1, x_2) = ``x_init`` and the nominal x^N_3..x^N_N = ``x_nominal``
         (defaults: the problem's current ones; given values re-target the problem)."""
         prob = self.prob
-        if x_init is not None or x_nominal is not None:
+        start = None if z0 is None else prob._check_z(z0)  # every input checked first:
+        if x_init is not None or x_nominal is not None:  # a refused call changes nothing
             prob.set_boundary((prob.x1, prob.x2) if x_init is None else x_init,
                               prob.x_nominal if x_nominal is None else x_nominal)
         z = self._z
-        if z0 is None:
+        if start is None:
             z[0::3] = prob.x_nominal
             z[1::3] = self._u_ini
             z[2::3] = 0.0
         else:
-            z[:] = prob._check_z(z0)
+            z[:] = start
         if self._ipopt is not None:
             return self._solve_ipopt(z)
         hist, info = self._hist, self._info
@@ -357,6 +390,8 @@ class HorizonSolver:
                                     self._wb, self._wm, info)
         elapsed = time.perf_counter() - t0
         status, its = int(status), int(its)
+        extra = {"detail": "no usable KKT factor: the inertia correction δ exceeded 1e40 at "
+                 "this iterate"} if status == STATUS_FAILED else {}
         inertia = None
         if not math.isnan(info[sk.I_NPOS]):
             inertia = (int(info[sk.I_NPOS]), int(info[sk.I_NNEG]), int(info[sk.I_NSMALL]))
@@ -366,7 +401,7 @@ class HorizonSolver:
                             else float(info[sk.I_DELTA]),
                             contraction=float(info[sk.I_RHO]),
                             iterations_to_tol=float(info[sk.I_ITERS_TO_TOL]),
-                            contraction_observed=float(info[sk.I_OBSERVED]))
+                            contraction_observed=float(info[sk.I_OBSERVED]), **extra)
 
     def _result(self, z: np.ndarray, hist: np.ndarray, status: int, its: int,
                 elapsed: float, inertia: tuple[int, int, int] | None,
@@ -409,20 +444,27 @@ class HorizonSolver:
         hist[-1] = float(np.sqrt(grad @ grad))
         its = hist.shape[0] - 1
         inertia = None
+        detail = res.return_status
         if not np.all(np.isfinite(res.z)) or not math.isfinite(hist[-1]):
             status = STATUS_NONFINITE
-        elif res.return_status == "Maximum_Iterations_Exceeded":
-            status = STATUS_MAX_ITER
-        elif res.success:
+        else:
             W = self._wb[sk.B_FACTOR]
             a, b, c = band_ldlt(band, 0.0, 0.0, W, 1e-13 * max(float(np.abs(band).max()), 1.0))
             inertia = (int(a), int(b), int(c))
-            status = STATUS_CONVERGED if inertia == (2 * prob.n, prob.n, 0) \
-                else STATUS_NOT_MINIMUM
-        else:
-            status = STATUS_FAILED
+            if res.return_status == "Maximum_Iterations_Exceeded":
+                status = STATUS_MAX_ITER
+            elif not res.success:
+                status = STATUS_FAILED
+            elif inertia != (2 * prob.n, prob.n, 0):
+                status = STATUS_NOT_MINIMUM
+            elif not hist[-1] < self._tol:  # IPOPT's criteria are scaled, tol is on ‖∇Φ‖
+                status = STATUS_INACCURATE
+                detail = (f"{res.return_status}, but ‖∇Φ‖ = {hist[-1]:.3g} >= tol = "
+                          f"{self._tol:g}")
+            else:
+                status = STATUS_CONVERGED
         return self._result(res.z, hist, status, its, elapsed, inertia,
-                            detail=res.return_status,
+                            detail=detail,
                             contraction_observed=float(prob._k.observed_contraction(hist, its)))
 
 

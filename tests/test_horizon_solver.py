@@ -1,5 +1,9 @@
 """HorizonSolver: build once, solve many; honest results (issue 10, items 3 and 5)."""
 
+import subprocess
+import sys
+import textwrap
+
 import numpy as np
 import pytest
 
@@ -137,3 +141,63 @@ def test_unknown_option_is_refused_with_the_list():
 def test_newton_budget_is_max_iter():
     sol = engine.solve_horizon(problem(N=20), "newton", max_iter=3)
     assert sol.iterations == 3 and sol.grad_norm.shape == (4,) and not sol.converged
+
+
+def test_the_problem_keeps_its_own_nominal_and_a_refused_call_changes_nothing():
+    xn = 0.4 * np.sin(5 * 0.05 * np.arange(3, 7))
+    mine = xn.copy()
+    prob = engine.HorizonProblem(model=engine.Duffing(), cost=engine.TamedPowerCost(),
+                                 dt=0.05, x_init=(0.0, 0.0), x_nominal=mine)
+    solver = engine.HorizonSolver(prob, "newton")
+    first = solver.solve()
+    solver.solve(x_nominal=np.zeros(4))
+    np.testing.assert_array_equal(mine, xn)  # the caller's array is not the problem's
+    mine[:] = 5.0
+    assert not np.any(prob.x_nominal == 5.0)
+    solver.solve(x_nominal=xn)
+    with pytest.raises(ValueError, match=r"^z: "):
+        solver.solve(x_init=(0.3, 0.3), z0="bad")
+    assert (prob.x1, prob.x2) == (0.0, 0.0)
+    np.testing.assert_array_equal(solver.solve().z, first.z)
+
+
+def test_method_and_budgets_are_checked_with_the_field_named():
+    prob = problem()
+    with pytest.raises(ValueError, match=r"^method: must be one of .*got \['fpt'\]"):
+        engine.solve_horizon(prob, ["fpt"])
+    with pytest.raises(ValueError, match=r"^iterations: must be <= 1000000"):
+        engine.HorizonSolver(prob, "fpt", iterations=10**10)
+    with pytest.raises(ValueError, match=r"^max_iter: must be <= 100000"):
+        engine.HorizonSolver(prob, "newton", max_iter=10**12)
+
+
+@pytest.mark.parametrize("method", ["newton", "fpt-newton"])
+def test_newton_without_a_usable_kkt_factor_is_solver_failed_not_nonfinite(method):
+    prob = engine.HorizonProblem(model=engine.Duffing(), cost=engine.PowerCost(), dt=0.05,
+                                 x_init=(0.0, 0.0), x_nominal=np.zeros(8))
+    sol = engine.solve_horizon(prob, method, u_ini=1e60)
+    assert np.all(np.isfinite(sol.z)) and np.all(np.isfinite(prob.gradient(sol.z)))
+    assert sol.message == "solver_failed" and not sol.converged
+    assert "no usable KKT factor" in sol.detail
+
+
+def test_the_solver_kernel_is_ready_when_the_solver_is_built():
+    """time_s of the first solve is the solve's: building the solver compiles or loads the
+    kernel (a zero-iteration call), so in a fresh process its signature exists before any
+    solve, and the first solve's time_s is far below the load."""
+    script = textwrap.dedent("""
+        import time
+        import numpy as np
+        from fptmpc import engine
+        prob = engine.HorizonProblem(model=engine.Duffing(), cost=engine.TamedPowerCost(),
+                                     dt=0.05, x_init=(0.0, 0.0), x_nominal=np.zeros(4) + 0.1)
+        before = bool(prob._k.solve.signatures)
+        t0 = time.perf_counter()
+        solver = engine.HorizonSolver(prob, "fpt")
+        load = time.perf_counter() - t0
+        after = bool(prob._k.solve.signatures)
+        print(before, after, solver.solve().time_s < 0.5 * load)
+    """)
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=600, check=True).stdout.split()
+    assert out == ["False", "True", "True"]

@@ -15,6 +15,7 @@ from fptmpc.engine import ipopt
 from fptmpc.engine.closed_loop import run_scenario
 from fptmpc.engine.config import config_replace
 from fptmpc.engine.presets import paper_scenario
+from fptmpc.engine.random_horizons import random_horizons
 
 HINT = "pip install 'fptmpc[ipopt]'"
 
@@ -140,3 +141,51 @@ def test_a_plant_casadi_cannot_trace_is_refused_by_name():
                                          r"_math_pendulum_derivs\) cannot be evaluated on "
                                          r"CasADi symbols"):
         engine.HorizonSolver(prob, "ipopt")
+
+
+@pytest.mark.parametrize("text,params", [
+    ("(-k*x - l*x**3 - b*v + u)/m", {"m": 0.9, "k": 90.0, "l": 0.4, "b": 0.7}),
+    ("-(g/L)*sin(x) - c*v + u/(m*L**2)", {"g": 9.81, "L": 0.5, "c": 0.2, "m": 1.0}),
+    ("u*exp(-0.1*x) - k*sqrt(1 + x**2) + tanh(v) - abs(v)*v + min(x, 0.5) - max(v, -1)"
+     " + atan2(x, 2.0) - k*log(1 + x**2) - sign(v)*0.01 + pi*cosh(0.1*x)", {"k": 5.0}),
+])
+def test_ipopt_solves_expression_plants_built_from_their_expression(text, params):
+    """An expression plant's f reaches CasADi from its validated expression (its numba
+    body cannot be traced); IPOPT's answer is checked by the engine's own ∇Φ and J."""
+    plant = engine.ExpressionPlant(text, params=params)
+    prob = engine.HorizonProblem(model=plant, cost=engine.TamedPowerCost(), dt=0.05,
+                                 x_init=(0.0, 0.02), x_nominal=[0.1, 0.2, 0.3, 0.2])
+    ip = engine.solve_horizon(prob, "ipopt", tol=1e-10)
+    assert ip.converged and ip.is_minimum, (ip.message, ip.detail)
+    assert np.linalg.norm(prob.gradient(ip.z)) < 1e-10
+    ev = np.linalg.eigvalsh(prob.jacobian(ip.z))
+    assert (int(np.sum(ev > 0)), int(np.sum(ev < 0))) == (8, 4)
+
+
+def test_ipopt_converged_means_the_engines_tolerance_was_met():
+    """IPOPT stops by its own scaled criteria; "converged" needs ‖∇Φ‖ < tol as well, else
+    the status is tolerance_not_met with both in ``detail``; inertia is always given."""
+    seen = set()
+    for h in random_horizons(40, seed=11, N=(6, 40)):
+        prob = h.problem
+        sol = engine.solve_horizon(prob, "ipopt", tol=1e-10)
+        g = float(np.linalg.norm(prob.gradient(sol.z)))
+        seen.add(sol.message)
+        if np.all(np.isfinite(sol.z)):
+            assert sol.inertia is not None
+        if sol.converged:
+            assert g < 1e-10 and sol.is_minimum
+        if sol.message == "tolerance_not_met":
+            assert g >= 1e-10 and "but ‖∇Φ‖ =" in sol.detail and "tol = 1e-10" in sol.detail
+    assert "converged" in seen
+
+
+def test_a_horizon_the_solver_gives_up_on_fails_the_scenario():
+    """IPOPT's other returns (here Diverging_Iterates from u = 1e60) are solver_failed;
+    a scenario with such a horizon is failed with the horizon named, not ok."""
+    cfg = config_replace(paper_scenario("fast-loose-sharp"), {
+        "T": 0.2, "solver.method": "ipopt", "solver.u_ini": 1e60, "cost.kind": "power"})
+    res = run_scenario(cfg)
+    assert res.status == "failed"
+    assert res.reason.startswith("horizon 0 (t = 0 s): the ipopt solver failed") and \
+        "solver_failed" in res.reason

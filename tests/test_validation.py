@@ -140,3 +140,14 @@ def test_numpy_scalars_are_accepted_and_bad_sequences_name_the_argument():
     with pytest.raises(ValueError, match=r"^x_init: expected a sequence of numbers"):
         engine.HorizonProblem(model=engine.Duffing(), cost=engine.TamedPowerCost(), dt=0.05,
                               x_init=("a", "b"), x_nominal=np.zeros(4))
+
+
+def test_config_replace_takes_a_table_of_plant_parameters():
+    from fptmpc.engine.config import ScenarioConfig, config_replace
+
+    cfg = config_replace(ScenarioConfig(), {"generator.params": {"k": 80.0, "b": 0.5}})
+    assert cfg.generator.params["k"] == 80.0 and cfg.generator.params["b"] == 0.5
+    assert cfg == config_replace(ScenarioConfig(), {"generator.params.k": 80.0,
+                                                    "generator.params.b": 0.5})
+    with pytest.raises(ValueError, match=r"^generator.params.zz: "):
+        config_replace(ScenarioConfig(), {"generator.params": {"zz": 1.0}})
