@@ -830,6 +830,17 @@ def describe_fields(kinds: list[str] | None = None) -> list[FieldInfo]:
             doc = p.doc or "parameter"
             out.append(FieldInfo(f"<role>.params.{p.name} ({kind})", "float", p.default,
                                  p.unit, _param_range(p), doc, paper))
+        if kind == "expression":  # its parameters are the names its f uses
+            out.append(FieldInfo(
+                "<role>.params.NAME (expression)", "float", None, "<role>.units.NAME",
+                "finite", "every name f uses besides x, v, u and pi, declared with its value "
+                "(no default; names that f does not use are allowed but cannot be swept)",
+                False))
+            out.append(FieldInfo(
+                "<role>.units.NAME (expression)", "str", None, "", "",
+                "unit text of x (default \"m\"), u (default \"N\") or a parameter; v's unit "
+                "is x's per second; stored in the HDF5 file and used in figure labels",
+                False))
     return out
 
 

@@ -44,6 +44,7 @@ from __future__ import annotations
 import keyword
 import math
 import threading
+import unicodedata
 from collections.abc import Callable, Mapping
 from functools import lru_cache
 from typing import Any, ClassVar
@@ -166,13 +167,19 @@ class ExpressionPlant(Plant):
                 f"units={self._units!r})")
 
 
-def _items(m: Any) -> Any:
-    """A mapping's items as a hashable tuple (FrozenMap keeps them as one)."""
+def _items(m: Any) -> tuple:
+    """A mapping's items as a hashable tuple of (name, value, type of value) triples (the
+    type too: ``True == 1``, so a bool must not find 1's cache entry); TypeError if ``m``
+    is not a mapping (it is then validated uncached, for the right message)."""
     if m is None:
         return ()
     if isinstance(m, FrozenMap):
-        return m._items
-    return tuple(m.items()) if isinstance(m, Mapping) else m
+        items = m._items
+    elif isinstance(m, Mapping):
+        items = tuple(m.items())
+    else:
+        raise TypeError("not a mapping")
+    return tuple((k, v, type(v)) for k, v in items)
 
 
 def _validated(f: Any, params: Any, units: Any) -> tuple[type, tuple, tuple]:
@@ -180,14 +187,13 @@ def _validated(f: Any, params: Any, units: Any) -> tuple[type, tuple, tuple]:
     ValueError; cached, so that the 10^4-10^5 scenarios of a study validate quickly."""
     try:
         return _validated_cached(f, _items(params), _items(units))
-    except TypeError:   # something unhashable: validate uncached for the right message
+    except TypeError:   # not a mapping or unhashable: validate uncached for the message
         return _validate(f, params, units)
 
 
 @lru_cache(maxsize=65536)
-def _validated_cached(f: Any, params: Any, units: Any) -> tuple[type, tuple, tuple]:
-    return _validate(f, dict(params) if isinstance(params, tuple) else params,
-                     dict(units) if isinstance(units, tuple) else units)
+def _validated_cached(f: Any, params: tuple, units: tuple) -> tuple[type, tuple, tuple]:
+    return _validate(f, {k: v for k, v, _ in params}, {k: v for k, v, _ in units})
 
 
 def _validate(f: Any, params: Any, units: Any) -> tuple[type, tuple, tuple]:
@@ -210,6 +216,11 @@ def _check_names(expr: ExpressionTree, params: Mapping[str, float] | None) -> tu
         if not isinstance(name, str) or not name.isidentifier() or keyword.iskeyword(name):
             raise ValueError(f"{name}: a parameter name must be an identifier "
                              f"(letters, digits, _), got {name!r}")
+        folded = unicodedata.normalize("NFKC", name)
+        if folded != name:  # Python reads identifiers in f in NFKC form ("ℓ" is "l")
+            raise ValueError(f"{name}: Python reads the name {name!r} in an expression as "
+                             f"{folded!r} (it folds look-alike characters); name the "
+                             f"parameter {folded!r}")
         if name in RESERVED:
             what = "a variable" if name in VARIABLES else \
                 "a constant" if name == "pi" else "a function"

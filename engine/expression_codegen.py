@@ -26,6 +26,7 @@ gives inf/NaN (caught by the loop's divergence checks) instead of raising.
 
 from __future__ import annotations
 
+import math
 import os
 import tempfile
 import threading
@@ -83,6 +84,8 @@ def to_sympy(expr: ExpressionTree) -> tuple[Any, dict[str, Any]]:
 #: partials with more operations than this skip sympy.simplify (whose time can grow
 #: without bound on long expressions) and get only the cheap rewrites
 SIMPLIFY_MAX_OPS = 30
+#: nor partials with a power beyond this (simplify expands (x + v)**300 for seconds)
+SIMPLIFY_MAX_EXPONENT = 16
 
 
 def _shortest(sp: Any, e: Any) -> Any:
@@ -91,7 +94,9 @@ def _shortest(sp: Any, e: Any) -> Any:
     e = e.replace(sp.DiracDelta, lambda *args: sp.S.Zero)
     best, best_ops = e, sp.count_ops(e)
     rewrites = [sp.factor_terms]
-    if best_ops <= SIMPLIFY_MAX_OPS:
+    big_power = any(p.exp.is_Number and abs(p.exp) > SIMPLIFY_MAX_EXPONENT
+                    for p in e.atoms(sp.Pow))
+    if best_ops <= SIMPLIFY_MAX_OPS and not big_power:
         rewrites.append(sp.simplify)
     for rewrite in rewrites:
         try:
@@ -102,6 +107,20 @@ def _shortest(sp: Any, e: Any) -> Any:
         if ops < best_ops:
             best, best_ops = cand, ops
     return best
+
+
+def _to_float(value: Any, shown: Any) -> float:
+    """``value()`` as a finite float, or ValueError naming the coefficient ``shown`` (a
+    SymPy number)."""
+    try:
+        out = float(value())
+    except OverflowError:
+        out = math.inf
+    if not math.isfinite(out):
+        raise ValueError(f"f: a coefficient of f or of its derivatives ({shown.evalf(3)}) "
+                         f"is beyond the range of a float; scale the expression's "
+                         f"constants or parameters")
+    return out
 
 
 def _printer(sp: Any) -> Any:
@@ -122,10 +141,15 @@ def _printer(sp: Any) -> Any:
             # small integers stay integers (x**3 is then repeated multiplication); big
             # ones become floats (numba's int64 would overflow)
             n = int(e)
-            return str(n) if abs(n) < 2**31 else repr(float(n))
+            if abs(n) < 2**31:
+                return str(n)
+            return repr(_to_float(lambda: float(n), e))
 
         def _print_Rational(self, e: Any) -> str:
-            return f"{self._print_Integer(e.p)}/{self._print_Integer(e.q)}"
+            p, q = int(e.p), int(e.q)
+            if abs(p) < 2**31 and q < 2**31:
+                return f"{p}/{q}"
+            return repr(_to_float(lambda: p / q, e))  # exact-rounded, also subnormal
 
     return _NumbaPrinter({"fully_qualified_modules": True, "strict": True})
 
@@ -169,6 +193,10 @@ def generate_source(expr: ExpressionTree, param_names: tuple[str, ...]) -> str:
     import sympy as sp
 
     partials = _partials(sp, expr)
+    if any(e.has(sp.I) for e in partials):
+        raise ValueError(f"f: the derivatives of {expr.canonical!r} are complex (a square "
+                         f"root or logarithm of a negative number, a power of a negative "
+                         f"base?); write f so that it is real for real x, v, u")
     replacements, reduced = sp.cse(partials, symbols=sp.numbered_symbols("_t"),
                                    order="canonical")
     # a reciprocal 1/p stays a division where it is used (rounds like hand-written code)

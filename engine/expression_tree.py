@@ -67,6 +67,8 @@ RESERVED = frozenset(VARIABLES) | frozenset(FUNCTIONS) | frozenset(CONSTANTS)
 PARTIAL_NAMES = ("f", "f_x", "f_v", "f_u", "f_xx", "f_xv", "f_xu", "f_vv", "f_vu", "f_uu")
 #: longest accepted expression text, characters
 MAX_LENGTH = 4000
+#: largest constant exponent |c| of a ** c (SymPy's work on (x + v)**c grows with c)
+MAX_EXPONENT = 1000
 
 _BINARY = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.Pow: "**"}
 _REFUSED_OPS = {ast.Mod: "%", ast.FloorDiv: "//", ast.BitXor: "^", ast.BitAnd: "&",
@@ -134,14 +136,18 @@ def parse_expression(text: str) -> ExpressionTree:
         col = f" at column {exc.offset}" if exc.offset else ""
         raise _fail(f"not a valid expression{col} ({exc.msg}): {text!r}") from None
     except (RecursionError, MemoryError):
-        raise ValueError("f: the expression is nested too deeply") from None
+        raise _fail("the expression is nested too deeply for the parser (about 1000 "
+                    "operations in one chain, e.g. a sum of 1000 terms); split it with "
+                    "parentheses or fewer terms") from None
     src = text.strip()
     params: set[str] = set()
     variables: set[str] = set()
     try:
         tree = _build(module.body, src, params, variables)
     except RecursionError:
-        raise ValueError("f: the expression is nested too deeply") from None
+        raise _fail("the expression is nested too deeply for the parser (about 1000 "
+                    "operations in one chain, e.g. a sum of 1000 terms); split it with "
+                    "parentheses or fewer terms") from None
     return ExpressionTree(text=text, canonical=ast.unparse(module.body), tree=tree,
                           params=tuple(sorted(params)), variables=frozenset(variables))
 
@@ -183,6 +189,11 @@ def _build(node: ast.AST, src: str, params: set[str], variables: set[str]) -> tu
             raise _fail(f"the operator {sym!r} ({_segment(src, node)}) is not allowed{hint}")
         a = _build(node.left, src, params, variables)
         b = _build(node.right, src, params, variables)
+        if op == "**" and _is_number(b) and not _is_number(a) and abs(b[1]) > MAX_EXPONENT:
+            raise _fail(f"the exponent in {_segment(src, node)} is beyond ±{MAX_EXPONENT:g}")
+        if op == "**" and _is_number(a) and not _is_number(b) and a[1] <= 0.0:
+            raise _fail(f"{_segment(src, node)}: a power with a varying exponent needs a "
+                        f"positive base (else it and its derivatives are complex)")
         return _fold((op, a, b), src, node)
     if isinstance(node, ast.Call):
         if isinstance(node.func, ast.Attribute):

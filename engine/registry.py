@@ -59,7 +59,10 @@ class Param:
         """``value`` as a float; ValueError naming ``where`` if not a finite number in range."""
         if isinstance(value, bool) or not _is_number(value):
             raise ValueError(f"{where}: expected a number, got {value!r}")
-        v = float(value)
+        try:
+            v = float(value)
+        except OverflowError:  # an int beyond the float range
+            v = math.inf
         if not math.isfinite(v):
             raise ValueError(f"{where}: must be finite, got {value!r}")
         if self.lo is not None and (v <= self.lo if self.lo_open else v < self.lo):

@@ -90,7 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--overwrite", action="store_true",
                      help="replace an existing output file that holds a different study")
     run.add_argument("--figures", metavar="DIR",
-                     help="after the run, write the paper figures and tables into DIR")
+                     help="after the run, write figures into DIR: the paper's Figs. 2-25 "
+                          "and tables for the paper study, else the study's default "
+                          "figures (those of `fptmpc figures FILE.h5 -o DIR`)")
     run.add_argument("--batch-size", type=int, metavar="K",
                      help="scenarios per Dask task (default: sized from measured run times)")
     try:
@@ -154,6 +156,10 @@ def main(argv: list[str] | None = None) -> int:
         except _BadInput as exc:
             print(f"fptmpc {args.command}: error: {exc}", file=sys.stderr)
             return 2
+        except BrokenPipeError:  # `fptmpc show ... | head`: the reader left; say nothing
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())  # (Python's exit flush would raise again)
+            return 1
         except KeyboardInterrupt as exc:
             what, rc = ("stopped by SIGTERM", 143) if isinstance(exc, Terminated) else \
                 ("interrupted", 130)
@@ -228,21 +234,6 @@ def _where(options: dict) -> str:
     return f"a local cluster of {n} worker process{'es' if n > 1 else ''}"
 
 
-def _check_figures(args: argparse.Namespace, scenarios: list) -> None:
-    """``--figures`` draws the paper's figure set: refuse it before the run when the
-    study lacks the paper's scenarios (instead of failing after the run)."""
-    from fptmpc.engine.presets import PAPER_SCENARIOS
-
-    names = {s.name for s in scenarios}
-    missing = [n for n in PAPER_SCENARIOS if n not in names]
-    if missing:
-        raise _BadInput(f"--figures: draws the paper's figure set (Figs. 2-25) and needs its "
-                        f"8 scenarios by name; this study lacks {len(missing)} of them "
-                        f"({', '.join(missing[:3])}{', ...' if len(missing) > 3 else ''}). "
-                        f"Run without --figures, then draw this study's figures with: "
-                        f"fptmpc figures FILE.h5 -o DIR")
-
-
 def _cmd_run(args: argparse.Namespace) -> int:
     import dataclasses
 
@@ -269,8 +260,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
         scenarios = study.expand()
     except (StudyError, LimitError) as exc:
         raise _BadInput(str(exc)) from None
-    if args.figures:
-        _check_figures(args, scenarios)
     cluster = _cluster_options(args)
     external = cluster.pop("external")
     report = None
@@ -324,7 +313,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
         except ImportError as exc:
             raise _BadInput(f"--figures: the analysis package is not available ({exc})") \
                 from None
-        paths = write_paper_outputs(out, Path(args.figures))
+        from fptmpc.analysis.cli import write_figures
+        from fptmpc.engine.presets import PAPER_SCENARIOS
+
+        paper = set(PAPER_SCENARIOS) <= {s.name for s in scenarios}
+        try:  # the paper's set for the paper study, else the study's default figures
+            paths = (write_paper_outputs if paper else write_figures)(out, Path(args.figures))
+        except ValueError as exc:
+            raise _BadInput(f"--figures: {exc}") from None
         print(f"fptmpc run: wrote {len(paths)} figure/table files into {args.figures}:")
         for p in paths:
             print(f"  {p}")
@@ -338,7 +334,11 @@ def _compile_phase(configs: list) -> None:
     from fptmpc.engine.closed_loop import compile_kernels
 
     print("fptmpc run: preparing kernels ...", end=" ", flush=True)
-    rep = compile_kernels(configs)
+    try:
+        rep = compile_kernels(configs)
+    except ValueError as exc:  # a plant whose kernel cannot be generated (its f's message)
+        print(flush=True)
+        raise _BadInput(str(exc)) from None
     if rep.compiled:
         print(f"compiled in {rep.seconds:.1f} s (cached on disk: later runs load them)",
               flush=True)

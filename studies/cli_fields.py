@@ -28,7 +28,8 @@ __all__ = ["add_fields_parser", "field_rows", "format_text", "format_markdown", 
 #: the command that writes docs/fields.md
 REGENERATE = "fptmpc fields --markdown > docs/fields.md"
 
-_PLANT_PARAM = re.compile(r"^<role>\.params\.(?P<name>[^ ]+) \((?P<kind>[^)]+)\)$")
+_PLANT_PARAM = re.compile(r"^<role>\.(?P<what>params|units)\.(?P<name>[^ ]+) "
+                          r"\((?P<kind>[^)]+)\)$")
 
 
 @dataclass(frozen=True)
@@ -92,10 +93,11 @@ def field_rows(patterns: Sequence[str] = ()) -> list[FieldRow]:
     for info in describe_fields():
         match = _PLANT_PARAM.match(info.path)
         if match:
-            kind, name = match["kind"], match["name"]
-            row = FieldRow(name, info.type, toml_value(info.default), info.unit, info.range,
+            kind, name, what = match["kind"], match["name"], match["what"]
+            label = name if what == "params" else f"units.{name}"
+            row = FieldRow(label, info.type, toml_value(info.default), info.unit, info.range,
                            info.doc, info.paper, kind=kind, by_role=_role_defaults(kind, name))
-            keys = (f"{kind}.{name}", f"params.{name}")
+            keys = (f"{kind}.{label}", f"{what}.{name}")
         else:
             row = FieldRow(info.path, info.type, toml_value(info.default), info.unit,
                            info.range, info.doc, info.paper)

@@ -298,7 +298,37 @@ def parse_study(text: str, source: str = "<study>") -> Study:
                                  f"set it in one place only")
     study = Study(name=name, description=description, source=source, text=text,
                   repeats=repeats, base=base, grid=grid, zip=zipped, named=named, store=store)
+    _check_sweeps(study)
     return study
+
+
+def _check_sweeps(study: Study) -> None:
+    """Refuse a [grid]/[zip] axis over an expression plant's parameter that f uses in no
+    scenario (declared-but-unused parameters are allowed, but sweeping one changes
+    nothing: most likely a typo of the name)."""
+    from fptmpc.engine.expression_tree import parse_expression
+
+    for table, axes in (("[grid]", study.grid), ("[zip]", study.zip)):
+        for key in axes:
+            parts = key.split(".")
+            if len(parts) != 3 or parts[0] not in PLANT_ROLES or parts[1] != "params":
+                continue
+            role, name = parts[0], parts[2]
+            configs = [study._named_config(i) for i in range(max(1, len(study.named)))]
+            kinds = {getattr(c, role).kind for c in configs} | set(
+                study.grid.get(f"{role}.kind", [])) | set(study.zip.get(f"{role}.kind", []))
+            if kinds != {"expression"}:
+                continue  # a built-in or registered kind checks its parameter names itself
+            texts = {getattr(c, role).f for c in configs} | set(
+                study.grid.get(f"{role}.f", [])) | set(study.zip.get(f"{role}.f", []))
+            used = set()
+            for text in texts:
+                used |= set(parse_expression(text).params)
+            if name not in used:
+                raise StudyError(
+                    f"{study.source}: {table} {key}: {role}.f uses no parameter {name!r} in "
+                    f"any scenario, so this axis would change nothing; sweep one it uses "
+                    f"({', '.join(sorted(used)) or 'none'})")
 
 
 # ----------------------------------------------------------------------------- helpers

@@ -197,3 +197,18 @@ def test_killed_run_keeps_finished_rows_and_resumes(tmp_path):
     assert st.returncode == 0
     assert "450 scenarios: ok 400, diverged 50, failed 0, pending 0" in st.stdout
     assert "tiny-bound: diverged: " in st.stdout and "bound_x = 0.05" in st.stdout
+
+
+def test_run_figures_on_any_study_draws_its_default_figures(tmp_path, capsys):
+    """--figures on a study that is not the paper's draws what `fptmpc figures FILE -o DIR`
+    draws for it (the study-level metrics figure), instead of refusing after or before."""
+    study = tmp_path / "small.toml"
+    study.write_text('[study]\nname = "small"\n[base]\nT = 0.2\n[grid]\n'
+                     '"controller.A" = [-3.0, -1.0]\n')
+    figs = tmp_path / "figs"
+    rc, out, err = run_main(capsys, "run", str(study), "-o", str(tmp_path / "small.h5"),
+                            "--serial", "--figures", str(figs))
+    assert rc == 0, err
+    assert sorted(p.name for p in figs.iterdir()) == ["summary_metrics.pdf",
+                                                      "summary_metrics.png"]
+    assert "wrote 2 figure/table files" in out

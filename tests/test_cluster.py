@@ -299,8 +299,6 @@ def run_cli(capsys, *argv: str) -> tuple[int, str, str]:
      "garbage.json: not a Dask scheduler file"),
     (["--wait-workers", "0", "--scheduler", "h:1"], "--wait-workers: must be a number of "
                                                     "seconds > 0"),
-    (["--figures", "figs"], "--figures: draws the paper's figure set (Figs. 2-25) and needs "
-                            "its 8 scenarios by name; this study lacks 8 of them"),
 ])
 def test_bad_cluster_options_are_one_line_messages_before_any_file(extra, expected, tmp_path,
                                                                    capsys, monkeypatch):
