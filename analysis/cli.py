@@ -52,8 +52,8 @@ def skipped_notes(skipped: list[tuple[str, str, str]], path: str | Path) -> list
     for kind, (names, why) in by_kind.items():
         need = "full" if "'full'" in why else "summary"
         lines.append(f"skipped the {kind} figure of {len(names)} scenario(s): it needs store "
-                     f"level {need!r} and {path} was written at a coarser level; rerun the "
-                     f"study with --store {need} to draw it")
+                     f"level {need!r} and {path} was written at a coarser level; run the "
+                     f"study into a new file with --store {need} -o NEW.h5 to draw it")
     return lines
 
 
@@ -127,6 +127,12 @@ def _formats(text: str) -> tuple[str, ...]:
     return fmts
 
 
+def _unreadable(path: str, exc: BaseException) -> str:
+    text = str(exc).replace("\n", " ")[:160]
+    return (f"{path}: the HDF5 library cannot read part of it ({type(exc).__name__}: {text}); "
+            f"the file is damaged: `fptmpc check {path}` says where")
+
+
 def _figures_handler(args: argparse.Namespace) -> int:
     skipped: list[tuple[str, str, str]] = []
     try:
@@ -135,6 +141,9 @@ def _figures_handler(args: argparse.Namespace) -> int:
                               skipped=skipped)
     except (ValueError, KeyError) as exc:
         print(f"fptmpc figures: error: {str(exc).strip(chr(34))}", file=sys.stderr)
+        return 2
+    except (OSError, RuntimeError) as exc:  # the HDF5 library on a damaged file
+        print(f"fptmpc figures: error: {_unreadable(args.file, exc)}", file=sys.stderr)
         return 2
     for line in skipped_notes(skipped, args.file):
         print(f"fptmpc figures: {line}", file=sys.stderr)
@@ -159,6 +168,9 @@ def _summary_handler(args: argparse.Namespace) -> int:
             paths = write_summary(study, args.output, formats=args.formats, dpi=args.dpi)
     except (ValueError, KeyError) as exc:
         print(f"fptmpc summary: error: {exc}", file=sys.stderr)
+        return 2
+    except (OSError, RuntimeError) as exc:  # the HDF5 library on a damaged file
+        print(f"fptmpc summary: error: {_unreadable(args.file, exc)}", file=sys.stderr)
         return 2
     for p in paths:
         print(p)

@@ -529,8 +529,8 @@ class _LazyArrays(Mapping):
                 f"{name!r}: stored only at store level {need!r} or finer; "
                 f"{st.path or 'the file'} was written at level {st.level!r}"
                 + (f" (stored: {', '.join(self)})" if len(self) else " (the table only)")
-                + f". Rerun the study with --store {need} ([store] level = \"{need}\") "
-                  f"to keep it")
+                + f". Run the study into a new file with --store {need} -o NEW.h5 "
+                  f"([store] level = \"{need}\") to keep it")
         return KeyError(f"{name!r}: no array of that name; stored arrays: {', '.join(self)}")
 
     def __iter__(self) -> Iterator[str]:

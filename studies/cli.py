@@ -163,8 +163,9 @@ def main(argv: list[str] | None = None) -> int:
         except KeyboardInterrupt as exc:
             what, rc = ("stopped by SIGTERM", 143) if isinstance(exc, Terminated) else \
                 ("interrupted", 130)
-            print(f"fptmpc: {what}; finished scenarios are kept, run the same command "
-                  f"again to resume", file=sys.stderr)
+            resume = "; finished scenarios are kept, run the same command again to " \
+                "resume" if args.command == "run" else ""
+            print(f"fptmpc: {what}{resume}", file=sys.stderr)
             return rc
 
 

@@ -41,12 +41,13 @@ def add_store_parsers(subparsers) -> None:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from fptmpc.studies.store_read import StoreError, check_study
+    from fptmpc.studies.store_read import StoreError, check_study_isolated
 
-    try:
-        report = check_study(args.file, thorough=not args.quick)
+    try:  # in a subprocess: a damaged file can crash the HDF5 library
+        report = check_study_isolated(args.file, thorough=not args.quick)
     except StoreError as exc:
-        print(f"fptmpc check: error: {exc}", file=sys.stderr)
+        text = str(exc).replace(f"; `fptmpc check {args.file}` reports what is readable", "")
+        print(f"fptmpc check: error: {text}", file=sys.stderr)
         return 2
     for line in report.lines():
         print(line)

@@ -610,6 +610,19 @@ def _clip(text: str, limit: int = REASON_BYTES) -> str:
 # ------------------------------------------------------------------- opening helpers
 
 
+def _stored_options(f: h5py.File) -> dict:
+    """The [store] options the file was created with ({} if not recorded)."""
+    try:
+        return dict(json.loads(str(f.attrs.get("store_options", "{}"))))
+    except (ValueError, TypeError):
+        return {}
+
+
+def _toml(value: Any) -> str:
+    return "(none: the horizon step)" if value is None else \
+        ("true" if value else "false") if isinstance(value, bool) else f"{value:g}"
+
+
 def _refuse_live_writers(path: Path, real: Path) -> None:
     """Refuse if any local process has the file open for writing (any path or link)."""
     holders = processes_holding(real) or []
@@ -683,6 +696,7 @@ def _check_existing(path: Path, real: Path, study: Study, fingerprint: str,
             old_fp = f.attrs.get("study_fingerprint", "")
             upgraded = "upgraded_from_schema" in f.attrs
             level = file_level(f)
+            kept = _stored_options(f)
     except DamagedFile as exc:
         raise StoreError(f"{exc}. To run the study afresh, write to a new file with "
                          f"-o NEW.h5") from None
@@ -708,10 +722,20 @@ def _check_existing(path: Path, real: Path, study: Study, fingerprint: str,
             f"{path}: was written at store level {level!r}; this run asks for "
             f"{options.level!r} ([store] level or --store). Rerun with --store {level} to "
             f"resume it, or write the new level to another file with -o")
+    for key, toml in (("trajectory_step", "trajectory_step"), ("float32", "float32")):
+        if key in kept and kept[key] != getattr(options, key):
+            raise StoreError(
+                f"{path}: was written with [store] {toml} = {_toml(kept[key])}; this run "
+                f"asks for {_toml(getattr(options, key))}. Set [store] {toml} = "
+                f"{_toml(kept[key])} to resume it, or write to another file with -o")
     # every finished row after a writer died, or when the file is small enough to read
     # in seconds; else the table and each array's first and last finished rows
     thorough = bool(header.open_flags) or header.size <= THOROUGH_CHECK_BYTES
     report = check_study(real, thorough=thorough)
+    if report.file_problems:
+        raise StoreError(
+            f"{path}: {report.file_problems[0]}; see `fptmpc check {path}`. To run the "
+            f"study afresh, write to a new file with -o NEW.h5")
     if report.rows:
         first = report.rows[0]
         raise StoreError(

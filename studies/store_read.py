@@ -41,7 +41,8 @@ from fptmpc.studies.store_health import (
     probe_open,
 )
 
-__all__ = ["open_reader", "read_status", "StatusSummary", "check_study", "CheckReport",
+__all__ = ["open_reader", "read_status", "StatusSummary", "check_study",
+           "check_study_isolated", "CheckReport",
            "RowProblem", "file_level", "per_row_datasets", "StoreError", "DamagedFile"]
 
 
@@ -291,6 +292,15 @@ def check_study(path: str | Path, *, thorough: bool = True) -> CheckReport:
         S = status.size
         rep.counts = {"total": S, **{k: int((status == k).sum()) for k in
                                       ("ok", "diverged", "failed", "pending")}}
+        _read_objects(f, rep) if thorough else None
+        unknown = np.flatnonzero(~np.isin(status, STATUS_VALUES))
+        if unknown.size:
+            i = int(unknown[0])
+            rep.file_problems.append(
+                f"{unknown.size} rows have a status that is none of "
+                f"{', '.join(STATUS_VALUES)} (e.g. {names[i]}: {str(status[i])!r})")
+        if "upgraded_from_schema" not in f.attrs:  # ids of an older expansion otherwise
+            _check_ids(sc, names, rep)
         finished = np.isin(status, FINISHED)
         ok = status == "ok"
         rep.rows_checked = int(finished.sum())
@@ -327,6 +337,14 @@ def check_study(path: str | Path, *, thorough: bool = True) -> CheckReport:
             g = int(gname[1:])
             members = np.flatnonzero((groups == g) & finished)
             if members.size == 0:
+                continue
+            n_rows = int(grp.attrs.get("n_rows", -1))
+            outside = members[(rows[members] < 0) | (rows[members] >= n_rows)]
+            if outside.size:
+                i = int(outside[0])
+                rep.file_problems.append(
+                    f"{outside.size} rows point outside /arrays/{gname} (e.g. {names[i]}: "
+                    f"row {int(rows[i])} of {n_rows}); the scenario table is damaged")
                 continue
             order = np.argsort(rows[members])
             members = members[order]
@@ -366,6 +384,108 @@ def check_study(path: str | Path, *, thorough: bool = True) -> CheckReport:
                         if not np.isfinite(v).all():
                             problem(i, f"{name} has non-finite values in an ok row")
     return rep
+
+
+#: every value /scenarios/status may hold
+STATUS_VALUES = ("ok", "diverged", "failed", "pending")
+
+
+def _read_objects(f: h5py.File, rep: CheckReport) -> None:
+    """Open every object and read its attributes, and read every dataset of the table
+    (/scenarios, /runs) and every small one: damage outside the finished rows' arrays
+    (a garbled parameter column) must not pass as a healthy file."""
+    problems: list[str] = []
+
+    def walk(grp: h5py.Group, prefix: str) -> None:
+        try:
+            keys = list(grp.keys())
+        except Exception as exc:  # noqa: BLE001 - any failure of the library is damage
+            problems.append(f"/{prefix} cannot be listed ({_hdf5_message(exc)[:100]})")
+            return
+        for key in keys:
+            name = f"{prefix}{key}"
+            try:
+                obj = grp[key]
+                dict(obj.attrs)
+                if isinstance(obj, h5py.Dataset) and (
+                        not name.startswith("arrays/")
+                        or obj.size * obj.dtype.itemsize < 1 << 20):
+                    obj[()]
+            except Exception as exc:  # noqa: BLE001
+                problems.append(f"/{name} cannot be read ({_hdf5_message(exc)[:100]})")
+                continue
+            if isinstance(obj, h5py.Group):
+                walk(obj, name + "/")
+
+    walk(f, "")
+    if problems:
+        more = f" and {len(problems) - 3} more" if len(problems) > 3 else ""
+        rep.file_problems.append("; ".join(problems[:3]) + more)
+
+
+def _check_ids(sc: h5py.Group, names: np.ndarray, rep: CheckReport) -> None:
+    """Each row's id must be the hash of its stored config and repeat (the resume key)."""
+    from fptmpc.studies.spec import scenario_id
+
+    try:
+        ids = _strings(sc["id"])
+        configs = _strings(sc["config_json"])
+        repeats = sc["repeat"][:]
+    except (OSError, KeyError):
+        return  # an older layout (no config column): nothing to compare with
+    bad = [i for i in range(ids.size)
+           if scenario_id(str(configs[i]), int(repeats[i])) != str(ids[i])]
+    if bad:
+        rep.file_problems.append(
+            f"{len(bad)} rows have an id that is not the hash of their stored config (e.g. "
+            f"{names[bad[0]]}: {str(ids[bad[0]])!r}); the scenario table was altered")
+
+
+def check_study_isolated(path: str | Path, *, thorough: bool = True) -> CheckReport:
+    """:func:`check_study` in a subprocess: a damaged file can make the HDF5 library
+    abort or loop, which here becomes :class:`DamagedFile` with the reason, not a
+    crash or a hang of this process.  Timeout 30 s plus 1 s per 20 MB of file."""
+    import os
+    import subprocess
+    import sys
+
+    path = Path(path)
+    if not path.exists():
+        raise StoreError(f"{path}: no such file; give the .h5 file `fptmpc run` wrote")
+    timeout = 30.0 + path.stat().st_size / 20e6
+    script = ("import dataclasses, json, sys\n"
+              "from fptmpc.studies.store_read import StoreError, DamagedFile, check_study\n"
+              "try:\n"
+              "    rep = check_study(sys.argv[1], thorough=sys.argv[2] == '1')\n"
+              "except StoreError as exc:\n"
+              "    print(json.dumps({'error': str(exc), "
+              "'damaged': isinstance(exc, DamagedFile)}))\n"
+              "else:\n"
+              "    print(json.dumps({'report': dataclasses.asdict(rep)}))\n")
+    try:
+        res = subprocess.run([sys.executable, "-c", script, str(path), "1" if thorough else
+                              "0"], capture_output=True, text=True, timeout=timeout,
+                             env={**os.environ, "HDF5_USE_FILE_LOCKING": "FALSE"})
+    except subprocess.TimeoutExpired:
+        raise DamagedFile(f"{path} is damaged: reading it did not finish within "
+                          f"{timeout:.0f} s. If it is a copy, copy it again from the "
+                          f"original") from None
+    lines = res.stdout.strip().splitlines()
+    try:
+        out = json.loads(lines[-1]) if res.returncode == 0 and lines else None
+    except ValueError:
+        out = None
+    if out is None:
+        err = [ln for ln in res.stderr.strip().splitlines() if ln.strip()]
+        why = f"it crashed with signal {-res.returncode}" if res.returncode < 0 else \
+            err[-1][:200] if err else f"exit code {res.returncode}"
+        raise DamagedFile(f"{path} is damaged: the HDF5 library failed while reading it "
+                          f"({why}). If it is a copy, copy it again from the original")
+    if "error" in out:
+        raise (DamagedFile if out["damaged"] else StoreError)(out["error"])
+    d = out["report"]
+    rows = [RowProblem(**r) for r in d.pop("rows")]
+    return CheckReport(**d, rows=rows)
 
 
 def load_json_attr(f: h5py.File, key: str, default: Any) -> Any:

@@ -75,6 +75,8 @@ def upgrade_file(path: str | Path, *, output: str | Path | None = None,
     path = Path(path)
     real = Path(os.path.realpath(path))
     target = Path(os.path.realpath(output)) if output else real
+    with open_reader(real, study_only=False):  # a damaged file is answered (DamagedFile)
+        pass  # before this process holds the lock, whose holder readers take for a writer
     lock = WriterLock(real, "fptmpc upgrade").acquire()
     try:
         with open_reader(real) as src:

@@ -547,3 +547,22 @@ def test_schema_doc_names_every_dataset():
             "grid_point", "control", "iteration", "eigen_index", "t_horizon", "runs",
             "git_commit", "git_dirty", "pending_at_start", "completed", "outcome"]:
         assert f"`{name}`" in doc, name
+
+
+@pytest.mark.parametrize("change,word", [({"float32": True}, "float32 = false"),
+                                         ({"trajectory_step": 0.1}, "trajectory_step = (none")])
+def test_resume_refuses_other_store_options_instead_of_failing_every_row(tmp_path, study,
+                                                                        results, change, word):
+    """float32 and trajectory_step fix the file's arrays like the level does: a resume
+    asking for others is refused (it used to compute every pending row and store it as
+    failed, which only --overwrite could undo)."""
+    st, sc = study
+    path = tmp_path / "opt.h5"
+    with StudyStore.open(path, st, sc, options=opts(st, "summary")) as store:
+        store.write([(0, results[0], 1.0)])
+    with pytest.raises(StoreError) as info:
+        StudyStore.open(path, st, sc, options=opts(st, "summary", **change))
+    msg = str(info.value)
+    assert f"was written with [store] {word}" in msg and "--overwrite" not in msg
+    with StudyStore.open(path, st, sc, options=opts(st, "summary")) as store:
+        assert store.pending() == list(range(1, len(sc)))  # the same options resume

@@ -127,6 +127,7 @@ def test_every_command_answers_a_damaged_file_in_one_line_within_5_s(tmp_path, r
         for path in sys.argv[2:]:
             for cmd in (["status", path], ["check", path], ["summary", path],
                         ["figures", path, "-o", path + ".figs"],
+                        ["upgrade", path, "-o", path + ".up.h5"],
                         ["run", sys.argv[1], "-o", path]):
                 err, std = io.StringIO(), io.StringIO()
                 t0 = time.monotonic()
@@ -146,7 +147,9 @@ def test_every_command_answers_a_damaged_file_in_one_line_within_5_s(tmp_path, r
         assert secs < 5.0, where
         lines = err.strip().splitlines()
         assert len(lines) == 1 and "Traceback" not in err and std == "", where
-        assert "is damaged" in lines[0] and "fptmpc check" in lines[0], where
+        assert "is damaged" in lines[0], where
+        # every other command points to `fptmpc check`; check itself does not (circular)
+        assert ("`fptmpc check" in lines[0]) == (cmd != "check"), where
         assert "--overwrite" not in lines[0], where
         if "truncated" in Path(path).name or "half" in Path(path).name:
             assert "truncated at" in lines[0], where
@@ -171,6 +174,39 @@ def test_ok_rows_with_unreadable_or_nan_arrays_are_found_and_resume_refuses(tmp_
     with pytest.raises(StoreError, match="2 finished rows cannot be read back") as info:
         StudyStore.open(path, st, sc)
     assert "--overwrite" not in str(info.value)
+
+
+@pytest.mark.parametrize("tamper,problem", [
+    (lambda f: f["scenarios/status"].__setitem__(0, b"okay"),
+     "1 rows have a status that is none of ok, diverged, failed, pending"),
+    (lambda f: f["scenarios/id"].__setitem__(1, "deadbeefdeadbeef"),
+     "1 rows have an id that is not the hash of their stored config"),
+    (lambda f: f["scenarios/row"].__setitem__(2, 99), "1 rows point outside /arrays/g0"),
+    ("header", "/scenarios/params/T cannot be read"),
+])
+def test_check_finds_a_damaged_or_altered_table_and_resume_refuses(tmp_path, result, tamper,
+                                                                   problem):
+    """Damage outside the finished rows' arrays: an unknown status, an id that is not its
+    config's hash, a row index outside its group, a garbled object header of a parameter
+    column.  `fptmpc check` names it (exit 1, no traceback) and a resume refuses."""
+    path = tmp_path / "t.h5"
+    st, sc = write_study(path, result)
+    if tamper == "header":
+        with h5py.File(path, "r") as f:
+            addr = h5py.h5o.get_info(f["scenarios/params/T"].id).addr
+        with open(path, "r+b") as fh:  # the object header's signature and version
+            fh.seek(addr)
+            fh.write(b"\xff" * 8)
+    else:
+        with h5py.File(path, "r+") as f:
+            tamper(f)
+    res = subprocess.run([sys.executable, "-m", "fptmpc.studies.cli", "check", str(path)],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 1, res.stdout + res.stderr
+    assert problem in res.stdout and "Traceback" not in res.stderr
+    with pytest.raises(StoreError) as info:
+        StudyStore.open(path, st, sc)
+    assert "--overwrite" not in str(info.value) and "fptmpc check" in str(info.value)
 
 
 def test_file_held_by_a_reader_is_named_and_never_overwrite(tmp_path, result):
