@@ -250,6 +250,11 @@ class ExactConfig(PlantConfig):
             v = getattr(self, name)
             if not _is_real(v) or math.isnan(float(v)):
                 raise ValueError(f"{prefix}.{name}: expected a number (or inf), got {v!r}")
+        if float(self.u_max) == -math.inf or float(self.u_min) == math.inf:
+            name = "u_max" if float(self.u_max) == -math.inf else "u_min"
+            raise ValueError(f"{prefix}.{name}: {getattr(self, name)!r} leaves no admissible "
+                             f"input; use a finite limit (or {'inf' if name == 'u_max' else '-inf'}"
+                             f" for none)")
         if not float(self.u_min) < float(self.u_max):
             raise ValueError(f"{prefix}.u_min: must be < {prefix}.u_max, got "
                              f"u_min = {self.u_min!r}, u_max = {self.u_max!r}")

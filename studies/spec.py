@@ -251,7 +251,9 @@ def parse_study(text: str, source: str = "<study>") -> Study:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise StudyError(f"{source}: not valid TOML: {exc}") from None
+        hint = "; a key is given twice (T and \"T\" are the same key): keep one" \
+            if "overwrite a value" in str(exc) else ""
+        raise StudyError(f"{source}: not valid TOML: {exc}{hint}") from None
     for key in data:
         if key not in _TABLES:
             raise StudyError(f"{source}: unknown table [{key}]{_suggest(key, _TABLES)}; "
@@ -392,6 +394,14 @@ def _check_path(key: str, source: str, where: str) -> type:
                 ("parameter units", '"N/m"')
             raise StudyError(f"{source}: {where} {key}: a table of the plant's {what}; "
                              f"name each one, e.g. {head}.{leaf}.k = {example}")
+        if head in ("exact", "approximate", "generator") and leaf.split(".")[0] in (
+                "param", "parameters", "unit") and "." in leaf:
+            right = "params" if leaf.startswith("param") else "units"
+            raise StudyError(f"{source}: {where} {key}: no such plant field (did you mean "
+                             f"{head}.{right}.{leaf.split('.', 1)[1]}?)")
+        if head in ("approximate", "generator") and f"exact.{leaf}" in paths:
+            raise StudyError(f"{source}: {where} {key}: only the exact plant (the one the "
+                             f"controller drives) has {leaf}; set exact.{leaf}")
         if head in ("exact", "approximate", "generator") and leaf and "." not in leaf:
             raise StudyError(f"{source}: {where} {key}: no such plant field; a plant's own "
                              f"parameters live under {head}.params (did you mean "

@@ -104,6 +104,14 @@ def _damaged(path: Path, what: str) -> DamagedFile:
                        f"readable. If it is a copy, copy it again from the original")
 
 
+def _looks_like_study(head: bytes) -> bool:
+    try:
+        text = bytes(head).decode("utf-8")
+    except UnicodeDecodeError:
+        return False
+    return "[study]" in text
+
+
 def inspect_file(path: str | Path) -> FileHeader:
     """Read and validate the HDF5 superblock of ``path`` with plain file I/O.
 
@@ -134,6 +142,10 @@ def inspect_file(path: str | Path) -> FileHeader:
     if size == 0:
         raise _damaged(path, "the file is empty (0 bytes)")
     if offset < 0:
+        if str(path).endswith(".toml") or _looks_like_study(head):
+            raise StoreError(f"{path}: is a study file (TOML text), not a study's results; "
+                             f"`fptmpc show {path}` describes it, `fptmpc run {path}` "
+                             f"writes its .h5 file")
         raise _damaged(path, f"no HDF5 signature in its first bytes ({size} bytes of "
                              f"something else)")
     version = head[8]

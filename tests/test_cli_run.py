@@ -67,6 +67,17 @@ def test_bad_arguments_exit_2(argv, expected, capsys, monkeypatch):
      '[grid] controller.A: given twice, as "controller.A" and as controller.A'),
     (b'[study]\nname = "t"\n[grid]\n"cost.alpha_x" = [2, 2.0]\n',
      "[grid] cost.alpha_x: values 2 and 2.0 are equal"),
+    (b'[study]\nname = "t"\n[base]\nT = 0.5\n"T" = 1.0\n',
+     'a key is given twice (T and "T" are the same key): keep one'),
+    (b'[study]\nname = "t"\n[base]\nexact.param.g = 1.0\n',
+     "[base] exact.param.g: no such plant field (did you mean exact.params.g?)"),
+    (b'[study]\nname = "t"\n[base]\napproximate.u_min = 1.0\n',
+     "only the exact plant (the one the controller drives) has u_min; set exact.u_min"),
+    (b'[study]\nname = "t"\n[base]\nexact.u_max = -inf\n',
+     "exact.u_max: -inf leaves no admissible input"),
+    (b'[study]\nname = "t"\n[base.exact]\nkind = "expression"\nf = "u - k*x"\n'
+     b'params = { k = 1.0 }\n[grid]\n"exact.params.kk" = [1.0, 2.0]\n',
+     "[grid] exact.params.kk: exact.f uses no parameter 'kk' in any scenario"),
 ])
 def test_bad_study_files_are_one_line_messages(content, expected, tmp_path, capsys):
     """Each of these gave a traceback or a silently wrong study before."""

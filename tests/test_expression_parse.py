@@ -199,3 +199,44 @@ def test_the_kind_is_built_in_and_cannot_be_replaced():
     assert engine.plant_class("expression") is engine.ExpressionPlant
     with pytest.raises(ValueError, match="built-in"):
         engine.register_plant("expression", engine.Duffing)
+
+
+@pytest.mark.parametrize("params,folded", [({"ℓ": 10.0, "l": 2.0}, "'l'"),
+                                           ({"𝑢": 5.0}, "'u'"), ({"µ": 1.0}, "'μ'")])
+def test_parameter_names_python_folds_are_refused_naming_the_folded_form(params, folded):
+    """Python reads identifiers in NFKC form: ``ℓ`` in f is ``l``; a parameter declared
+    as ``ℓ`` would silently be another name (here another parameter or the input u)."""
+    name = next(iter(params))
+    with pytest.raises(ValueError, match=rf"^{name}: Python reads the name .* as {folded}"):
+        engine.ExpressionPlant(f"u + x*{name}", params=params)
+    assert engine.ExpressionPlant("u*μ", params={"μ": 2.0}).f(0.0, 0.0, 1.0) == 2.0
+
+
+@pytest.mark.parametrize("text,match", [
+    ("x**1e300 + u", r"the exponent in x\*\*1e300 is beyond ±1000"),
+    ("u + (-1)**x", r"a power with a varying exponent needs a positive base"),
+])
+def test_powers_that_cannot_be_generated_are_refused(text, match):
+    with pytest.raises(ValueError, match=match):
+        engine.ExpressionPlant(text)
+
+
+def test_extreme_constants_generate_or_are_refused_by_name():
+    from fptmpc.engine.expression_codegen import generate_source
+    from fptmpc.engine.expression_tree import parse_expression
+
+    tiny = engine.ExpressionPlant("u*1e-320 + u")
+    assert tiny.partials(1.0, 1.0, 1.0)[3] == 1.0  # f_u = 1 + 1e-320 rounds to 1
+    assert len(generate_source(parse_expression("u*(x + v)**1000"), ())) < 2000  # fast
+    with pytest.raises(ValueError, match=r"^f: a coefficient .* beyond the range of a float"):
+        generate_source(parse_expression("(1e200*x)**2 + u"), ())
+    with pytest.raises(ValueError, match=r"^f: the derivatives of .* are complex"):
+        generate_source(parse_expression("u + sqrt(-1 - x**2)"), ())
+    with pytest.raises(ValueError, match=r"^a: must be finite"):
+        engine.ExpressionPlant("u*a", params={"a": 10**400})
+
+
+def test_validation_does_not_depend_on_what_was_built_before():
+    engine.ExpressionPlant("u*a", params={"a": 1})
+    with pytest.raises(ValueError, match=r"^a: expected a number, got True"):
+        engine.ExpressionPlant("u*a", params={"a": True})

@@ -421,3 +421,13 @@ def _cli_disk_full_injected(tmp_path: Path, study: Path) -> None:
 
 
 
+
+
+def test_a_study_file_given_for_results_is_named_as_such(tmp_path):
+    study = tmp_path / "s.toml"
+    study.write_text(TEXT)
+    res = subprocess.run([sys.executable, "-m", "fptmpc.studies.cli", "check", str(study)],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2
+    assert "is a study file (TOML text), not a study's results; `fptmpc show" in res.stderr
+    assert "damaged" not in res.stderr
