@@ -309,11 +309,19 @@ class StudyStore:
         """Append this run to /runs (before SWMR mode, which allows no resizing)."""
         runs = self._f["runs"]
         n = runs["start"].shape[0]
+        pending = len(self.pending())
+        for k in range(n):  # runs that died without closing (SIGKILL, power loss)
+            if runs["outcome"][k].decode(errors="replace").rstrip("\x00") == "running":
+                # this process holds the writer lock, so that run has ended; it finished
+                # what was pending at its start and no longer was at the next run's start
+                after = int(runs["pending_at_start"][k + 1]) if k + 1 < n else pending
+                runs["outcome"][k] = b"killed"
+                runs["completed"][k] = max(0, int(runs["pending_at_start"][k]) - after)
         for name in (*RUN_FIELDS, "run"):
             runs[name].resize((n + 1,))
         rec = reproducibility_record()
         values = {"start": _now(), "end": "", "mode": "fresh" if self.created else "resumed",
-                  "outcome": "running", "pending_at_start": len(self.pending()),
+                  "outcome": "running", "pending_at_start": pending,
                   "completed": 0, "store_level": self.level, "pid": os.getpid(),
                   "command": command[:250], **{k: rec[k] for k in rec if k in RUN_FIELDS}}
         runs["run"][n] = n

@@ -25,6 +25,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from fptmpc.engine.config import field_info
 from fptmpc.studies.store_format import (
     SCHEMA,
     SCHEMA_VERSION,
@@ -143,9 +144,18 @@ def _convert(src: h5py.File, out: Path) -> UpgradeReport:
             values = values.astype(np.int8)
         elif values.dtype.kind in "OUS":
             values = np.array([str(v) for v in values], dtype=object)
-        units = ds.attrs.get("units")
-        params.append(ParamColumn(_rename(key), values, None if units is None else str(units),
-                                  str(ds.attrs.get("long_name", key)), is_bool))
+        units, long_name = ds.attrs.get("units"), ds.attrs.get("long_name")
+        new_key = _rename(key)
+        try:  # schema 1 wrote neither: the field reference's (schema 1 had m and N only)
+            info = field_info(new_key)
+        except ValueError:
+            info = None
+        if units is None and info is not None:
+            units = info.unit
+        if (long_name is None or str(long_name) == key) and info is not None and info.doc:
+            long_name = info.doc
+        params.append(ParamColumn(new_key, values, None if units is None else str(units),
+                                  str(long_name if long_name is not None else key), is_bool))
     metric_names = list(sc["metrics"])
     # schema 1 had no actuator limits: the saturation share of a finished row is 0
     new_metrics = [m for m in ("saturation_fraction",) if m not in metric_names]

@@ -534,7 +534,9 @@ def test_killed_writer_leaves_a_readable_file_that_resumes(tmp_path, study, resu
     with h5py.File(path, "r") as f:  # closed by us: plain readers work again
         g, r = int(f["scenarios/group"][2]), int(f["scenarios/row"][2])
         np.testing.assert_array_equal(f[f"arrays/g{g}/force"][r], results[2].arrays["force"])
-        assert f["runs/outcome"].asstr()[:].tolist() == ["finished", "running", "finished"]
+        # the killed run is marked so by the next one, with the 2 rows it finished
+        assert f["runs/outcome"].asstr()[:].tolist() == ["finished", "killed", "finished"]
+        assert f["runs/completed"][1] == 2
 
 
 def test_schema_doc_names_every_dataset():

@@ -70,6 +70,10 @@ def test_upgrade_converts_every_value(v1, capsys):
         assert f.attrs["schema_version"] == 2 and f.attrs["upgraded_from_schema"] == 1
         assert "upgraded to schema 2" in f.attrs["history"]
         assert "exact.params.m" in f["scenarios/params"]
+        a_x = f["scenarios/params/cost.A_x"].attrs  # described like a fresh file's column
+        assert a_x["units"] == "m" and a_x["long_name"].startswith("tracking cost width")
+        assert all("units" in ds.attrs for ds in f["scenarios/params"].values()
+                   if ds.dtype.kind == "f")
         assert f["arrays/g0/time"].is_scale and f["arrays/g0/x_nominal"].ndim == 1
         for grp in f["arrays"].values():  # no LZF left anywhere
             for ds in grp.values():
