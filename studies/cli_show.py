@@ -46,7 +46,13 @@ def _changed_fields(cfg: Any, defaults: dict[str, Any]) -> dict[str, Any]:
     from fptmpc.engine.config import config_to_flat
 
     flat = config_to_flat(cfg)
-    return {k: v for k, v in flat.items() if k != "name" and defaults.get(k, _MISSING) != v}
+    other_kind = {k.split(".")[0] for k, v in flat.items()
+                  if k.endswith(".kind") and defaults.get(k, _MISSING) != v}
+    # a role with another plant kind: all its fields (a parameter that happens to equal
+    # the default Duffing's, like l = 0.4, is still this plant's own)
+    return {k: v for k, v in flat.items() if k != "name" and (
+        defaults.get(k, _MISSING) != v or (k.split(".")[0] in other_kind and k.split(".")[1]
+                                            in ("kind", "f", "params", "units")))}
 
 
 _MISSING = object()

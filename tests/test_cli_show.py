@@ -110,3 +110,19 @@ def test_calibrate_measures_this_machine(capsys):
         sum(cost_units(s.config) for s in load_study(path).expand()) * e["seconds_per_unit"])
     rc, text, _ = show(capsys, str(path), "--calibrate")
     assert "s per cost unit, measured here (--calibrate)" in text
+
+
+def test_show_lists_every_parameter_of_a_plant_of_another_kind(tmp_path, capsys):
+    """An expression generator whose parameters equal the default Duffing's values is
+    still shown whole (its l = 0.4 is its own, not a default)."""
+    study = tmp_path / "expr.toml"
+    study.write_text('[study]\nname = "expr"\n[base]\nT = 0.2\n[base.generator]\n'
+                     'kind = "expression"\nf = "(-k*x - l*x**3 - b*v + u)/m"\n'
+                     'params = { m = 0.9, k = 90.0, l = 0.4, b = 0.7 }\n')
+    rc, out, _ = show(capsys, str(study), "--json")
+    assert rc == 0
+    fields = json.loads(out)["configs"][0]["fields"]
+    assert {k: fields[k] for k in fields if k.startswith("generator.params.")} == {
+        "generator.params.m": 0.9, "generator.params.k": 90.0, "generator.params.l": 0.4,
+        "generator.params.b": 0.7}
+    assert "exact.integrator" not in fields
