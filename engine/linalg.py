@@ -12,8 +12,9 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["norm2", "power_lambda_max", "solve_small", "band_ldlt", "band_ldlt_solve",
-           "band_matvec", "band_to_dense", "band_to_dense_into", "count_below",
+__all__ = ["norm2", "power_lambda_max", "power_steps", "solve_small", "band_ldlt",
+           "band_ldlt_solve", "band_matvec", "band_matvec2", "band_to_dense",
+           "band_to_dense_into", "count_below",
            "extreme_abs_eigs", "dense_eigvalsh", "jtj_eigenvalues_of_band"]
 
 
@@ -204,6 +205,57 @@ def band_matvec(band, v, out):
             out[r] += a * vc
             acc += a * v[r]
         out[cc] += acc
+
+
+@njit(cache=True, nogil=True)
+def band_matvec2(band, a, out_a, b, out_b):
+    """out_a = J a and out_b = J b, each bit for bit as :func:`band_matvec`.  Small
+    horizons are latency-bound (each output is one serial chain of additions), so the
+    two independent products in one pass cost about one; large ones use the scalar
+    window of band_matvec twice.  Modified in place: out_a, out_b."""
+    n = a.shape[0]
+    if n > 64:
+        band_matvec(band, a, out_a)
+        band_matvec(band, b, out_b)
+        return
+    nb = band.shape[0] - 1
+    for i in range(n):
+        out_a[i] = band[0, i] * a[i]
+        out_b[i] = band[0, i] * b[i]
+    for c in range(n):
+        ac = a[c]
+        bc = b[c]
+        acc_a = 0.0
+        acc_b = 0.0
+        for d in range(1, nb + 1):
+            r = c + d
+            if r >= n:
+                break
+            w = band[d, c]
+            out_a[r] += w * ac
+            acc_a += w * a[r]
+            out_b[r] += w * bc
+            acc_b += w * b[r]
+        out_a[c] += acc_a
+        out_b[c] += acc_b
+
+
+@njit(cache=True, nogil=True)
+def power_steps(band, v, w, steps):
+    """``steps`` power-iteration steps on J from the unit vector v, as the loop of
+    :func:`power_lambda_max` (no re-normalisation first); returns ‖J v‖² of the last
+    step (0 if J v = 0).  Modified in place: v, w."""
+    n = v.shape[0]
+    lam = 0.0
+    for _ in range(steps):
+        band_matvec(band, v, w)
+        nw = norm2(w)
+        if nw == 0.0:
+            return 0.0
+        lam = nw * nw
+        for i in range(n):
+            v[i] = w[i] / nw
+    return lam
 
 
 @njit(cache=True, nogil=True)

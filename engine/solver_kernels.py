@@ -52,9 +52,11 @@ from fptmpc.engine.linalg import (
     band_ldlt,
     band_ldlt_solve,
     band_matvec,
+    band_matvec2,
     extreme_abs_eigs,
     norm2,
     power_lambda_max,
+    power_steps,
     solve_small,
 )
 from fptmpc.engine.phi import phi_value
@@ -146,14 +148,34 @@ def fpt(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, dp
             return 0, it, A
         if it == iters:
             break
-        band_matvec(band, grad, hv)
-        hn = norm2(hv)
-        if hn == 0.0:
-            return 5, it, A
-        if A_opt > 0.0:
-            lam_seen = safe_lambda(z, x1, x2, xn, cp, th, dt, band, gn, hv, hn, pkind, gain,
-                                   xi, kappa, dphi, it, lam_seen, pv, work, zt, gt, bt)
+        if A_opt > 0.0 and it > 0:
+            # J∇Φ and the first of the 3 warm power steps of safe_lambda in one pass
+            # (independent products; same operations as apart, so the same bits)
+            nv = norm2(pv)
+            for i in range(pv.shape[0]):
+                pv[i] /= nv
+            band_matvec2(band, grad, hv, pv, work)
+            hn = norm2(hv)
+            if hn == 0.0:
+                return 5, it, A
+            nw = norm2(work)
+            lam = 0.0  # power_lambda_max's value: 0 if any step's J v vanishes
+            if nw != 0.0:
+                for i in range(pv.shape[0]):
+                    pv[i] = work[i] / nw
+                lam = power_steps(band, pv, work, 2)
+            lam_seen = max(lam_seen, lam, 1e-300)
             A = -kappa / (dphi * lam_seen)
+        else:
+            band_matvec(band, grad, hv)
+            hn = norm2(hv)
+            if hn == 0.0:
+                return 5, it, A
+            if A_opt > 0.0:
+                lam_seen = safe_lambda(z, x1, x2, xn, cp, th, dt, band, gn, hv, hn, pkind,
+                                       gain, xi, kappa, dphi, it, lam_seen, pv, work, zt, gt,
+                                       bt)
+                A = -kappa / (dphi * lam_seen)
         step = (phi_value(pkind, gain, A * hn + xi) - xi) / hn
         for i in range(z.shape[0]):
             z[i] += step * hv[i]

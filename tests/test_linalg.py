@@ -54,3 +54,40 @@ def _dense(band: np.ndarray) -> np.ndarray:
         for c in range(n - d):
             J[c + d, c] = J[c, c + d] = band[d, c]
     return J
+
+
+@pytest.mark.parametrize("n", [3, 12, 40, 64, 65, 300])
+def test_band_matvec2_is_two_band_matvecs_bit_for_bit(n):
+    from fptmpc.engine.linalg import band_matvec2
+
+    rng = np.random.default_rng(n)
+    band = _random_band(rng, 8, n)
+    a, b = rng.standard_normal(n), rng.standard_normal(n)
+    ra, rb = np.empty(n), np.empty(n)
+    band_matvec(band, a, ra)
+    band_matvec(band, b, rb)
+    oa, ob = np.full(n, np.nan), np.full(n, np.nan)
+    band_matvec2(band, a, oa, b, ob)
+    assert np.array_equal(oa, ra) and np.array_equal(ob, rb)
+
+
+def test_power_steps_continue_power_lambda_max_exactly():
+    from fptmpc.engine.linalg import power_lambda_max, power_steps
+
+    rng = np.random.default_rng(7)
+    band = _random_band(rng, 8, 30)
+    v1, w1 = rng.standard_normal(30), np.empty(30)
+    v2, w2 = v1.copy(), np.empty(30)
+    lam = power_lambda_max(band, v1, w1, 3, True)
+    v2 /= _norm2(v2)  # power_lambda_max normalises its warm vector first
+    assert power_steps(band, v2, w2, 3) == lam and np.array_equal(v1, v2)
+    J = _dense(band)
+    lam_true = np.max(np.abs(np.linalg.eigvalsh(J))) ** 2
+    v = np.ones(30) / np.sqrt(30.0)
+    assert power_steps(band, v, np.empty(30), 400) == pytest.approx(lam_true, rel=1e-6)
+
+
+def _norm2(v: np.ndarray) -> float:
+    from fptmpc.engine.linalg import norm2
+
+    return norm2(v)
