@@ -213,7 +213,12 @@ def plot_metric_grid(study: Study, metrics: list[str] | None = None, *,
     numeric_x = _is_numeric(xcol) and len(xvals) > 8
     xpos = {v: (v if numeric_x else i) for i, v in enumerate(xvals)}
     short = _short_names(axes_names)
-    combos = list(itertools.product(*(_axis_values(study.column(a)) for a in others)))
+    # only the combinations some scenario has (named scenarios need not span a product)
+    cols = [study.column(a) for a in others]
+    present = [c for c in itertools.product(*(_axis_values(col) for col in cols))
+               if np.logical_and.reduce([_eq(col, v) for col, v in zip(cols, c, strict=True)]
+                                        + [np.ones(len(study), bool)]).any()]
+    combos = present or [()]
     aggregate = len(combos) > max_lines
     if aggregate:
         line_axis = line_axis or (others[0] if others else None)
@@ -252,7 +257,7 @@ def plot_metric_grid(study: Study, metrics: list[str] | None = None, *,
             ax.plot(xs, ys, marker="o", ms=4, lw=1.2, color=color, label=label or "all")
             if aggregate:
                 ax.fill_between(xs, lo, hi, color=color, alpha=0.15, lw=0)
-        _style_panel(ax, m, y, x_axis, study)
+        _style_panel(ax, m, y, _with_unit(x_axis, study), study)
         if not numeric_x:
             ax.set_xticks(range(len(xvals)), [_fmt(v) for v in xvals])
             ax.set_xlim(-0.3, len(xvals) - 0.7)
@@ -267,6 +272,15 @@ def plot_metric_grid(study: Study, metrics: list[str] | None = None, *,
     fig.suptitle(f"Metrics of study {study.name!r} across its grid axes "
                  f"(x = {x_axis})", fontsize=11)
     return fig, panels[:n]
+
+
+def _with_unit(path: str, study: Study) -> str:
+    """``exact.params.c [1/s]``: an axis label with the parameter column's unit."""
+    try:
+        unit = study.units(path)
+    except (KeyError, ValueError):
+        unit = ""
+    return f"{path} [{unit}]" if unit and unit != "1" else path
 
 
 def _short_names(paths: list[str]) -> dict[str, str]:

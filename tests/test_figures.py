@@ -372,3 +372,22 @@ def test_figures_say_which_store_level_they_need(tmp_path, capsys):
     rc = main(["figures", str(met), "-o", str(tmp_path / "m"), "--all"])
     err = capsys.readouterr().err
     assert rc == 2 and "nothing to draw" in err and "fptmpc summary" in err
+
+
+def test_metric_grid_legend_has_only_the_combinations_that_exist(tmp_path):
+    """Named scenarios need not span the product of their overrides: two named scenarios
+    over controller.A x cost.A_x give two lines, not four; the x axis carries its unit."""
+    from fptmpc.studies.cli import main as cli
+
+    study = tmp_path / "named.toml"
+    study.write_text('[study]\nname = "named"\n[base]\nT = 0.2\n[grid]\nN = [6, 8]\n'
+                     '[[scenario]]\nname = "a"\n"controller.A" = -3.0\n"cost.A_x" = 0.1\n'
+                     '[[scenario]]\nname = "b"\n"controller.A" = -1.0\n"cost.A_x" = 0.05\n')
+    out = tmp_path / "named.h5"
+    assert cli(["run", str(study), "-o", str(out), "--serial"]) == 0
+    with open_study(out) as st:
+        _, panels = plot_metric_grid(st, x_axis="N")
+        _, by_width = plot_metric_grid(st, x_axis="cost.A_x")
+    labels = panels[0].get_legend_handles_labels()[1]
+    assert labels == ["A = -3, A_x = 0.1", "A = -1, A_x = 0.05"], labels
+    assert by_width[0].get_xlabel() == "cost.A_x [m]" and panels[0].get_xlabel() == "N"
