@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import signal
 import sys
@@ -210,12 +211,12 @@ def _cluster_options(args: argparse.Namespace) -> dict:
              f"only, and {why}")
     tls = TLSFiles(args.tls_ca_file, args.tls_cert, args.tls_key)
     if tls.given() and not external:
-        raise _BadInput("--tls-*: only for an external tls:// scheduler (the embedded "
-                        "cluster makes its own credentials)")
+        raise _BadInput("--tls-*: only for an external tls:// scheduler (--serial needs "
+                        "none, the embedded cluster makes its own credentials)")
     for flag, value in (("--connect-timeout", args.connect_timeout),
                         ("--wait-workers", args.wait_workers)):
-        if value is not None and not value > 0:
-            raise _BadInput(f"{flag}: must be a number of seconds > 0, got {value:g}")
+        if value is not None and not 0 < value < math.inf:
+            raise _BadInput(f"{flag}: must be a finite number of seconds > 0, got {value:g}")
     options = dict(external=external, scheduler=scheduler, workers=args.workers or 2,
                    scheduler_file=args.scheduler_file, tls=tls, wait_workers=args.wait_workers,
                    notify=_say)

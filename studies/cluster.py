@@ -256,9 +256,52 @@ def _say(notify: Callable[[str], None] | None, text: str) -> None:
         notify(text)
 
 
+def _probe_scheduler(address: str, security: Security | None, timeout_s: float) -> None:
+    """Ask ``address`` for its identity within ``timeout_s`` seconds in all (a port that
+    accepts but is no Dask scheduler, e.g. the dashboard's 8787, makes Client wait
+    without end); ClusterError if no scheduler answers."""
+    import asyncio
+
+    from distributed.comm import connect
+
+    async def identity() -> object:
+        args = security.get_connection_args("client") if security is not None else {}
+        comm = await connect(address, timeout=timeout_s, **args)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    try:
+        asyncio.get_running_loop()
+        return  # inside a running event loop (a notebook): Client's own timeout applies
+    except RuntimeError:
+        pass
+    silent = ClusterError(
+        f"--scheduler: nothing at {address} answered as a Dask scheduler within "
+        f"{timeout_s:g} s; check the address and port (the scheduler listens on 8786 "
+        f"by default; 8787 is its dashboard)")
+    try:  # connect's own timeout first (refused, unreachable); then the silent port's
+        reply = asyncio.run(asyncio.wait_for(identity(), timeout_s + 2.0))
+    except TimeoutError:
+        raise silent from None
+    except Exception as exc:  # noqa: BLE001 - OSError, ssl errors, a handshake timeout
+        reason = str(exc) or type(exc).__name__
+        if "handshake" in reason:
+            raise silent from None
+        raise ClusterError(f"--scheduler: cannot connect to the scheduler at {address} "
+                           f"within {timeout_s:g} s ({reason}); check that `dask scheduler` "
+                           f"runs there and that its port is reachable from here") from None
+    if not (isinstance(reply, dict) and reply.get("type") == "Scheduler"):
+        raise ClusterError(f"--scheduler: {address} answered, but not as a Dask scheduler "
+                           f"(it said {str(reply)[:80]!r}); check the address and port")
+
+
 def _connect(address: str, security: Security | None, timeout_s: float) -> Client:
     from distributed import Client
 
+    _probe_scheduler(address, security, timeout_s)
     try:
         return Client(address, security=security, timeout=timeout_s,
                       set_as_default=False)

@@ -297,8 +297,10 @@ def run_cli(capsys, *argv: str) -> tuple[int, str, str]:
      "dask scheduler --scheduler-file missing.json"),
     (["--scheduler-file", "garbage.json", "--connect-timeout", "0.3"],
      "garbage.json: not a Dask scheduler file"),
-    (["--wait-workers", "0", "--scheduler", "h:1"], "--wait-workers: must be a number of "
-                                                    "seconds > 0"),
+    (["--wait-workers", "0", "--scheduler", "h:1"], "--wait-workers: must be a finite "
+                                                    "number of seconds > 0"),
+    (["--connect-timeout", "inf", "--scheduler", "h:1"], "--connect-timeout: must be a "
+                                                         "finite number of seconds > 0"),
 ])
 def test_bad_cluster_options_are_one_line_messages_before_any_file(extra, expected, tmp_path,
                                                                    capsys, monkeypatch):
@@ -324,6 +326,26 @@ def test_unreachable_scheduler_fails_fast_leaving_no_file(tmp_path, capsys):
     assert "--scheduler: cannot connect to the scheduler at tcp://127.0.0.1:1 within 3 s" \
         in err
     assert "Traceback" not in err and not list(tmp_path.glob("u.h5*"))
+
+
+def test_a_port_that_is_no_scheduler_fails_within_the_timeout(tmp_path, capsys):
+    """A port that accepts and then says nothing (or HTTP, like the dashboard's 8787) made
+    the Dask client wait without end despite --connect-timeout."""
+    import socket
+
+    (tmp_path / "small.toml").write_text(SMALL)
+    with socket.socket() as srv:
+        srv.bind(("127.0.0.1", 0))
+        srv.listen(4)  # the kernel accepts the connection; nobody ever answers
+        port = srv.getsockname()[1]
+        t0 = time.monotonic()
+        rc, _, err = run_cli(capsys, "run", str(tmp_path / "small.toml"), "-o",
+                             str(tmp_path / "p.h5"), "--scheduler", f"127.0.0.1:{port}",
+                             "--connect-timeout", "2")
+        elapsed = time.monotonic() - t0
+    assert rc == 2 and elapsed < 15, (rc, elapsed, err)
+    assert f"nothing at tcp://127.0.0.1:{port} answered as a Dask scheduler within 2 s" in err
+    assert "Traceback" not in err and not list(tmp_path.glob("p.h5*"))
 
 
 def test_version_option(capsys):
