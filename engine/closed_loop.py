@@ -133,10 +133,10 @@ def _outcome(inp: LoopInputs, code: int, where: int, metrics: dict[str, float]
     if code == lk.LOOP_PLAN_DIVERGED:
         n0 = where * span
         return ("diverged", f"plan of horizon {where} (t = {n0 * cfg.dt:.4g} s) is non-finite "
-                f"or leaves |x| <= bound_x = {bound:g}", n0)
+                f"or leaves the region |x| <= bound_x = {bound:g}", n0)
     if code == lk.LOOP_STATE_DIVERGED:
         return ("diverged", f"plant state at step {where} (t = {(where + 1) * cfg.dt:.4g} s) "
-                f"is non-finite or leaves |q| <= bound_x = {bound:g}", where)
+                f"is non-finite or leaves the region |q| <= bound_x = {bound:g}", where)
     if code == lk.LOOP_SOLVER_NONFINITE:
         t0 = where * span * cfg.dt
         return ("failed", f"horizon {where} (t = {t0:.4g} s): the {cfg.solver.method} solver's "

@@ -188,7 +188,8 @@ def format_markdown(rows: Sequence[FieldRow]) -> str:
                                  _yes(r.paper), r.doc] for r in members])
     for kind, params in plants.items():
         out += ["", f"## Plant kind `{kind}`", "",
-                f"Parameters of a `{kind}` plant, set as `exact.params.NAME`, "
+                f"Parameters of {'an' if kind[0] in 'aeiou' else 'a'} `{kind}` plant, set as "
+                "`exact.params.NAME`, "
                 "`approximate.params.NAME` or `generator.params.NAME`. *Kind default* is "
                 "the value a plant of this kind takes when its parameter is left out; "
                 "*scenario default* is the value each role has when the study does not set "
