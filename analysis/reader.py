@@ -400,8 +400,13 @@ class Study:
             raise KeyError(f"{name!r}: no scenario of that name in {self.path or 'study'}{hint}")
         return self._name_index[name]
 
-    def scenario(self, name: str) -> Scenario:
-        """The scenario called ``name`` (e.g. ``"fast-loose-sharp"``)."""
+    def scenario(self, name: str | int) -> Scenario:
+        """The scenario called ``name`` (e.g. ``"fast-loose-sharp"``), or row ``name`` of
+        the table if it is an integer (as ``study[i]``)."""
+        if isinstance(name, (int, np.integer)) and not isinstance(name, bool):
+            return self[int(name)]
+        if not isinstance(name, str):
+            raise TypeError(f"scenario: expected a scenario name or a row index, got {name!r}")
         return Scenario(self, self._index_of_name(name))
 
     def __getitem__(self, key: str | int) -> Scenario:

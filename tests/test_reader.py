@@ -247,6 +247,9 @@ def test_lookup_errors_name_the_problem(paper_file, tmp_path):
             st.scenario("fast-loose-sharp")["x_plannn"]
         with pytest.raises(IndexError):
             st.at(8)
+        assert st.scenario(2).name == st.at(2).name  # an int is a row, as in st[2]
+        with pytest.raises(TypeError, match=r"^scenario: expected a scenario name or a row"):
+            st.scenario(2.0)
     bad = tmp_path / "other.h5"
     with h5py.File(bad, "w") as f:
         f.attrs["schema"] = "something-else"
