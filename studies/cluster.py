@@ -224,9 +224,16 @@ def check_package(expected: str | None) -> None:
     if mine != expected:
         import socket
 
+        where = socket.gethostname()
+        try:  # the worker's address names it among several on one host
+            from distributed import get_worker
+
+            where = f"{get_worker().address} ({where})"
+        except (ImportError, ValueError):
+            pass  # not in a Dask worker (the in-process runner)
         raise WorkerVersionError(
-            f"worker on {socket.gethostname()} runs {mine} but the client runs {expected}; "
-            f"install the client's fptmpc on every worker machine and restart the workers")
+            f"worker {where} runs {mine} but the client runs {expected}; install the "
+            f"client's fptmpc on every worker machine and restart the workers")
 
 
 def check_worker_versions(client: Client) -> None:

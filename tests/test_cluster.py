@@ -178,8 +178,9 @@ def test_workers_with_another_fptmpc_are_refused(client, tmp_path):
         assert "install the same fptmpc on every worker machine" in msg
         path = tmp_path / "v.h5"
         with StudyStore.open(path, study, sc) as store:
-            with pytest.raises(ClusterError, match="runs fptmpc 0.0.0-other .* but the client "
-                                                   "runs"):
+            with pytest.raises(ClusterError, match=r"worker (tls|tcp)://127\.0\.0\.1:\d+ \(.*\) "
+                                                   r"runs fptmpc 0.0.0-other .* but the client "
+                                                   r"runs"):
                 run_study(sc, store, client, batch_size=2)
         assert read_status(path).counts["pending"] == len(sc)  # nothing recorded as failed
     finally:
