@@ -40,16 +40,7 @@ def power_lambda_max(band, v, w, iters, warm):
     nv = norm2(v)
     for i in range(n):
         v[i] /= nv
-    lam = 0.0
-    for _ in range(iters):
-        band_matvec(band, v, w)
-        nw = norm2(w)
-        if nw == 0.0:
-            return 0.0
-        lam = nw * nw  # ‖J v‖² with ‖v‖ = 1: Rayleigh quotient of J²
-        for i in range(n):
-            v[i] = w[i] / nw
-    return lam
+    return power_steps(band, v, w, iters)
 
 
 @njit(cache=True, nogil=True)
@@ -242,9 +233,9 @@ def band_matvec2(band, a, out_a, b, out_b):
 
 @njit(cache=True, nogil=True)
 def power_steps(band, v, w, steps):
-    """``steps`` power-iteration steps on J from the unit vector v, as the loop of
-    :func:`power_lambda_max` (no re-normalisation first); returns ‖J v‖² of the last
-    step (0 if J v = 0).  Modified in place: v, w."""
+    """``steps`` power-iteration steps on J from the unit vector v (no normalisation
+    first; :func:`power_lambda_max` normalises, then calls this); returns ‖J v‖² of the
+    last step (0 if J v = 0).  Modified in place: v, w."""
     n = v.shape[0]
     lam = 0.0
     for _ in range(steps):
@@ -252,7 +243,7 @@ def power_steps(band, v, w, steps):
         nw = norm2(w)
         if nw == 0.0:
             return 0.0
-        lam = nw * nw
+        lam = nw * nw  # ‖J v‖² with ‖v‖ = 1: Rayleigh quotient of J²
         for i in range(n):
             v[i] = w[i] / nw
     return lam

@@ -310,13 +310,15 @@ def _check_sweeps(study: Study) -> None:
     nothing: most likely a typo of the name)."""
     from fptmpc.engine.expression_tree import parse_expression
 
+    configs = None
     for table, axes in (("[grid]", study.grid), ("[zip]", study.zip)):
         for key in axes:
             parts = key.split(".")
             if len(parts) != 3 or parts[0] not in PLANT_ROLES or parts[1] != "params":
                 continue
             role, name = parts[0], parts[2]
-            configs = [study._named_config(i) for i in range(max(1, len(study.named)))]
+            if configs is None:
+                configs = [study._named_config(i) for i in range(max(1, len(study.named)))]
             kinds = {getattr(c, role).kind for c in configs} | set(
                 study.grid.get(f"{role}.kind", [])) | set(study.zip.get(f"{role}.kind", []))
             if kinds != {"expression"}:

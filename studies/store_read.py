@@ -272,7 +272,9 @@ def check_study(path: str | Path, *, thorough: bool = True) -> CheckReport:
     """Verify every finished row of a study file: its table entries and arrays are
     readable, and an ``ok`` row's trajectories, plans, residuals and metrics are finite.
 
-    ``thorough=False`` reads the table fully but each array only at the first and last
+    ``thorough`` (the default) also opens every object, reads every table dataset and
+    checks each row's id against its config's hash.  ``thorough=False`` reads the table
+    columns it needs fully but each array only at the first and last
     finished rows of its group (what a resume does after a clean close).
     Raises :class:`StoreError` / :class:`DamagedFile` if the file cannot be opened.
     """
@@ -292,15 +294,16 @@ def check_study(path: str | Path, *, thorough: bool = True) -> CheckReport:
         S = status.size
         rep.counts = {"total": S, **{k: int((status == k).sum()) for k in
                                       ("ok", "diverged", "failed", "pending")}}
-        _read_objects(f, rep) if thorough else None
+        if thorough:  # every object and the whole table, and the ids' hashes
+            _read_objects(f, rep)
+            if "upgraded_from_schema" not in f.attrs:  # ids of an older expansion otherwise
+                _check_ids(sc, names, rep)
         unknown = np.flatnonzero(~np.isin(status, STATUS_VALUES))
         if unknown.size:
             i = int(unknown[0])
             rep.file_problems.append(
                 f"{unknown.size} rows have a status that is none of "
                 f"{', '.join(STATUS_VALUES)} (e.g. {names[i]}: {str(status[i])!r})")
-        if "upgraded_from_schema" not in f.attrs:  # ids of an older expansion otherwise
-            _check_ids(sc, names, rep)
         finished = np.isin(status, FINISHED)
         ok = status == "ok"
         rep.rows_checked = int(finished.sum())
