@@ -159,6 +159,62 @@ class TLSFiles:
         if self.given() and not (self.ca_file and self.cert):
             raise ClusterError("--tls-ca-file and --tls-cert go together (and --tls-key "
                                "unless the key is inside the certificate file)")
+        if self.given():
+            self._check_pem()
+
+    def _check_pem(self) -> None:
+        """Load the files as the TLS handshake will, so a wrong file is named here and not
+        as a failed connection later."""
+        import ssl
+
+        ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
+        try:
+            ctx.load_verify_locations(cafile=self.ca_file)
+        except (ssl.SSLError, ValueError) as exc:
+            raise ClusterError(f"--tls-ca-file: {self.ca_file}: not a PEM certificate "
+                               f"({_ssl_reason(exc)}); give the CA certificate that signed "
+                               f"the cluster's certificates") from None
+        try:  # an encrypted key would prompt for a password: refuse it instead
+            ctx.load_cert_chain(self.cert, self.key, password=lambda: b"")
+        except (ssl.SSLError, ValueError) as exc:
+            reason = _ssl_reason(exc)
+            key = self.key or self.cert
+            if "KEY_VALUES_MISMATCH" in str(exc):
+                raise ClusterError(f"--tls-key: {key} is not the private key of the "
+                                   f"certificate in --tls-cert {self.cert}") from None
+            raise ClusterError(f"--tls-cert/--tls-key: {self.cert}"
+                               f"{'' if self.key is None else ' and ' + self.key}: not a PEM "
+                               f"certificate and unencrypted private key ({reason})") from None
+
+
+def _ssl_reason(exc: BaseException) -> str:
+    """OpenSSL's short reason ('no certificate or crl found'), else the message."""
+    text = str(exc)
+    if "] " in text:
+        text = text.split("] ", 1)[1]
+    return text.split(" (_ssl.c", 1)[0].strip() or type(exc).__name__
+
+
+def _connect_hint(address: str, exc: BaseException) -> str:
+    """What to change when connecting to ``address`` failed with ``exc`` (its cause
+    included: Dask wraps ssl errors in CommClosedError)."""
+    text = " ".join(str(e) for e in (exc, exc.__cause__, exc.__context__) if e is not None)
+    tls = address.startswith("tls://")
+    hostport = address.split("://", 1)[-1]
+    if "CERTIFICATE_VERIFY_FAILED" in text or "certificate does not match" in text:
+        return ("the scheduler's certificate is not signed by the CA of --tls-ca-file (or "
+                "distributed.comm.tls.ca-file): give the CA that signed the cluster's "
+                "certificates")
+    if "WRONG_VERSION_NUMBER" in text or "wrong version number" in text:
+        return (f"the scheduler does not speak TLS: if it is a plain one, write "
+                f"tcp://{hostport} without --tls-*")
+    if tls and ("EOF occurred" in text or "alert" in text or "Connection reset" in text):
+        return ("the scheduler ended the TLS handshake: it does not accept this client's "
+                "certificate (--tls-cert must be signed by the cluster's CA)")
+    if not tls and ("Connection reset" in text or "closed" in text.lower()):
+        return (f"the scheduler closed the connection: if it uses TLS, write "
+                f"tls://{hostport} and give --tls-ca-file, --tls-cert and --tls-key")
+    return "check that `dask scheduler` runs there and that its port is reachable from here"
 
 
 def security_for(address: str, tls: TLSFiles | None = None) -> Security | None:
@@ -298,8 +354,8 @@ def _probe_scheduler(address: str, security: Security | None, timeout_s: float) 
         if "handshake" in reason:
             raise silent from None
         raise ClusterError(f"--scheduler: cannot connect to the scheduler at {address} "
-                           f"within {timeout_s:g} s ({reason}); check that `dask scheduler` "
-                           f"runs there and that its port is reachable from here") from None
+                           f"within {timeout_s:g} s ({reason}); "
+                           f"{_connect_hint(address, exc)}") from None
     if not (isinstance(reply, dict) and reply.get("type") == "Scheduler"):
         raise ClusterError(f"--scheduler: {address} answered, but not as a Dask scheduler "
                            f"(it said {str(reply)[:80]!r}); check the address and port")
@@ -315,8 +371,8 @@ def _connect(address: str, security: Security | None, timeout_s: float) -> Clien
     except Exception as exc:  # noqa: BLE001 - OSError, ssl errors, TimeoutError, ...
         reason = str(exc) or type(exc).__name__
         raise ClusterError(f"--scheduler: cannot connect to the scheduler at {address} "
-                           f"within {timeout_s:g} s ({reason}); check that `dask scheduler` "
-                           f"runs there and that its port is reachable from here") from None
+                           f"within {timeout_s:g} s ({reason}); "
+                           f"{_connect_hint(address, exc)}") from None
 
 
 def _wait_for_workers(client: Client, address: str, wait_workers: float | None,
@@ -357,19 +413,57 @@ def _dashboard(client: Client, embedded: bool) -> str:
         f"{link} (served if the scheduler has bokeh and was not started with --no-dashboard)"
 
 
+class _Deferred:
+    """The first SIGINT/SIGTERM that arrived while the signals were deferred (or None)."""
+
+    signum: int | None = None
+
+
 @contextlib.contextmanager
-def _sigint_ignored() -> Iterator[None]:
-    """SIGINT ignored while the embedded workers spawn: they inherit the disposition
-    (so a Ctrl-C during start-up cannot print worker tracebacks) and keep it through
-    their preload (:mod:`fptmpc.studies.worker_init`)."""
+def _signals_deferred() -> Iterator[_Deferred]:
+    """Hold Ctrl-C (SIGINT) and SIGTERM while the embedded workers spawn.
+
+    An exception raised inside LocalCluster's start leaves Dask half-started (its
+    tracebacks follow the run's own message), so a signal in this window is only
+    recorded and the caller acts on it once the cluster is up.  SIGINT is also blocked in
+    this thread: the threads Dask starts meanwhile, and through them the worker processes,
+    inherit the mask, so a Ctrl-C to the terminal's process group cannot make a starting
+    worker print a traceback (their preload, :mod:`fptmpc.studies.worker_init`, then
+    ignores it for good).  A SIGINT that a thread started before (BLAS, the progress bar)
+    takes is recorded by the handler all the same.
+    """
+    got = _Deferred()
     if threading.current_thread() is not threading.main_thread():
-        yield
+        yield got
         return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def record(signum: int, frame: object) -> None:
+        if got.signum is None:
+            got.signum = signum
+
+    previous = {s: signal.signal(s, record) for s in (signal.SIGINT, signal.SIGTERM)}
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
-        yield
+        yield got
     finally:
-        signal.signal(signal.SIGINT, previous)
+        # unblocking delivers a pending SIGINT to ``record`` (pthread_sigmask runs the
+        # Python handlers before it returns), then the run's own handlers come back
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        for s, handler in previous.items():
+            signal.signal(s, signal.SIG_DFL if handler is None else handler)
+
+
+def _raise_deferred(got: _Deferred) -> None:
+    """Act on a signal :func:`_signals_deferred` recorded, as its own handler would have."""
+    if got.signum is None:
+        return
+    handler = signal.getsignal(got.signum)
+    if handler in (signal.SIG_IGN, None):  # ignored before the start (or not Python's)
+        return
+    if callable(handler):  # Python's KeyboardInterrupt; the CLI's SIGTERM -> Terminated
+        handler(got.signum, None)
+        return
+    signal.raise_signal(got.signum)  # SIG_DFL: what the signal would have done
 
 
 @contextlib.contextmanager
@@ -394,10 +488,12 @@ def _local_client(workers: int, secure: bool,
         except ImportError:
             raise ClusterError("the embedded cluster's TLS credentials need the cryptography "
                                "package: pip install 'cryptography>=41'") from None
+    cluster = None
     with dask.config.set({"distributed.scheduler.allowed-failures": 5}):
-        with _sigint_ignored():
-            cluster = LocalCluster(**options)
         try:
+            with _signals_deferred() as got:
+                cluster = LocalCluster(**options)
+            _raise_deferred(got)  # a Ctrl-C or SIGTERM during the start: stop now
             client = Client(cluster, set_as_default=False)
             try:
                 _say(notify, f"dashboard: {_dashboard(client, embedded=True)}")
@@ -405,7 +501,8 @@ def _local_client(workers: int, secure: bool,
             finally:
                 client.close()
         finally:
-            cluster.close()
+            if cluster is not None:
+                cluster.close()
 
 
 @contextlib.contextmanager

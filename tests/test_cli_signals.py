@@ -1,6 +1,6 @@
-"""Ctrl-C and SIGTERM stop `fptmpc run` the same way: finished results flushed, one line
-on stderr (no worker tracebacks), the embedded cluster shut down, exit 130 or 143, and
-the file resumes."""
+"""Ctrl-C and SIGTERM stop `fptmpc run` the same way, also while its cluster starts:
+finished results flushed, one line on stderr (no worker tracebacks), the embedded cluster
+shut down, exit 130 or 143, and the file resumes."""
 
 from __future__ import annotations
 
@@ -34,6 +34,20 @@ def long_study(tmp_path: Path) -> Path:
 def finished(out: Path) -> int:
     c = read_status(out).counts
     return c["total"] - c["pending"]
+
+
+def children(pgid: int) -> list[int]:
+    """Processes of the group other than its leader (the embedded cluster's)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        pid = int(stat.parent.name)
+        if int(fields[2]) == pgid and pid != pgid:
+            found.append(pid)
+    return found
 
 
 def group_alive(pgid: int) -> bool:
@@ -92,3 +106,44 @@ def test_a_signal_flushes_and_stops_cleanly(signum, to_group, rc, what, tmp_path
     sc = study.expand()
     with StudyStore.open(out, study, sc) as store:
         assert len(store.pending()) == 800 - after
+
+
+@pytest.mark.parametrize("signum, to_group, rc, what", [
+    (signal.SIGINT, True, 130, "interrupted"),
+    (signal.SIGTERM, False, 143, "stopped by SIGTERM"),
+])
+def test_a_signal_while_the_cluster_starts_stops_the_run(signum, to_group, rc, what,
+                                                         tmp_path):
+    """Sent as the first worker process appears, the signal lands while LocalCluster starts
+    (2-5 s): it is held until the cluster is up, then stops the run as at any other time
+    (before, SIGINT was ignored there and the run went on; SIGTERM left Dask tracebacks)."""
+    study_file = long_study(tmp_path)
+    out = tmp_path / "long.h5"
+    proc = subprocess.Popen(CLI + ["run", str(study_file), "-o", str(out), "--workers", "2"],
+                            cwd=tmp_path, start_new_session=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 180
+        while time.time() < deadline and proc.poll() is None and not children(proc.pid):
+            time.sleep(0.01)  # the first worker process: LocalCluster is starting
+        assert proc.poll() is None and children(proc.pid), proc.communicate()
+        if to_group:
+            os.killpg(proc.pid, signum)
+        else:
+            proc.send_signal(signum)
+        stdout, stderr = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    assert proc.returncode == rc, stderr
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
+    assert stderr.strip().splitlines() == [f"fptmpc: {what}; {MESSAGE}"], stderr
+    assert "ran " not in stdout  # stopped before any scenario ran
+    deadline = time.time() + 20
+    while time.time() < deadline and group_alive(proc.pid):
+        time.sleep(0.2)
+    assert not group_alive(proc.pid)  # no worker of the half-started cluster is left
+    study = load_study(study_file)
+    with StudyStore.open(out, study, study.expand()) as store:
+        assert len(store.pending()) == 800

@@ -106,6 +106,7 @@ def test_a_tls_cluster_refuses_clients_without_its_credentials(tls_cluster, tmp_
                other["key"], "--connect-timeout", "3"])
     err = capsys.readouterr().err
     assert rc == 2 and f"cannot connect to the scheduler at {addr} within 3 s" in err
+    assert "is not signed by the CA of --tls-ca-file" in err
     assert "Traceback" not in err
     assert not list(tmp_path.glob("*.h5*"))
 
@@ -124,3 +125,48 @@ def test_tls_credentials_from_the_dask_config(tls_cluster):
     with Client(addr, security=sec, timeout=10) as c:
         c.wait_for_workers(1, timeout=30)
         assert c.run(lambda: 7) == {w: 7 for w in c.nthreads()}
+
+
+def test_tls_mistakes_name_the_flag_to_fix(tls_cluster, tmp_path):
+    """Each common TLS mistake gets its own message: files that are not PEM or do not
+    belong together are named before any connection; a failed handshake says which side
+    refused what; tcp:// to a TLS scheduler and tls:// to a plain one say so."""
+    from distributed import LocalCluster
+
+    from fptmpc.studies.cluster import TLSFiles, _connect
+
+    addr, _, folder = tls_cluster
+    ca, cert, key = (str(folder / f"{n}.pem") for n in ("ca", "cert", "key"))
+    other = write_credentials(tmp_path, Security.temporary())
+    junk = tmp_path / "junk.pem"
+    junk.write_text("not a certificate\n")
+
+    def refused(address, files):
+        with pytest.raises(ClusterError) as info:
+            _connect(address, security_for(address, files), 5.0)
+        return str(info.value)
+
+    msg = refused(addr, TLSFiles(str(junk), cert, key))
+    assert msg.startswith(f"--tls-ca-file: {junk}: not a PEM certificate")
+    msg = refused(addr, TLSFiles(ca, cert, other["key"]))
+    assert msg == f"--tls-key: {other['key']} is not the private key of the certificate " \
+                  f"in --tls-cert {cert}"
+    msg = refused(addr, TLSFiles(ca, str(junk), None))
+    assert msg.startswith(f"--tls-cert/--tls-key: {junk}: not a PEM certificate")
+    # the scheduler's certificate is not signed by the CA given
+    msg = refused(addr, TLSFiles(other["ca"], cert, key))
+    assert "is not signed by the CA of --tls-ca-file" in msg
+    # this client's certificate is not signed by the cluster's CA
+    msg = refused(addr, TLSFiles(ca, other["cert"], other["key"]))
+    assert "does not accept this client's certificate" in msg
+    # plain tcp to the TLS scheduler
+    plain = addr.replace("tls://", "tcp://")
+    msg = refused(plain, None)
+    assert f"if it uses TLS, write {addr}" in msg
+    # tls:// to a plain scheduler
+    with LocalCluster(n_workers=0, processes=False, protocol="tcp://", host="127.0.0.1",
+                      dashboard_address=None) as lc:
+        tcp = lc.scheduler_address
+        msg = refused(tcp.replace("tcp://", "tls://"), TLSFiles(ca, cert, key))
+    assert f"does not speak TLS: if it is a plain one, write {tcp}" in msg
+    assert "Traceback" not in msg
