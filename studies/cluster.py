@@ -19,6 +19,7 @@ import hashlib
 import importlib.util
 import json
 import logging
+import os
 import signal
 import threading
 import time
@@ -421,16 +422,12 @@ class _Deferred:
 
 @contextlib.contextmanager
 def _signals_deferred() -> Iterator[_Deferred]:
-    """Hold Ctrl-C (SIGINT) and SIGTERM while the embedded workers spawn.
+    """Hold Ctrl-C (SIGINT) and SIGTERM while the embedded cluster starts.
 
     An exception raised inside LocalCluster's start leaves Dask half-started (its
-    tracebacks follow the run's own message), so a signal in this window is only
-    recorded and the caller acts on it once the cluster is up.  SIGINT is also blocked in
-    this thread: the threads Dask starts meanwhile, and through them the worker processes,
-    inherit the mask, so a Ctrl-C to the terminal's process group cannot make a starting
-    worker print a traceback (their preload, :mod:`fptmpc.studies.worker_init`, then
-    ignores it for good).  A SIGINT that a thread started before (BLAS, the progress bar)
-    takes is recorded by the handler all the same.
+    tracebacks follow the run's own message), so a signal in this window is only recorded
+    and the caller acts on it once the cluster is up (:func:`_raise_deferred`).  The
+    workers themselves start with SIGINT ignored (:func:`_spawned_ignore_sigint`).
     """
     got = _Deferred()
     if threading.current_thread() is not threading.main_thread():
@@ -442,15 +439,44 @@ def _signals_deferred() -> Iterator[_Deferred]:
             got.signum = signum
 
     previous = {s: signal.signal(s, record) for s in (signal.SIGINT, signal.SIGTERM)}
-    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         yield got
     finally:
-        # unblocking delivers a pending SIGINT to ``record`` (pthread_sigmask runs the
-        # Python handlers before it returns), then the run's own handlers come back
-        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         for s, handler in previous.items():
             signal.signal(s, signal.SIG_DFL if handler is None else handler)
+
+
+@contextlib.contextmanager
+def _spawned_ignore_sigint() -> Iterator[None]:
+    """Processes spawned meanwhile (the embedded workers) start with SIGINT ignored.
+
+    Ctrl-C goes to the terminal's whole process group, so a worker that is still
+    importing would print a ``KeyboardInterrupt`` traceback.  A process inherits an
+    ignored signal across exec but not a Python handler, and the client must keep its
+    handler; so multiprocessing's spawn executable is, meanwhile, a two-line sh script
+    that ignores SIGINT and execs this Python.  Once a worker runs, its preload
+    (:mod:`fptmpc.studies.worker_init`) keeps SIGINT ignored.
+    """
+    import shlex
+    import shutil
+    import tempfile
+    from multiprocessing import spawn
+
+    python = spawn.get_executable()
+    if os.name != "posix" or not python or not Path("/bin/sh").exists():
+        yield
+        return
+    folder = Path(tempfile.mkdtemp(prefix="fptmpc-spawn-"))
+    script = folder / "python"
+    script.write_text(f"#!/bin/sh\ntrap '' INT\nexec {shlex.quote(os.fsdecode(python))} "
+                      f'"$@"\n')
+    script.chmod(0o700)
+    spawn.set_executable(str(script))
+    try:
+        yield
+    finally:
+        spawn.set_executable(python)
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def _raise_deferred(got: _Deferred) -> None:
@@ -489,7 +515,8 @@ def _local_client(workers: int, secure: bool,
             raise ClusterError("the embedded cluster's TLS credentials need the cryptography "
                                "package: pip install 'cryptography>=41'") from None
     cluster = None
-    with dask.config.set({"distributed.scheduler.allowed-failures": 5}):
+    with dask.config.set({"distributed.scheduler.allowed-failures": 5}), \
+            _spawned_ignore_sigint():
         try:
             with _signals_deferred() as got:
                 cluster = LocalCluster(**options)

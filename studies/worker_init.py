@@ -4,8 +4,8 @@ The embedded workers share the terminal's process group with the ``fptmpc`` comm
 so a Ctrl-C reaches them too; each would print a ``KeyboardInterrupt`` traceback while
 the client is already stopping the run.  They ignore SIGINT instead: the client
 handles the interrupt, keeps the finished results and shuts the workers down.  (They
-start with SIGINT blocked, inherited from the client while it spawns them, see
-``fptmpc.studies.cluster._signals_deferred``; this hook makes it ignored for good.)
+start with SIGINT ignored, see ``fptmpc.studies.cluster._spawned_ignore_sigint``; this
+hook keeps it so once Dask has set up the worker.)
 """
 
 from __future__ import annotations

@@ -165,7 +165,7 @@ def test_tls_mistakes_name_the_flag_to_fix(tls_cluster, tmp_path):
     assert f"if it uses TLS, write {addr}" in msg
     # tls:// to a plain scheduler
     with LocalCluster(n_workers=0, processes=False, protocol="tcp://", host="127.0.0.1",
-                      dashboard_address=None) as lc:
+                      dashboard_address="127.0.0.1:0") as lc:
         tcp = lc.scheduler_address
         msg = refused(tcp.replace("tcp://", "tls://"), TLSFiles(ca, cert, key))
     assert f"does not speak TLS: if it is a plain one, write {tcp}" in msg
