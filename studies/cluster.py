@@ -410,8 +410,26 @@ def _dashboard(client: Client, embedded: bool) -> str:
     if "dashboard" not in client.scheduler_info().get("services", {}):
         return "not available (the scheduler runs without one)"
     link = client.dashboard_link
-    return link if embedded else \
-        f"{link} (served if the scheduler has bokeh and was not started with --no-dashboard)"
+    return link if embedded else _probe_dashboard(link)
+
+
+def _probe_dashboard(link: str, timeout_s: float = 2.0) -> str:
+    """``link`` if it serves a page from here; else why not (a scheduler started with
+    --no-dashboard or without bokeh still lists its HTTP port, which then answers 404)."""
+    import urllib.error
+    import urllib.request
+
+    try:
+        with urllib.request.urlopen(link, timeout=timeout_s):
+            return link
+    except urllib.error.HTTPError as exc:
+        if exc.code == 404:
+            return ("not available (the scheduler serves none: it was started with "
+                    "--no-dashboard or without bokeh)")
+        return f"{link} (it answered HTTP {exc.code})"
+    except (OSError, ValueError) as exc:  # unreachable from this machine, a bad link
+        reason = getattr(exc, "reason", None) or exc
+        return f"{link} (not reachable from here: {reason})"
 
 
 class _Deferred:

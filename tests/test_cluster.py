@@ -8,8 +8,10 @@ One embedded LocalCluster serves the whole module."""
 from __future__ import annotations
 
 import io
+import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -425,3 +427,37 @@ def test_progress_bar_starts_at_the_first_result():
     text = stream.getvalue()
     assert "ok 1, diverged 1, failed 1, warm-up 3.0 s" in text
     assert "3/10" in text
+
+
+def test_the_dashboard_line_of_an_external_scheduler_is_probed():
+    """The link is printed only if it serves a page from here (a scheduler started with
+    --no-dashboard still lists its HTTP port, which answers 404)."""
+    import http.server
+
+    from fptmpc.studies.cluster import _probe_dashboard
+
+    class Handler(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):  # noqa: N802 - http.server's name
+            self.send_response(200 if self.path == "/status" else 404)
+            self.end_headers()
+            self.wfile.write(b"ok")
+
+        def log_message(self, *args):
+            pass
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        base = f"http://127.0.0.1:{server.server_address[1]}"
+        assert _probe_dashboard(f"{base}/status") == f"{base}/status"
+        assert _probe_dashboard(f"{base}/other").startswith("not available (the scheduler "
+                                                            "serves none")
+    finally:
+        server.shutdown()
+        server.server_close()
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        closed = s.getsockname()[1]
+    msg = _probe_dashboard(f"http://127.0.0.1:{closed}/status", timeout_s=1.0)
+    assert msg.startswith(f"http://127.0.0.1:{closed}/status (not reachable from here")

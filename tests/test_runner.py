@@ -148,7 +148,8 @@ def test_scheduler_option_uses_an_external_dask_cluster(tmp_path, capsys):
         assert rc == 0, printed + err
         assert f"to run on tcp://{addr}" in printed and "ran 12 scenarios" in printed
         assert "warning: --workers 4 is ignored" in err
-        assert "fptmpc run: dashboard: http://127.0.0.1:" in err
+        # --no-dashboard: its HTTP port is listed but serves no dashboard
+        assert "fptmpc run: dashboard: not available (the scheduler serves none" in err
         sc = load_study(study_file).expand()
         assert stored_equals_direct(out, sc) == 12
         from distributed import Client
