@@ -105,7 +105,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.set_defaults(func=_cmd_run)
 
     status = sub.add_parser("status", help="counts by status of a study file (also while "
-                                           "it is being written)")
+                                           "it is being written)",
+                            description="Print how many scenarios of FILE.h5 are ok, "
+                                        "diverged, failed and pending, and the reason of "
+                                        "each failed one. Safe while a run writes the file.")
     status.add_argument("file", metavar="FILE.h5")
     status.add_argument("--json", action="store_true",
                         help="print one JSON object: total, ok, diverged, failed, pending")
@@ -303,8 +306,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     counts = report.counts if report else {}
     ran = report.ran if report else 0
     secs = f" in {report.wall_s:.1f} s" if report else ""
-    warm = f"; kernel warm-up {report.warmup_s:.1f} s on the workers (not in the rate)" \
-        if report and report.warmup_s else ""
+    where_warm = "in this process" if cluster["scheduler"] == "synchronous" else \
+        "on the workers"
+    warm = f"; kernel warm-up {report.warmup_s:.1f} s {where_warm} (not in the rate)" \
+        if report and report.warmup_s >= 0.05 else ""
     print(f"fptmpc run: ran {ran} scenarios{secs} (ok {counts.get('ok', 0)}, diverged "
           f"{counts.get('diverged', 0)}, failed {counts.get('failed', 0)}); skipped "
           f"{len(scenarios) - n_pending} already finished{warm}; results in {out}",

@@ -3,9 +3,10 @@
 * Cluster: an embedded ``LocalCluster``, an external scheduler or this process
   (:func:`open_client`, from :mod:`fptmpc.studies.cluster`).
 * Batches: several scenarios per task.  A scenario's cost is estimated from its size
-  (horizons x iterations x unknowns + steps, :func:`cost_units`); seconds per unit are
-  measured from the finished scenarios, and batches are sized so one task computes for
-  ``target_task_s`` (default 1 s, i.e. per-task overhead of a few ms stays well under 5 %).
+  (horizons x solver iterations x unknowns, eigenvalues, steps: :func:`cost_units`);
+  seconds per unit are measured from the finished scenarios, and batches are sized so one
+  task computes for ``target_task_s`` (default 1 s, i.e. per-task overhead of a few ms
+  stays well under 5 %).
 * A bounded window of tasks in flight (``as_completed(...).add``); ``retries=2`` for tasks
   that raise; on the embedded cluster the scheduler allows 5 worker deaths per task.  A
   batch that still errs (e.g. it keeps killing workers) is split into single scenarios,
@@ -164,23 +165,56 @@ def warm_up(client: Client, scenarios: list[Scenario],
 
 
 #: seconds per cost unit (:func:`cost_units`) for run-time estimates before anything has
-#: run: a warm 10 s paper scenario (250,000 units) took 20 ms in the one-kernel loop on the
-#: 2-core development machine.  ``fptmpc show --calibrate`` measures the machine at hand.
-SECONDS_PER_UNIT = 8e-8
-#: cost of one Newton iteration in fpt iterations (a banded factorisation, an inertia
-#: count and a line search against one Jᵀ∇Φ step): measured 7-8 on paper scenarios
+#: run: a warm 10 s paper scenario (534,000 units) took 20-44 ms in the one-kernel loop on
+#: the 2-core development machine, from day to day; this is its typical speed.
+#: ``fptmpc show --calibrate`` measures the machine at hand.
+SECONDS_PER_UNIT = 6e-8
+#: cost of one Newton iteration per unknown, in units (a banded factorisation, an inertia
+#: count and a line search)
 NEWTON_ITERATION_UNITS = 8
+#: the other terms of :func:`cost_units`, fitted to one-core timings of 8-horizon and
+#: 200-horizon scenarios (N = 6 ... 1000, every method) on the development machine
+_UNITS_SCENARIO = 4000.0         # inputs, outputs, metrics (0.3 ms)
+_UNITS_STEP = 6.5                # one plant + controller step
+_UNITS_ITERATION_EXTRA = 6.0     # per fpt iteration, beyond one unit per unknown
+_UNITS_START_PER_UNKNOWN = 5.0   # each horizon's 60 power steps (safe A_opt)
+_UNITS_FPT_NEWTON = 4.5          # an fpt-newton iteration, in fpt iterations
+_UNITS_IPOPT_HORIZON = 70000.0   # one CasADi/IPOPT horizon solve from Python (N = 6) ...
+_UNITS_IPOPT_PER_UNKNOWN = 600.0  # ... and its growth with the horizon's unknowns
+
+
+def _eigenvalue_units(n3: int) -> float:
+    """Units of eig(JᵀJ) for ``n3`` unknowns: dense in the kernel up to 240 unknowns,
+    banded (all eigenvalues) from Python beyond; both grow as n3²."""
+    if n3 <= 240:
+        return 0.8 * n3 * n3 + 350.0
+    return 0.35 * n3 * n3 + 20000.0
 
 
 def cost_units(cfg: ScenarioConfig) -> float:
-    """Relative compute cost of one scenario: horizons x iterations x unknowns + steps."""
+    """Relative compute cost of one scenario (one unit: one fpt iteration per unknown).
+
+    Per horizon: the solver's iterations (fpt-type: iterations x (unknowns + 6), plus the
+    safe A_opt's start; newton: up to 10 iterations x 8 x unknowns; ipopt: a Python call
+    per horizon) and, if recorded, the JᵀJ eigenvalues; plus every plant/controller step
+    and a fixed cost per scenario.  Within about 2x of measured times on one machine; the
+    seconds per unit differ between machines (``fptmpc show --calibrate``).
+    """
     H = horizon_count(cfg.n_steps, cfg.steps_per_interval, cfg.N, cfg.chaining)
-    if cfg.solver.method == "newton":
-        # tolerance-driven: a handful of Newton steps, each worth several fpt iterations
-        iters = min(cfg.solver.newton_max_iter, 10) * NEWTON_ITERATION_UNITS
+    n3 = 3 * (cfg.N - 2)
+    method = cfg.solver.method
+    if method == "newton":
+        per_horizon = min(cfg.solver.newton_max_iter, 10) * NEWTON_ITERATION_UNITS * n3
+    elif method == "ipopt":
+        per_horizon = _UNITS_IPOPT_HORIZON + _UNITS_IPOPT_PER_UNKNOWN * n3
     else:
-        iters = cfg.solver.iterations
-    return float(H * iters * 3 * (cfg.N - 2) + cfg.n_steps)
+        iteration = n3 + _UNITS_ITERATION_EXTRA
+        if method == "fpt-newton":
+            iteration *= _UNITS_FPT_NEWTON
+        per_horizon = cfg.solver.iterations * iteration + _UNITS_START_PER_UNKNOWN * n3
+    if cfg.eigenvalues:
+        per_horizon += _eigenvalue_units(n3)
+    return float(_UNITS_SCENARIO + H * per_horizon + _UNITS_STEP * cfg.n_steps)
 
 
 def estimate_seconds(configs: list[ScenarioConfig], n_workers: int = 1,
@@ -290,7 +324,8 @@ class Progress:
     def line(self, now: float) -> str:
         rate = self.rate(now)
         rate_text = f"{rate:.2f} scenarios/s" if rate else "rate pending"
-        warm = f"; warm-up {self.warmup_s:.1f} s (not in the rate)" if self.warmup_s else ""
+        warm = f"; warm-up {self.warmup_s:.1f} s (not in the rate)" \
+            if self.warmup_s >= 0.05 else ""
         return (f"fptmpc: {self.done}/{self.total} done ({self.counts_text()}), {rate_text}, "
                 f"ETA {_fmt(self.eta(now))}{warm}")
 
@@ -319,7 +354,7 @@ class Progress:
                             file=self.stream, dynamic_ncols=True)
         else:
             self.bar.update(n)
-        warm = f", warm-up {self.warmup_s:.1f} s" if self.warmup_s else ""
+        warm = f", warm-up {self.warmup_s:.1f} s" if self.warmup_s >= 0.05 else ""
         self.bar.set_postfix_str(self.counts_text() + warm, refresh=True)
 
     def close(self) -> None:

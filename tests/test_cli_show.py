@@ -126,3 +126,26 @@ def test_show_lists_every_parameter_of_a_plant_of_another_kind(tmp_path, capsys)
         "generator.params.m": 0.9, "generator.params.k": 90.0, "generator.params.l": 0.4,
         "generator.params.b": 0.7}
     assert "exact.integrator" not in fields
+
+
+def test_the_cost_model_counts_what_dominates_large_or_ipopt_scenarios():
+    """The terms that made estimates 4-20x too low: eigenvalues grow as unknowns² (at
+    N = 300 they cost more than the 100 fpt iterations), an IPOPT horizon is a Python call
+    of milliseconds, an fpt-newton iteration is a factorisation; and the model stays
+    additive in horizons (benchmarks/bench_cost_model.py checks it against timings)."""
+    from fptmpc.engine.presets import paper_scenario
+    from fptmpc.studies.spec import config_replace
+
+    paper = paper_scenario("fast-loose-sharp")
+
+    def units(**changes):
+        return cost_units(config_replace(paper, {k.replace("__", "."): v
+                                                 for k, v in changes.items()}))
+
+    assert units(N=300) > 3 * units(N=300, eigenvalues=False)
+    assert units(N=6) < 1.3 * units(N=6, eigenvalues=False)  # 12×12: cheap
+    assert units(solver__method="ipopt") > 4 * units()
+    assert units(solver__method="fpt-newton") > 2 * units()
+    assert units(solver__iterations=1000) > 5 * units()
+    # twice the run time: about twice the cost (the fixed part is one scenario's set-up)
+    assert units(T=20.0) == pytest.approx(2 * units(), rel=0.02)
