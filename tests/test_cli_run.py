@@ -223,3 +223,5 @@ def test_run_figures_on_any_study_draws_its_default_figures(tmp_path, capsys):
     assert sorted(p.name for p in figs.iterdir()) == ["summary_metrics.pdf",
                                                       "summary_metrics.png"]
     assert "wrote 2 figure/table files" in out
+    # a --serial run has no workers: its warm-up (if it shows at all) is in this process
+    assert "fptmpc run: ran 2 scenarios" in out and "on the workers" not in out
