@@ -309,7 +309,8 @@ class Study:
         ``group=None``: the scenario table (status, reason, parameters, metrics, each
         with ``units``/``long_name``).  ``group=g``: the result arrays of
         ``/arrays/g<g>`` (read lazily as dask arrays) with their coordinates (time,
-        horizon, …) and the table columns of its scenarios."""
+        horizon, …, and ``scenario_index``: each scenario's row in the table) and the
+        table columns of its scenarios."""
         import xarray as xr
 
         names = self.column("name")
@@ -343,7 +344,10 @@ class Study:
         grp = self._file[path]
         index = grp["scenario_index"][:]
         names = self.column("name")[index]
-        coords: dict[str, Any] = {"scenario": ("scenario", names)}
+        coords: dict[str, Any] = {
+            "scenario": ("scenario", names),
+            # which /scenarios row each one is (a non-dimension coordinate)
+            "scenario_index": (("scenario",), index, _cf_attrs(grp["scenario_index"]))}
         variables: dict[str, Any] = {}
         for name, ds in grp.items():
             if not isinstance(ds, h5py.Dataset) or name in ("scenario", "scenario_index"):

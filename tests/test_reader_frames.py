@@ -64,6 +64,10 @@ def test_to_xarray_selects_one_scenario_by_name(files):
         arr = st.to_xarray(group=1)
         assert list(arr["scenario"].values) == ["port-00004", "port-00005", "port-00006",
                                                 "port-00007"]
+        # each group scenario names its row of the table (the file's /scenarios rows)
+        assert arr["scenario_index"].dims == ("scenario",)
+        assert [st.names[i] for i in arr["scenario_index"].values] == list(
+            arr["scenario"].values)
         row = arr.sel(scenario="port-00004")
         scn = st.scenario("port-00004")
         np.testing.assert_array_equal(row["x_realized"].values, scn["x_realized"])
