@@ -111,13 +111,26 @@ def metric_unit(study: Study | None, metric: str) -> str:
     return METRIC_UNITS.get(metric, "")
 
 
-def _header(column: str, study: Study | None = None) -> str:
-    """Column title: metrics lose their ``metrics/`` prefix and gain their unit."""
+def column_unit(study: Study | None, column: str) -> str:
+    """Unit of a table column as the file stores it ("" for text, flags, counts and
+    dimensionless columns)."""
     if column.startswith("metrics/"):
-        m = column[len("metrics/"):]
-        unit = metric_unit(study, m)
-        return f"{m} [{unit}]" if unit and unit != "–" else m
-    return column
+        unit = metric_unit(study, column[len("metrics/"):])
+        return "" if unit == "–" else unit
+    if study is None:
+        return ""
+    try:
+        unit = study.units(column)
+    except (ValueError, KeyError):
+        return ""
+    return "" if unit in ("1", "–") else unit
+
+
+def _header(column: str, study: Study | None = None) -> str:
+    """Column title with its unit; metrics lose their ``metrics/`` prefix."""
+    name = column[len("metrics/"):] if column.startswith("metrics/") else column
+    unit = column_unit(study, column)
+    return f"{name} [{unit}]" if unit else name
 
 
 def summary_markdown(study: Study, max_rows: int | None = None) -> str:
@@ -148,7 +161,9 @@ def summary_markdown(study: Study, max_rows: int | None = None) -> str:
     const = [p for p in study.param_names if p not in varying and p != "name"]
     if const and len(study):
         lines += ["", "Parameters common to every scenario: "
-                  + ", ".join(f"`{p}` = {_fmt(_plain(study.column(p)[0]))}" for p in const)
+                  + ", ".join(f"`{p}` = {_fmt(_plain(study.column(p)[0]))}"
+                              + (f" {u}" if (u := column_unit(study, p)) else "")
+                              for p in const)
                   + "."]
     return "\n".join(lines) + "\n"
 

@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fptmpc.analysis.reader import open_study
+from fptmpc.analysis.tables import summary_markdown
 from fptmpc.engine.presets import PAPER_SCENARIOS
 from fptmpc.studies.cli import build_parser, main
 from fptmpc.studies.spec import parse_study
@@ -215,7 +217,7 @@ def test_run_figures_on_any_study_draws_its_default_figures(tmp_path, capsys):
     draws for it (the study-level metrics figure), instead of refusing after or before."""
     study = tmp_path / "small.toml"
     study.write_text('[study]\nname = "small"\n[base]\nT = 0.2\n[grid]\n'
-                     '"controller.A" = [-3.0, -1.0]\n')
+                     '"cost.A_x" = [1.0, 2.0]\n')
     figs = tmp_path / "figs"
     rc, out, err = run_main(capsys, "run", str(study), "-o", str(tmp_path / "small.h5"),
                             "--serial", "--figures", str(figs))
@@ -225,3 +227,9 @@ def test_run_figures_on_any_study_draws_its_default_figures(tmp_path, capsys):
     assert "wrote 2 figure/table files" in out
     # a --serial run has no workers: its warm-up (if it shows at all) is in this process
     assert "fptmpc run: ran 2 scenarios" in out and "on the workers" not in out
+    # the summary gives every parameter's unit, in the header and in the constants
+    with open_study(tmp_path / "small.h5") as st:
+        md = summary_markdown(st)
+    header = md.split("\n| ")[1]
+    assert "| cost.A_x [m] |" in header and "| rms_force [N] |" in header
+    assert "`dt_h` = 0.05 s" in md and "`controller.A` = -3," in md
