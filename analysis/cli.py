@@ -85,9 +85,9 @@ def write_figures(h5_path: str | Path, out_dir: str | Path, *,
     """Figures of a study.  A study holding all 8 paper scenarios (and no selection)
     gets the paper's numbered set; ``scenarios`` names scenarios for per-scenario sets
     (``<name>_<kind>.<fmt>``), ``all_scenarios`` draws them for every finished
-    scenario; otherwise the study-level figure ``summary_metrics.<fmt>``."""
+    scenario; otherwise the study-level figure ``summary_metrics.<fmt>`` (also for the
+    paper study when its store level keeps none of its figures' arrays)."""
     from fptmpc.analysis.figures import save_figure_set
-    from fptmpc.analysis.tables import plot_metric_grid
 
     paths: list[Path] = []
     with open_study(h5_path) as study:
@@ -105,17 +105,29 @@ def write_figures(h5_path: str | Path, out_dir: str | Path, *,
             if not chosen:
                 raise ValueError(f"{h5_path}: no finished scenario to plot (all pending)")
         else:
-            out = Path(out_dir)
-            out.mkdir(parents=True, exist_ok=True)
-            fig, _ = plot_metric_grid(study)
-            for ext in formats:
-                path = out / f"summary_metrics.{ext}"
-                fig.savefig(path, dpi=dpi)
-                paths.append(path)
-            return paths
+            return _summary_figure(study, out_dir, formats, dpi)
         for scn in chosen:
             paths += save_figure_set(scn, out_dir, formats=formats, dpi=dpi,
                                      paper=is_paper and scn.name in _PAPER, skipped=skipped)
+        if not paths and not scenarios and not all_scenarios:
+            # the paper study at a level without its arrays: its study-level figure
+            paths = _summary_figure(study, out_dir, formats, dpi)
+    return paths
+
+
+def _summary_figure(study, out_dir: str | Path, formats: tuple[str, ...],
+                    dpi: int) -> list[Path]:
+    """``summary_metrics.<fmt>``: the metrics over the grid axes (plot_metric_grid)."""
+    from fptmpc.analysis.tables import plot_metric_grid
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    fig, _ = plot_metric_grid(study)
+    paths = []
+    for ext in formats:
+        path = out / f"summary_metrics.{ext}"
+        fig.savefig(path, dpi=dpi)
+        paths.append(path)
     return paths
 
 
@@ -152,7 +164,8 @@ def _figures_handler(args: argparse.Namespace) -> int:
               f"`fptmpc summary {args.file}` shows its table", file=sys.stderr)
         return 2
     print(f"wrote {len(paths)} figure files to {Path(args.output).resolve()}")
-    if not args.scenario and not args.all and all(p.stem == "summary_metrics" for p in paths):
+    if not args.scenario and not args.all and not skipped and all(
+            p.stem == "summary_metrics" for p in paths):
         print("per-scenario figure sets: add --scenario NAME (repeatable) or --all")
     return 0
 

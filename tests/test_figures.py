@@ -374,6 +374,26 @@ def test_figures_say_which_store_level_they_need(tmp_path, capsys):
     assert rc == 2 and "nothing to draw" in err and "fptmpc summary" in err
 
 
+def test_paper_study_without_arrays_gets_its_study_level_figure(tmp_path, capsys):
+    """The paper study stored at the metrics level keeps none of Figs. 2-25's arrays:
+    `fptmpc figures` draws its summary-metrics figure, says which figures it skipped and
+    why, and exits 0 (it used to stop with "nothing to draw")."""
+    from fptmpc.studies.cli import main as cli
+
+    h5 = tmp_path / "paper-metrics.h5"
+    study = Path(__file__).resolve().parents[1] / "studies" / "paper.toml"
+    assert cli(["run", str(study), "-o", str(h5), "--serial", "--store", "metrics"]) == 0
+    capsys.readouterr()
+    rc = main(["figures", str(h5), "-o", str(tmp_path / "f"), "--formats", "png"])
+    out, err = capsys.readouterr()
+    assert rc == 0, err
+    assert [p.name for p in (tmp_path / "f").iterdir()] == ["summary_metrics.png"]
+    assert_not_blank(tmp_path / "f" / "summary_metrics.png")
+    notes = [ln for ln in err.splitlines() if ln.startswith("fptmpc figures: skipped")]
+    assert len(notes) == 3 and "--store full" in notes[-1]
+    assert "--all" not in out  # per-scenario sets cannot be drawn from this file either
+
+
 def test_metric_grid_legend_has_only_the_combinations_that_exist(tmp_path):
     """Named scenarios need not span the product of their overrides: two named scenarios
     over controller.A x cost.A_x give two lines, not four; the x axis carries its unit."""
