@@ -314,6 +314,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
           f"{counts.get('diverged', 0)}, failed {counts.get('failed', 0)}); skipped "
           f"{len(scenarios) - n_pending} already finished{warm}; results in {out}",
           flush=True)
+    if report and report.excluded_workers:
+        print(f"fptmpc run: left out {len(report.excluded_workers)} worker(s) that run another "
+              f"fptmpc: {', '.join(sorted(report.excluded_workers))}; install the client's "
+              f"fptmpc there and restart them", file=sys.stderr)
     if args.figures:
         try:
             from fptmpc.analysis.cli import write_paper_outputs

@@ -63,7 +63,16 @@ class ClusterError(Exception):
 
 
 class WorkerVersionError(RuntimeError):
-    """A worker runs another fptmpc than the client (raised inside a task)."""
+    """A worker runs another fptmpc than the client (raised inside a task).
+
+    ``args``: (message, the worker's address or "" outside a Dask worker)."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
+
+    @property
+    def address(self) -> str:
+        return str(self.args[1]) if len(self.args) > 1 else ""
 
 
 class InProcess:
@@ -282,15 +291,17 @@ def check_package(expected: str | None) -> None:
         import socket
 
         where = socket.gethostname()
+        address = ""
         try:  # the worker's address names it among several on one host
             from distributed import get_worker
 
-            where = f"{get_worker().address} ({where})"
+            address = get_worker().address
+            where = f"{address} ({where})"
         except (ImportError, ValueError):
             pass  # not in a Dask worker (the in-process runner)
         raise WorkerVersionError(
             f"worker {where} runs {mine} but the client runs {expected}; install the "
-            f"client's fptmpc on every worker machine and restart the workers")
+            f"client's fptmpc on every worker machine and restart the workers", address)
 
 
 def check_worker_versions(client: Client) -> None:

@@ -258,6 +258,9 @@ class RunReport:
     n_tasks: int = 0
     retried_batches: int = 0
     batch_sizes: list[int] = field(default_factory=list)
+    #: workers found running another fptmpc during the run (address -> message); they
+    #: got no further tasks, their batches ran elsewhere
+    excluded_workers: dict[str, str] = field(default_factory=dict)
 
 
 class _Sizer:
@@ -416,17 +419,70 @@ class _InProcessTasks:
 
 
 class _DaskTasks:
-    """Tasks submitted to a Dask client, results in completion order."""
+    """Tasks submitted to a Dask client, results in completion order.
 
-    def __init__(self, client: Client) -> None:
+    Every worker is checked once, when it is first seen (also one that joins during the
+    run), to run the client's fptmpc (``expected``); one that does not is *excluded*:
+    ``on_exclude(address, message)`` is called and it gets no new tasks.  Once any worker
+    is excluded, tasks name the others (a loose restriction, so a task is not stranded
+    if those leave; one that still lands on an excluded worker fails and is
+    resubmitted)."""
+
+    def __init__(self, client: Client, expected: str | None = None,
+                 on_exclude: Callable[[str, str], None] | None = None) -> None:
         self.client = client
         self.completed = as_completed(loop=client.loop)
+        self.expected = expected
+        self.on_exclude = on_exclude
+        self.verified: set[str] = set()
+        self.excluded: set[str] = set()
+
+    def exclude(self, address: str, message: str) -> None:
+        if address not in self.excluded:
+            self.excluded.add(address)
+            self.verified.discard(address)
+            if self.on_exclude is not None:
+                self.on_exclude(address, message)
+
+    def _check_new(self, current: dict[str, int]) -> None:
+        new = [a for a in current if a not in self.verified and a not in self.excluded]
+        if not new or self.expected is None:
+            return
+        try:
+            found = self.client.run(package_fingerprint, workers=new, on_error="return")
+        except Exception:  # noqa: BLE001 - e.g. it left meanwhile: its first task checks it
+            return
+        for address, got in found.items():
+            if got == self.expected:
+                self.verified.add(address)
+            else:
+                what = got if isinstance(got, str) else f"cannot import fptmpc ({got!r})"
+                self.exclude(address, f"worker {address} runs {what} but the client runs "
+                                      f"{self.expected}; install the client's fptmpc on "
+                                      f"every worker machine and restart the workers")
+
+    def usable(self) -> dict[str, int]:
+        """Threads of the current workers that are not excluded (new ones checked)."""
+        current = self.client.nthreads()
+        self._check_new(current)
+        return {a: n for a, n in current.items() if a not in self.excluded}
 
     def workers(self) -> int:
-        return max(1, sum(self.client.nthreads().values()))
+        """Usable threads (at least 1 while there are no workers at all); raises
+        :class:`ClusterError` when every worker is excluded."""
+        usable = self.usable()
+        if not usable and self.excluded:
+            raise ClusterError(f"no worker runs the client's fptmpc ({self.expected}): "
+                               f"{len(self.excluded)} excluded ("
+                               f"{', '.join(sorted(self.excluded))}); install the client's "
+                               f"fptmpc on every worker machine and restart the workers")
+        return max(1, sum(usable.values()))
 
     def submit(self, key: str, args: tuple):
-        fut = self.client.submit(run_batch, *args, key=key, retries=2, pure=False)
+        where = {}
+        if self.excluded:
+            where = {"workers": sorted(self.usable()), "allow_other_workers": True}
+        fut = self.client.submit(run_batch, *args, key=key, retries=2, pure=False, **where)
         self.completed.add(fut)
         return fut
 
@@ -453,16 +509,17 @@ def run_study(scenarios: list[Scenario], store: StudyStore, client: Client | InP
     """Run every pending row of ``store`` on ``client`` and write results as they arrive.
 
     ``client`` is a ``distributed.Client`` or :class:`InProcess` (every task in this
-    process, one after another; same batches, same results).  Each task carries the
-    study's registered plant kinds (:func:`study_plants`) and the client's package
-    fingerprint (a worker running another fptmpc stops the run with a
-    :class:`ClusterError`).  Finished rows (ok/diverged/failed) are skipped.  Arriving
-    results are written in groups, at most every ``write_every_s`` seconds (0: every
-    batch at once), and always before returning or raising (also on Ctrl-C or
-    SIGTERM): each write costs two HDF5 flushes (arrays, then status), a fixed ~4 ms
-    that per-batch writes made the client's largest CPU cost on two cores
-    (benchmarks/RESULTS.md).  A SIGKILL loses at most the last ``write_every_s`` of
-    results, which a resume recomputes.  ``on_batch`` is called after each batch arrives
+    process, one after another; same batches, same results).  Each task carries the study's
+    registered plant kinds (:func:`study_plants`) and the client's package fingerprint: a
+    worker found running another fptmpc (e.g. one that joined during the run) gets no more
+    tasks and its batch runs on the others; the run stops with a :class:`ClusterError` only
+    when no worker with the client's fptmpc is left. Finished rows (ok/diverged/failed) are
+    skipped.  Arriving results are written in groups, at most every ``write_every_s``
+    seconds (0: every batch at once), and always before returning or raising (also on Ctrl-C
+    or SIGTERM): each write costs two HDF5 flushes (arrays, then status), a fixed ~4 ms that
+    per-batch writes made the client's largest CPU cost on two cores
+    (benchmarks/RESULTS.md).  A SIGKILL loses at most the last ``write_every_s`` of results,
+    which a resume recomputes.  ``on_batch`` is called after each batch arrives
     (used by tests to disturb a run).  Returns a :class:`RunReport`.
     """
     t_start = time.perf_counter()
@@ -471,9 +528,16 @@ def run_study(scenarios: list[Scenario], store: StudyStore, client: Client | InP
     units = {i: cost_units(scenarios[i].config) for i in todo}
     sizer = _Sizer(target_task_s, batch_size)
     progress = Progress(len(todo), progress_stream, progress_every_s)
-    tasks = _InProcessTasks() if isinstance(client, InProcess) else _DaskTasks(client)
-    plants = study_plants([scenarios[i] for i in todo])
     expected = package_fingerprint()
+
+    def excluded(address: str, message: str) -> None:
+        report.excluded_workers[address] = message
+        print(f"fptmpc: {message}; it gets no more tasks of this run", file=progress.stream,
+              flush=True)
+
+    tasks = _InProcessTasks() if isinstance(client, InProcess) else \
+        _DaskTasks(client, expected, excluded)
+    plants = study_plants([scenarios[i] for i in todo])
     options = getattr(store, "options", None)  # results reduced on the workers (not full)
     reduce_to = options if options is not None and options.level != "full" else None
     in_flight: dict = {}
@@ -516,7 +580,10 @@ def run_study(scenarios: list[Scenario], store: StudyStore, client: Client | InP
             try:
                 rows, warm, _pid = fut.result()
             except WorkerVersionError as exc:
-                raise ClusterError(str(exc)) from None
+                fut.release()
+                _exclude_worker(tasks, exc)
+                submit(idxs, attempt)  # the same batch, on the other workers
+                continue
             except Exception as exc:  # noqa: BLE001 - lost workers beyond allowed-failures
                 fut.release()
                 if len(idxs) > 1:
@@ -550,6 +617,15 @@ def run_study(scenarios: list[Scenario], store: StudyStore, client: Client | InP
             tasks.cancel([h for _, _, h in in_flight.values()])
     report.wall_s = time.perf_counter() - t_start
     return report
+
+
+def _exclude_worker(tasks: Any, exc: WorkerVersionError) -> None:
+    """A task found its worker running another fptmpc: leave that worker out of the rest
+    of the run (:meth:`_DaskTasks.workers` raises once none is left)."""
+    if not isinstance(tasks, _DaskTasks) or not exc.address:
+        raise ClusterError(str(exc)) from None
+    tasks.exclude(exc.address, str(exc))
+    tasks.workers()
 
 
 def run_study_file(study_file: str | Path, output: str | Path, client: Client | InProcess,

@@ -8,6 +8,7 @@ One embedded LocalCluster serves the whole module."""
 from __future__ import annotations
 
 import io
+import re
 import socket
 import subprocess
 import sys
@@ -180,14 +181,65 @@ def test_workers_with_another_fptmpc_are_refused(client, tmp_path):
         assert "install the same fptmpc on every worker machine" in msg
         path = tmp_path / "v.h5"
         with StudyStore.open(path, study, sc) as store:
-            with pytest.raises(ClusterError, match=r"worker (tls|tcp)://127\.0\.0\.1:\d+ \(.*\) "
-                                                   r"runs fptmpc 0.0.0-other .* but the client "
-                                                   r"runs"):
-                run_study(sc, store, client, batch_size=2)
+            err = io.StringIO()
+            with pytest.raises(ClusterError, match=r"no worker runs the client's fptmpc .*: 2 "
+                                                   r"excluded \((tls|tcp)://127\.0\.0\.1:\d+"):
+                run_study(sc, store, client, batch_size=2, progress_stream=err)
+            # each worker is named with what it runs, before anything is computed
+            lines = err.getvalue().splitlines()
+            assert len(lines) == 2 and all(
+                re.match(r"fptmpc: worker (tls|tcp)://127\.0\.0\.1:\d+ runs fptmpc "
+                         r"0\.0\.0-other .* but the client runs", ln) for ln in lines), lines
         assert read_status(path).counts["pending"] == len(sc)  # nothing recorded as failed
     finally:
         client.run(_set_version, fptmpc.__version__)
     check_worker_versions(client)  # restored: no error
+
+
+def test_a_worker_joining_mid_run_with_another_fptmpc_is_left_out(tmp_path):
+    """A worker that joins during a run and runs another fptmpc gets no task: it is
+    checked when first seen, named on the progress stream and in the report, and every
+    row finishes on the others.  (Before, its first task stopped the whole run.)"""
+    from distributed.diagnostics.plugin import WorkerPlugin
+
+    class OtherFptmpcOnNewWorkers(WorkerPlugin):  # pickled by value (a local class)
+        name = "other-fptmpc-on-new-workers"
+
+        def __init__(self, keep: list[str]) -> None:
+            self.keep = keep
+
+        def setup(self, worker) -> None:
+            if worker.address not in self.keep:
+                import fptmpc
+
+                fptmpc.__version__ = "0.0.0-other"
+
+    values = ", ".join(f"{-3.0 + 0.1 * i:.1f}" for i in range(24))
+    text = f'[study]\nname = "join"\n[base]\nT = 0.1\n[grid]\n"controller.A" = [{values}]\n'
+    study = parse_study(text, source="join.toml")
+    sc = study.expand()
+    path = tmp_path / "join.h5"
+    stream = io.StringIO()
+    with open_client(None, workers=1) as client:
+        first = sorted(client.nthreads())
+        client.register_plugin(OtherFptmpcOnNewWorkers(first))
+        joined: list[str] = []
+
+        def join(report) -> None:
+            if not joined:  # after the first batch: a second worker joins
+                client.cluster.scale(2)
+                client.wait_for_workers(2, timeout=120)
+                joined.extend(a for a in client.nthreads() if a not in first)
+
+        with StudyStore.open(path, study, sc) as store:
+            report = run_study(sc, store, client, batch_size=1, on_batch=join,
+                               progress_stream=stream)
+    counts = read_status(path).counts
+    assert counts["ok"] == 24 and counts["pending"] == 0, counts
+    assert len(joined) == 1 and list(report.excluded_workers) == joined
+    assert "0.0.0-other" in report.excluded_workers[joined[0]]
+    assert f"fptmpc: worker {joined[0]} runs fptmpc 0.0.0-other" in stream.getvalue()
+    assert "it gets no more tasks of this run" in stream.getvalue()
 
 
 # ------------------------------------------------------------------ in-process mode
