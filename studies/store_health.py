@@ -212,13 +212,19 @@ class Holder:
         return f"pid {self.pid} ({self.command}) has it open {how}"
 
 
+def one_line(text: str, limit: int = 120) -> str:
+    """``text`` for a one-line message: control characters (a newline in an argument)
+    escaped as in Python literals, cut to ``limit`` characters with "..." after."""
+    text = "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+    return text[:limit] + ("..." if len(text) > limit else "")
+
+
 def _cmdline(pid: int) -> str:
     try:
         raw = Path(f"/proc/{pid}/cmdline").read_bytes()
     except OSError:
         return "?"
-    text = " ".join(p.decode(errors="replace") for p in raw.split(b"\0") if p)
-    return text[:120] + ("..." if len(text) > 120 else "")
+    return one_line(" ".join(p.decode(errors="replace") for p in raw.split(b"\0") if p))
 
 
 def processes_holding(path: str | Path, exclude_self: bool = True) -> list[Holder] | None:
@@ -302,7 +308,8 @@ class LockRecord:
     start_ticks: int | None = None
 
     def describe(self) -> str:
-        return f"pid {self.pid} on host {self.host}, started {self.started}: {self.command}"
+        return (f"pid {self.pid} on host {one_line(self.host)}, started "
+                f"{one_line(self.started)}: {one_line(self.command, 250)}")
 
 
 def read_lock_record(lock: Path) -> LockRecord | None:

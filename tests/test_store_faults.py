@@ -26,7 +26,15 @@ import pytest
 from fptmpc.engine.closed_loop import run_scenario
 from fptmpc.studies.spec import parse_study
 from fptmpc.studies.store import StoreError, StudyStore, check_study
-from fptmpc.studies.store_health import inspect_file, lock_path, lookup3, probe_open
+from fptmpc.studies.store_health import (
+    LockRecord,
+    inspect_file,
+    lock_path,
+    lookup3,
+    one_line,
+    probe_open,
+    processes_holding,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 TEXT = '[study]\nname = "dmg"\nrepeats = 6\n[store]\nlevel = "full"\n[base]\nT = 0.5\n'
@@ -431,3 +439,28 @@ def test_a_study_file_given_for_results_is_named_as_such(tmp_path):
     assert res.returncode == 2
     assert "is a study file (TOML text), not a study's results; `fptmpc show" in res.stderr
     assert "damaged" not in res.stderr
+
+
+def test_holder_messages_stay_on_one_line(tmp_path):
+    """A holder whose command line has a newline in an argument (python -c "...\n...")
+    is named on one line, the newline escaped, in /proc listings and lock records."""
+    path = tmp_path / "held.h5"
+    path.write_bytes(b"x")
+    code = "import sys, time\nf = open(sys.argv[1], 'r+b')\nprint('open', flush=True)\n" \
+           "time.sleep(60)"
+    proc = subprocess.Popen([sys.executable, "-c", code, str(path)], stdout=subprocess.PIPE,
+                            text=True)
+    try:
+        assert proc.stdout.readline().strip() == "open"
+        holders = processes_holding(path)
+        assert [h.pid for h in holders] == [proc.pid]
+        text = holders[0].describe()
+        assert "\n" not in text and "import sys, time\\nf = open" in text
+        assert text.endswith("has it open for writing")
+    finally:
+        proc.kill()
+        proc.wait()
+    rec = LockRecord(123, "host", "2026-12-18T03:00:00", "fptmpc run a.toml\n-o b.h5")
+    assert rec.describe() == ("pid 123 on host host, started 2026-12-18T03:00:00: "
+                              "fptmpc run a.toml\\n-o b.h5")
+    assert one_line("x" * 130) == "x" * 120 + "..."
