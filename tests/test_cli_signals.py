@@ -58,26 +58,21 @@ def group_alive(pgid: int) -> bool:
     return True
 
 
-@pytest.mark.parametrize("signum, to_group, rc, what", [
-    (signal.SIGINT, True, 130, "interrupted"),        # Ctrl-C: the terminal signals the group
-    (signal.SIGTERM, False, 143, "stopped by SIGTERM"),  # kill PID
-])
-def test_a_signal_flushes_and_stops_cleanly(signum, to_group, rc, what, tmp_path):
-    study_file = long_study(tmp_path)
-    out = tmp_path / "long.h5"
-    proc = subprocess.Popen(CLI + ["run", str(study_file), "-o", str(out), "--workers", "1"],
-                            cwd=tmp_path, start_new_session=True, stdout=subprocess.PIPE,
+def signal_run(study_file: Path, out: Path, workers: int, ready, signum: int,
+               to_group: bool, poll_s: float = 0.01) -> tuple[subprocess.Popen, str, str]:
+    """Start `fptmpc run` in a session of its own, wait until ``ready(proc)`` (polled
+    every ``poll_s``, at most 180 s), send ``signum`` (to the process group, as a
+    terminal's Ctrl-C, or to the process, as `kill PID`); returns the finished process
+    and its output."""
+    proc = subprocess.Popen(CLI + ["run", str(study_file), "-o", str(out), "--workers",
+                                   str(workers)],
+                            cwd=out.parent, start_new_session=True, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.time() + 180
-        before = 0
-        while time.time() < deadline and proc.poll() is None:
-            if out.exists():
-                before = finished(out)
-                if before >= 10:
-                    break
-            time.sleep(0.1)
-        assert proc.poll() is None and before >= 10, proc.communicate()
+        while time.time() < deadline and proc.poll() is None and not ready(proc):
+            time.sleep(poll_s)
+        assert proc.poll() is None and ready(proc), proc.communicate()
         if to_group:
             os.killpg(proc.pid, signum)
         else:
@@ -87,6 +82,33 @@ def test_a_signal_flushes_and_stops_cleanly(signum, to_group, rc, what, tmp_path
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.communicate()
+    return proc, stdout, stderr
+
+
+def assert_group_gone(pid: int) -> None:
+    """No process of the run's group is left (within 20 s): the cluster went with it."""
+    deadline = time.time() + 20
+    while time.time() < deadline and group_alive(pid):
+        time.sleep(0.2)
+    assert not group_alive(pid)
+
+
+@pytest.mark.parametrize("signum, to_group, rc, what", [
+    (signal.SIGINT, True, 130, "interrupted"),        # Ctrl-C: the terminal signals the group
+    (signal.SIGTERM, False, 143, "stopped by SIGTERM"),  # kill PID
+])
+def test_a_signal_flushes_and_stops_cleanly(signum, to_group, rc, what, tmp_path):
+    study_file = long_study(tmp_path)
+    out = tmp_path / "long.h5"
+    seen = [0]
+
+    def ten_finished(_proc) -> bool:
+        seen[0] = finished(out) if out.exists() else 0
+        return seen[0] >= 10
+
+    proc, _, stderr = signal_run(study_file, out, 1, ten_finished, signum, to_group,
+                                 poll_s=0.1)
+    before = seen[0]
     assert proc.returncode == rc, stderr
     assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
     lines = stderr.strip().splitlines()
@@ -94,11 +116,7 @@ def test_a_signal_flushes_and_stops_cleanly(signum, to_group, rc, what, tmp_path
     assert lines[0].startswith("fptmpc run: dashboard: ")  # printed as the cluster starts
     others = [x for x in lines[1:-1] if not x.startswith("fptmpc: ")]  # progress lines only
     assert others == [], stderr
-    # the embedded cluster went with the client: no process of the run is left
-    deadline = time.time() + 20
-    while time.time() < deadline and group_alive(proc.pid):
-        time.sleep(0.2)
-    assert not group_alive(proc.pid)
+    assert_group_gone(proc.pid)
     # finished results are in the file, the lock is free, the run resumes from there
     after = finished(out)
     assert 10 <= before <= after < 800
@@ -119,31 +137,14 @@ def test_a_signal_while_the_cluster_starts_stops_the_run(signum, to_group, rc, w
     (before, SIGINT was ignored there and the run went on; SIGTERM left Dask tracebacks)."""
     study_file = long_study(tmp_path)
     out = tmp_path / "long.h5"
-    proc = subprocess.Popen(CLI + ["run", str(study_file), "-o", str(out), "--workers", "2"],
-                            cwd=tmp_path, start_new_session=True, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.time() + 180
-        while time.time() < deadline and proc.poll() is None and not children(proc.pid):
-            time.sleep(0.01)  # the first worker process: LocalCluster is starting
-        assert proc.poll() is None and children(proc.pid), proc.communicate()
-        if to_group:
-            os.killpg(proc.pid, signum)
-        else:
-            proc.send_signal(signum)
-        stdout, stderr = proc.communicate(timeout=90)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.communicate()
+    # the first worker process: LocalCluster is starting
+    proc, stdout, stderr = signal_run(study_file, out, 2, lambda p: bool(children(p.pid)),
+                                      signum, to_group)
     assert proc.returncode == rc, stderr
     assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
     assert stderr.strip().splitlines() == [f"fptmpc: {what}; {MESSAGE}"], stderr
     assert "ran " not in stdout  # stopped before any scenario ran
-    deadline = time.time() + 20
-    while time.time() < deadline and group_alive(proc.pid):
-        time.sleep(0.2)
-    assert not group_alive(proc.pid)  # no worker of the half-started cluster is left
+    assert_group_gone(proc.pid)  # no worker of the half-started cluster is left
     study = load_study(study_file)
     with StudyStore.open(out, study, study.expand()) as store:
         assert len(store.pending()) == 800
