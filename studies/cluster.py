@@ -547,9 +547,19 @@ def _local_client(workers: int, secure: bool,
     with dask.config.set({"distributed.scheduler.allowed-failures": 5}), \
             _spawned_ignore_sigint():
         try:
+            failure: Exception | None = None
             with _signals_deferred() as got:
-                cluster = LocalCluster(**options)
+                try:
+                    cluster = LocalCluster(**options)  # closes itself if it fails
+                except Exception as exc:
+                    if got.signum is None:
+                        raise
+                    # a Ctrl-C to the whole group reached a worker in the moment before
+                    # its sh wrapper ignored SIGINT: the signal, not the worker, decides
+                    failure = exc
             _raise_deferred(got)  # a Ctrl-C or SIGTERM during the start: stop now
+            if failure is not None:
+                raise failure
             client = Client(cluster, set_as_default=False)
             try:
                 _say(notify, f"dashboard: {_dashboard(client, embedded=True)}")

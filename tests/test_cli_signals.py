@@ -36,16 +36,19 @@ def finished(out: Path) -> int:
     return c["total"] - c["pending"]
 
 
-def children(pgid: int) -> list[int]:
-    """Processes of the group other than its leader (the embedded cluster's)."""
+def cluster_children(pgid: int) -> list[int]:
+    """Processes of the group that multiprocessing started (the embedded cluster's
+    workers and their resource tracker), not short-lived helpers such as the `git` call
+    that records the checkout's commit."""
     found = []
     for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
             fields = stat.read_text().rsplit(")", 1)[1].split()
+            cmdline = (stat.parent / "cmdline").read_bytes()
         except OSError:
             continue
         pid = int(stat.parent.name)
-        if int(fields[2]) == pgid and pid != pgid:
+        if int(fields[2]) == pgid and pid != pgid and b"multiprocessing" in cmdline:
             found.append(pid)
     return found
 
@@ -70,9 +73,13 @@ def signal_run(study_file: Path, out: Path, workers: int, ready, signum: int,
                             stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.time() + 180
-        while time.time() < deadline and proc.poll() is None and not ready(proc):
+        is_ready = False
+        while time.time() < deadline and proc.poll() is None:
+            is_ready = ready(proc)  # evaluated once: what it saw may be gone a moment later
+            if is_ready:
+                break
             time.sleep(poll_s)
-        assert proc.poll() is None and ready(proc), proc.communicate()
+        assert is_ready and proc.poll() is None, proc.communicate()
         if to_group:
             os.killpg(proc.pid, signum)
         else:
@@ -137,9 +144,10 @@ def test_a_signal_while_the_cluster_starts_stops_the_run(signum, to_group, rc, w
     (before, SIGINT was ignored there and the run went on; SIGTERM left Dask tracebacks)."""
     study_file = long_study(tmp_path)
     out = tmp_path / "long.h5"
-    # the first worker process: LocalCluster is starting
-    proc, stdout, stderr = signal_run(study_file, out, 2, lambda p: bool(children(p.pid)),
-                                      signum, to_group)
+    # the first process multiprocessing starts: LocalCluster is starting
+    proc, stdout, stderr = signal_run(study_file, out, 2,
+                                      lambda p: bool(cluster_children(p.pid)), signum,
+                                      to_group)
     assert proc.returncode == rc, stderr
     assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
     assert stderr.strip().splitlines() == [f"fptmpc: {what}; {MESSAGE}"], stderr
