@@ -418,6 +418,19 @@ class _InProcessTasks:
         self.queue.clear()
 
 
+def version_mismatch(address: str, got: Any, expected: str) -> str | None:
+    """Why worker ``address`` must be left out, from what ``package_fingerprint`` gave
+    there (``got``: its fingerprint, or the exception ``Client.run`` returned); None if it
+    runs ``expected``, or if the check itself failed for another reason (e.g. the worker
+    is unreachable): then its tasks check it again (run_batch's ``check_package``)."""
+    if got == expected or not isinstance(got, (str, ImportError, AttributeError)):
+        return None
+    what = f"runs {got} but" if isinstance(got, str) else \
+        f"cannot import fptmpc ({got!r}) and"
+    return (f"worker {address} {what} the client runs {expected}; install the client's "
+            f"fptmpc on every worker machine and restart the workers")
+
+
 class _DaskTasks:
     """Tasks submitted to a Dask client, results in completion order.
 
@@ -453,13 +466,11 @@ class _DaskTasks:
         except Exception:  # noqa: BLE001 - e.g. it left meanwhile: its first task checks it
             return
         for address, got in found.items():
-            if got == self.expected:
+            why = version_mismatch(address, got, self.expected)
+            if why is None:
                 self.verified.add(address)
             else:
-                what = got if isinstance(got, str) else f"cannot import fptmpc ({got!r})"
-                self.exclude(address, f"worker {address} runs {what} but the client runs "
-                                      f"{self.expected}; install the client's fptmpc on "
-                                      f"every worker machine and restart the workers")
+                self.exclude(address, why)
 
     def usable(self) -> dict[str, int]:
         """Threads of the current workers that are not excluded (new ones checked)."""

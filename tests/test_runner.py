@@ -226,3 +226,22 @@ def test_a_config_this_process_cannot_rebuild_fails_alone():
     assert rows[0][1].status == "failed"
     assert "unknown plant 'test-other'" in rows[0][1].reason
     assert rows[1][1].status == "ok"
+
+
+def test_a_worker_is_left_out_only_for_another_fptmpc():
+    """What the check of a new worker returned decides: another fingerprint, or fptmpc not
+    importable there, leaves it out (with a message naming it and the fix); the same
+    fingerprint, or a check that failed for another reason (unreachable), does not."""
+    from fptmpc.studies.runner import version_mismatch
+
+    mine = "fptmpc 0.2.0 (source abc)"
+    assert version_mismatch("tcp://a:1", mine, mine) is None
+    assert version_mismatch("tcp://a:1", OSError("timed out"), mine) is None
+    why = version_mismatch("tcp://a:1", "fptmpc 0.1.0 (source def)", mine)
+    assert why == ("worker tcp://a:1 runs fptmpc 0.1.0 (source def) but the client runs "
+                   "fptmpc 0.2.0 (source abc); install the client's fptmpc on every worker "
+                   "machine and restart the workers")
+    why = version_mismatch("tcp://b:2", ModuleNotFoundError("No module named 'fptmpc'"), mine)
+    assert why == ("worker tcp://b:2 cannot import fptmpc (ModuleNotFoundError(\"No module "
+                   "named 'fptmpc'\")) and the client runs fptmpc 0.2.0 (source abc); install "
+                   "the client's fptmpc on every worker machine and restart the workers")
