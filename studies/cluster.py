@@ -27,7 +27,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from distributed import Client
@@ -40,6 +40,7 @@ __all__ = [
     "TLSFiles",
     "WorkerVersionError",
     "check_worker_versions",
+    "version_mismatch",
     "normalize_address",
     "open_client",
     "package_fingerprint",
@@ -304,6 +305,19 @@ def check_package(expected: str | None) -> None:
             f"client's fptmpc on every worker machine and restart the workers", address)
 
 
+def version_mismatch(address: str, got: Any, expected: str) -> str | None:
+    """Why worker ``address`` must be left out, from what ``package_fingerprint`` gave
+    there (``got``: its fingerprint, or the exception ``Client.run`` returned); None if it
+    runs ``expected``, or if the check itself failed for another reason (e.g. the worker
+    is unreachable): then its tasks check it again (run_batch's ``check_package``)."""
+    if got == expected or not isinstance(got, (str, ImportError, AttributeError)):
+        return None
+    what = f"runs {got} but" if isinstance(got, str) else \
+        f"cannot import fptmpc ({got!r}) and"
+    return (f"worker {address} {what} the client runs {expected}; install the client's "
+            f"fptmpc on every worker machine and restart the workers")
+
+
 def check_worker_versions(client: Client) -> None:
     """Refuse (:class:`ClusterError`) when a current worker runs another fptmpc."""
     expected = package_fingerprint()
@@ -313,7 +327,8 @@ def check_worker_versions(client: Client) -> None:
         raise ClusterError(f"the workers cannot run fptmpc ({type(exc).__name__}: {exc}); "
                            f"install the client's fptmpc ({expected}) on every worker "
                            f"machine") from None
-    bad = {addr: v for addr, v in found.items() if v != expected}
+    bad = {addr: v for addr, v in found.items()
+           if version_mismatch(addr, v, expected) is not None}
     if bad:
         listing = "; ".join(
             f"{addr}: {v if isinstance(v, str) else f'cannot import fptmpc ({v!r})'}"

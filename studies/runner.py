@@ -46,6 +46,7 @@ from fptmpc.studies.cluster import (
     check_package,
     open_client,
     package_fingerprint,
+    version_mismatch,
 )
 from fptmpc.studies.spec import Scenario, load_study
 from fptmpc.studies.store import StudyStore
@@ -416,19 +417,6 @@ class _InProcessTasks:
 
     def cancel(self, handles: list) -> None:
         self.queue.clear()
-
-
-def version_mismatch(address: str, got: Any, expected: str) -> str | None:
-    """Why worker ``address`` must be left out, from what ``package_fingerprint`` gave
-    there (``got``: its fingerprint, or the exception ``Client.run`` returned); None if it
-    runs ``expected``, or if the check itself failed for another reason (e.g. the worker
-    is unreachable): then its tasks check it again (run_batch's ``check_package``)."""
-    if got == expected or not isinstance(got, (str, ImportError, AttributeError)):
-        return None
-    what = f"runs {got} but" if isinstance(got, str) else \
-        f"cannot import fptmpc ({got!r}) and"
-    return (f"worker {address} {what} the client runs {expected}; install the client's "
-            f"fptmpc on every worker machine and restart the workers")
 
 
 class _DaskTasks:

@@ -232,7 +232,7 @@ def test_a_worker_is_left_out_only_for_another_fptmpc():
     """What the check of a new worker returned decides: another fingerprint, or fptmpc not
     importable there, leaves it out (with a message naming it and the fix); the same
     fingerprint, or a check that failed for another reason (unreachable), does not."""
-    from fptmpc.studies.runner import version_mismatch
+    from fptmpc.studies.cluster import version_mismatch
 
     mine = "fptmpc 0.2.0 (source abc)"
     assert version_mismatch("tcp://a:1", mine, mine) is None
