@@ -49,6 +49,9 @@ CASES: list[tuple[str, dict]] = [
     ("ipopt, N = 100, eigenvalues off, T = 1 s", {"solver.method": "ipopt", "N": 100,
                                                   "eigenvalues": False, "T": 1.0}),
     ("dt_h = 1 ms, T = 1 s", {"dt_h": 0.001, "T": 1.0}),
+    ("fixed A_opt", {"solver.A_opt_mode": "fixed"}),
+    ("fixed A_opt, N = 100, eigenvalues off", {"solver.A_opt_mode": "fixed", "N": 100,
+                                               "eigenvalues": False}),
 ]
 
 

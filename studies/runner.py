@@ -180,6 +180,7 @@ _UNITS_STEP = 6.5                # one plant + controller step
 _UNITS_ITERATION_EXTRA = 6.0     # per fpt iteration, beyond one unit per unknown
 _UNITS_START_PER_UNKNOWN = 5.0   # each horizon's 60 power steps (safe A_opt)
 _UNITS_FPT_NEWTON = 4.5          # an fpt-newton iteration, in fpt iterations
+_UNITS_FIXED_A = 0.55            # an fpt iteration with a fixed A_opt (no power steps)
 _UNITS_IPOPT_HORIZON = 70000.0   # one CasADi/IPOPT horizon solve from Python (N = 6) ...
 _UNITS_IPOPT_PER_UNKNOWN = 600.0  # ... and its growth with the horizon's unknowns
 
@@ -196,10 +197,11 @@ def cost_units(cfg: ScenarioConfig) -> float:
     """Relative compute cost of one scenario (one unit: one fpt iteration per unknown).
 
     Per horizon: the solver's iterations (fpt-type: iterations x (unknowns + 6), plus the
-    safe A_opt's start; newton: up to 10 iterations x 8 x unknowns; ipopt: a Python call
-    per horizon) and, if recorded, the JᵀJ eigenvalues; plus every plant/controller step
-    and a fixed cost per scenario.  Within about 2x of measured times on one machine; the
-    seconds per unit differ between machines (``fptmpc show --calibrate``).
+    safe A_opt's start; about half that with a fixed A_opt; newton: up to 10 iterations x
+    8 x unknowns; ipopt: a Python call per horizon) and, if recorded, the JᵀJ eigenvalues;
+    plus every plant/controller step and a fixed cost per scenario.  Within about 2x of
+    measured times on one machine; the seconds per unit differ between machines
+    (``fptmpc show --calibrate``).
     """
     H = horizon_count(cfg.n_steps, cfg.steps_per_interval, cfg.N, cfg.chaining)
     n3 = 3 * (cfg.N - 2)
@@ -210,9 +212,13 @@ def cost_units(cfg: ScenarioConfig) -> float:
         per_horizon = _UNITS_IPOPT_HORIZON + _UNITS_IPOPT_PER_UNKNOWN * n3
     else:
         iteration = n3 + _UNITS_ITERATION_EXTRA
+        start = _UNITS_START_PER_UNKNOWN * n3
         if method == "fpt-newton":
             iteration *= _UNITS_FPT_NEWTON
-        per_horizon = cfg.solver.iterations * iteration + _UNITS_START_PER_UNKNOWN * n3
+        elif cfg.solver.A_opt_mode == "fixed":  # no λ_max(JᵀJ) to track
+            iteration *= _UNITS_FIXED_A
+            start = 0.0
+        per_horizon = cfg.solver.iterations * iteration + start
     if cfg.eigenvalues:
         per_horizon += _eigenvalue_units(n3)
     return float(_UNITS_SCENARIO + H * per_horizon + _UNITS_STEP * cfg.n_steps)

@@ -147,5 +147,7 @@ def test_the_cost_model_counts_what_dominates_large_or_ipopt_scenarios():
     assert units(solver__method="ipopt") > 4 * units()
     assert units(solver__method="fpt-newton") > 2 * units()
     assert units(solver__iterations=1000) > 5 * units()
+    # a fixed A_opt skips the power steps of the safe one: about half the iteration
+    assert 0.4 * units() < units(solver__A_opt_mode="fixed") < 0.7 * units()
     # twice the run time: about twice the cost (the fixed part is one scenario's set-up)
     assert units(T=20.0) == pytest.approx(2 * units(), rel=0.02)
