@@ -38,6 +38,18 @@ def best_time(fn: Callable[[], object], repeat: int, min_time: float = 0.05) -> 
     return best
 
 
+def best_scenario_time(cfg, repeat: int) -> float:
+    """Best wall time [s] of ``repeat`` calls of ``run_scenario(cfg)`` (warm it first)."""
+    from fptmpc.engine.closed_loop import run_scenario
+
+    best = math.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        run_scenario(cfg)
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
 def fmt_t(t: float) -> str:
     """Time with a unit."""
     if t < 1e-3:

@@ -16,10 +16,11 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import time
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+from bench_common import best_scenario_time  # noqa: E402
 
 from fptmpc.engine.closed_loop import run_scenario  # noqa: E402
 from fptmpc.engine.presets import paper_scenario  # noqa: E402
@@ -73,12 +74,7 @@ def geometric_fit(rows, col: int) -> tuple[float, list[float]]:
 
 def best_run(cfg, repeat: int) -> float:
     run_scenario(cfg)  # compile / warm
-    best = math.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        run_scenario(cfg)
-        best = min(best, time.perf_counter() - t0)
-    return best
+    return best_scenario_time(cfg, repeat)
 
 
 def main() -> None:

@@ -12,26 +12,18 @@ import argparse
 import os
 import random
 import statistics
-import time
 from pathlib import Path
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+from bench_common import best_scenario_time  # noqa: E402
 
 from fptmpc.engine.closed_loop import run_scenario  # noqa: E402
 from fptmpc.engine.presets import paper_scenario  # noqa: E402
 from fptmpc.studies.spec import load_study  # noqa: E402
 
 GRID = Path(__file__).with_name("grid10k.toml")
-
-
-def best(cfg, repeat: int) -> float:
-    out = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        run_scenario(cfg)
-        out = min(out, time.perf_counter() - t0)
-    return out
 
 
 def main() -> None:
@@ -44,8 +36,8 @@ def main() -> None:
     pick = random.Random(args.seed).sample(scenarios, args.n)
     preset = paper_scenario("fast-loose-sharp")
     run_scenario(preset)  # compile or load the kernels
-    t_preset = best(preset, 5)
-    times = [best(s.config, args.repeat) for s in pick]
+    t_preset = best_scenario_time(preset, 5)
+    times = [best_scenario_time(s.config, args.repeat) for s in pick]
     mean = statistics.fmean(times)
     print(f"load average {os.getloadavg()[0]:.2f}; fast-loose-sharp {t_preset * 1e3:.1f} ms; "
           f"{args.n} grid scenarios: mean {mean * 1e3:.1f} ms (min {min(times) * 1e3:.1f}, "
