@@ -244,7 +244,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     from fptmpc.studies.cluster import ClusterError, open_client
     from fptmpc.studies.limits import LimitError, check_limits, limits_from_args
-    from fptmpc.studies.runner import run_study
+    from fptmpc.studies.runner import WARMUP_SHOWN_S, run_study
     from fptmpc.studies.spec import StudyError, load_study
     from fptmpc.studies.store import StoreDiskFull, StoreError, StudyStore
 
@@ -309,7 +309,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     where_warm = "in this process" if cluster["scheduler"] == "synchronous" else \
         "on the workers"
     warm = f"; kernel warm-up {report.warmup_s:.1f} s {where_warm} (not in the rate)" \
-        if report and report.warmup_s >= 0.05 else ""
+        if report and report.warmup_s >= WARMUP_SHOWN_S else ""
     print(f"fptmpc run: ran {ran} scenarios{secs} (ok {counts.get('ok', 0)}, diverged "
           f"{counts.get('diverged', 0)}, failed {counts.get('failed', 0)}); skipped "
           f"{len(scenarios) - n_pending} already finished{warm}; results in {out}",

@@ -296,6 +296,10 @@ class _Sizer:
 STATUSES = ("ok", "diverged", "failed")
 
 
+#: shortest kernel warm-up [s] worth a mention (a warm on-disk cache loads in less)
+WARMUP_SHOWN_S = 0.05
+
+
 class Progress:
     """Progress of a run: a tqdm bar on a TTY, otherwise a line every ``every_s`` seconds.
 
@@ -335,7 +339,7 @@ class Progress:
         rate = self.rate(now)
         rate_text = f"{rate:.2f} scenarios/s" if rate else "rate pending"
         warm = f"; warm-up {self.warmup_s:.1f} s (not in the rate)" \
-            if self.warmup_s >= 0.05 else ""
+            if self.warmup_s >= WARMUP_SHOWN_S else ""
         return (f"fptmpc: {self.done}/{self.total} done ({self.counts_text()}), {rate_text}, "
                 f"ETA {_fmt(self.eta(now))}{warm}")
 
@@ -364,7 +368,7 @@ class Progress:
                             file=self.stream, dynamic_ncols=True)
         else:
             self.bar.update(n)
-        warm = f", warm-up {self.warmup_s:.1f} s" if self.warmup_s >= 0.05 else ""
+        warm = f", warm-up {self.warmup_s:.1f} s" if self.warmup_s >= WARMUP_SHOWN_S else ""
         self.bar.set_postfix_str(self.counts_text() + warm, refresh=True)
 
     def close(self) -> None:
