@@ -22,6 +22,7 @@ import math
 import numbers
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, fields, is_dataclass
+from types import MappingProxyType
 from typing import Any
 
 from fptmpc.engine import registry
@@ -61,11 +62,15 @@ MAX_STEPS = 10**12
 
 
 def _is_real(value: Any) -> bool:
+    if type(value) is float:  # the common case, without the ABC check
+        return True
     return isinstance(value, numbers.Real) and not isinstance(value, bool) and \
         type(value).__name__ != "bool_"
 
 
 def _is_int(value: Any) -> bool:
+    if type(value) is int:
+        return True
     return isinstance(value, numbers.Integral) and not isinstance(value, bool) and \
         type(value).__name__ != "bool_"
 
@@ -138,6 +143,12 @@ class FrozenMap(Mapping):
     def __len__(self) -> int:
         return len(self._items)
 
+    def items(self):  # Mapping's mixin looks every key up again (quadratic)
+        return dict(self._items).items()
+
+    def values(self):
+        return dict(self._items).values()
+
     def __hash__(self) -> int:
         return hash(self._items)
 
@@ -208,16 +219,37 @@ class PlantConfig:
             if not _is_real(value):
                 raise ValueError(f"{prefix}.params.{name}: expected a number, got {value!r}")
         try:
-            plant = cls.from_config(self.params, self.f, self.units)
+            _, full = _built_plant(cls, self)
         except ValueError as exc:
             raise ValueError(_prefixed(prefix, str(exc))) from None
         # the config holds the complete parameter set, in the plant's order
-        object.__setattr__(self, "params", FrozenMap(plant.params))
+        object.__setattr__(self, "params", full)
 
     def units_of(self) -> dict[str, str]:
         """Units of x, v, u and every parameter of this plant."""
-        cls = registry.plant_class(self.kind)
-        return cls.from_config(self.params, self.f, self.units).units
+        return _built_plant(registry.plant_class(self.kind), self)[0].units
+
+
+#: plants already built from a config, keyed by (plant class, params with their types, f,
+#: units) -> (plant, its complete parameter set): validating a 10,000-scenario study built
+#: the same three plants 90,000 times otherwise (most of its expansion time).  The plants
+#: are only read here (units, start check), never handed out.
+_BUILT_PLANTS: dict[tuple, tuple[Any, FrozenMap]] = {}
+_BUILT_MAX = 1024
+
+
+def _built_plant(cls: type, pc: PlantConfig) -> tuple[Any, FrozenMap]:
+    """``(cls.from_config(pc.params, pc.f, pc.units), FrozenMap of its params)``, built
+    once per distinct input (raises what from_config raises; failures are not kept)."""
+    key = (cls, tuple((k, type(v), v) for k, v in pc.params._items), pc.f, pc.units._items)
+    hit = _BUILT_PLANTS.get(key)
+    if hit is None:
+        plant = cls.from_config(pc.params, pc.f, pc.units)
+        hit = (plant, FrozenMap(plant.params))
+        if len(_BUILT_PLANTS) >= _BUILT_MAX:
+            _BUILT_PLANTS.clear()
+        _BUILT_PLANTS[key] = hit
+    return hit
 
 
 def _prefixed(prefix: str, msg: str) -> str:
@@ -567,7 +599,7 @@ def _usable_at_start(cfg: ScenarioConfig) -> None:
     for part in PLANT_ROLES:
         pc = getattr(cfg, part)
         cls = registry.plant_class(pc.kind)
-        plant = cls.from_config(pc.params, pc.f, pc.units)
+        plant = _built_plant(cls, pc)[0]
         forces = (0.0, cfg.solver.u_ini) if part == "generator" else (0.0,)
         for u in forces:
             cls.check_start(plant, part, float(cfg.q0), float(cfg.v0), u)
@@ -594,11 +626,21 @@ def is_plant_path(path: str) -> bool:
         and bool(parts[2])
 
 
-def field_paths() -> dict[str, type]:
-    """Every static dotted field path of ScenarioConfig mapped to its Python type.
+def field_paths() -> Mapping[str, type]:
+    """Every static dotted field path of ScenarioConfig mapped to its Python type
+    (read-only; built once).
 
     Plant parameters (``exact.params.k``) and units depend on the plant's kind and are
     not listed here; :func:`is_plant_path` recognises them."""
+    if not _FIELD_PATHS:
+        _FIELD_PATHS.append(MappingProxyType(_build_field_paths()))
+    return _FIELD_PATHS[0]
+
+
+_FIELD_PATHS: list[Mapping[str, type]] = []
+
+
+def _build_field_paths() -> dict[str, type]:
     out: dict[str, type] = {}
     for f in fields(ScenarioConfig):
         if f.name in _GROUPS:
@@ -671,7 +713,7 @@ def _flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def _unknown(key: str, paths: dict[str, type]) -> ValueError:
+def _unknown(key: str, paths: Mapping[str, type]) -> ValueError:
     head = key.split(".")[0]
     if head in PLANT_ROLES and len(key.split(".")) == 2:
         name = key.split(".")[1]
@@ -748,26 +790,38 @@ def config_to_flat(cfg: ScenarioConfig) -> dict[str, Any]:
     expression plants, ``f`` and ``units.<name>``; the exact plant also its
     integrator and actuator limits."""
     out: dict[str, Any] = {}
-    for f in fields(cfg):
-        v = getattr(cfg, f.name)
-        if f.name in PLANT_ROLES:
-            out[f"{f.name}.kind"] = v.kind
+    for name in _field_names(type(cfg)):
+        v = getattr(cfg, name)
+        if name in PLANT_ROLES:
+            out[f"{name}.kind"] = v.kind
             if v.f:
-                out[f"{f.name}.f"] = v.f
-            for name, value in v.params.items():
-                out[f"{f.name}.params.{name}"] = float(value)
-            for name, unit in v.units.items():
-                out[f"{f.name}.units.{name}"] = unit
-            for sub in fields(v):
-                if sub.name not in ("kind", "f") + _MAP_FIELDS:
-                    out[f"{f.name}.{sub.name}"] = getattr(v, sub.name)
+                out[f"{name}.f"] = v.f
+            for pname, value in v.params.items():
+                out[f"{name}.params.{pname}"] = float(value)
+            for uname, unit in v.units.items():
+                out[f"{name}.units.{uname}"] = unit
+            for sub in _field_names(type(v)):
+                if sub not in ("kind", "f") + _MAP_FIELDS:
+                    out[f"{name}.{sub}"] = getattr(v, sub)
         elif is_dataclass(v):
-            for sub in fields(v):
-                sv = getattr(v, sub.name)
-                out[f"{f.name}.{sub.name}"] = list(sv) if isinstance(sv, tuple) else sv
+            for sub in _field_names(type(v)):
+                sv = getattr(v, sub)
+                out[f"{name}.{sub}"] = list(sv) if isinstance(sv, tuple) else sv
         else:
-            out[f.name] = v
+            out[name] = v
     return out
+
+
+_FIELD_NAMES: dict[type, tuple[str, ...]] = {}
+
+
+def _field_names(cls: type) -> tuple[str, ...]:
+    """The dataclass field names of ``cls``, in order (``dataclasses.fields`` rebuilds
+    them at every call, a third of config_to_flat's time)."""
+    names = _FIELD_NAMES.get(cls)
+    if names is None:
+        names = _FIELD_NAMES[cls] = tuple(f.name for f in fields(cls))
+    return names
 
 
 # ----------------------------------------------------------------------------- reference

@@ -151,3 +151,49 @@ def test_config_replace_takes_a_table_of_plant_parameters():
                                                     "generator.params.b": 0.5})
     with pytest.raises(ValueError, match=r"^generator.params.zz: "):
         config_replace(ScenarioConfig(), {"generator.params": {"zz": 1.0}})
+
+
+def test_plant_validation_is_built_once_per_input_and_still_refuses_every_time():
+    """Configs build each distinct plant once (a 10,000-scenario study built the same three
+    plants 90,000 times); a bad parameter is refused at every build, and two plant classes
+    registered under one kind in turn are never mixed up."""
+    from fptmpc.engine import registry
+    from fptmpc.engine.config import ScenarioConfig, config_replace
+    from fptmpc.engine.models import Duffing, Param, Plant
+
+    for _ in range(2):  # the refusal is not remembered as a success
+        with pytest.raises(ValueError, match=r"^exact.params.m: must be > 0"):
+            config_replace(ScenarioConfig(), {"exact.params.m": -1.0})
+    built = []
+
+    class Counting(Duffing):
+        def __init__(self, **params):
+            built.append(params)
+            super().__init__(**params)
+
+    class WithC(Plant):
+        derivs = Duffing.derivs
+        PARAMS = (*Duffing.PARAMS, Param("c", 3.0))
+
+    registry.register_plant("test-counting", Counting)
+    try:
+        configs = [config_replace(ScenarioConfig(), {"exact.kind": "test-counting",
+                                                     "controller.A": a})
+                   for a in (-1.0, -0.8, -0.6, -0.4)]
+        assert {c.exact.params["k"] for c in configs} == {Duffing().params["k"]}
+        assert 1 <= len(built) <= 2  # once per distinct input (a second for exact's start
+        registry.register_plant("test-counting", WithC, replace=True)  # check, at most)
+        other = config_replace(ScenarioConfig(), {"exact.kind": "test-counting"})
+        assert other.exact.params["c"] == 3.0  # the new class, not the remembered one
+        assert "c" not in configs[0].exact.params
+    finally:
+        registry.unregister_plant("test-counting")
+
+
+def test_frozen_map_views_match_a_dict():
+    from fptmpc.engine.config import FrozenMap
+
+    m = FrozenMap({"b": 1.0, "a": 2})
+    assert list(m.items()) == [("b", 1.0), ("a", 2)] and list(m.values()) == [1.0, 2]
+    assert m.items() == {"a": 2, "b": 1.0}.items() and dict(m) == {"b": 1.0, "a": 2}
+    assert "a" in m and "z" not in m and m.get("z") is None and len(m) == 2
