@@ -152,6 +152,23 @@ def test_same_config_gives_bit_identical_results():
                                                       and math.isnan(b.metrics[name]))
 
 
+@pytest.mark.parametrize("name, sensitive", [("fast-loose-sharp", True),
+                                             ("fast-strict-soft", True),
+                                             ("slow-loose-sharp", False)])
+def test_fast_presets_amplify_a_tiny_perturbation_and_slow_ones_do_not(name, sensitive):
+    """docs/method.md §5.6: v0 = 1e-12 m/s instead of 0 moves a fast preset's motion by
+    percent within 10 s, a slow preset's by round-off (why the kernel keeps the reference's
+    operations bit for bit: any reordering would move the fast figures)."""
+    cfg = paper_scenario(name)
+    a = run_scenario(cfg).arrays["x_realized"]
+    b = run_scenario(config_replace(cfg, {"v0": cfg.v0 + 1e-12})).arrays["x_realized"]
+    moved = np.max(np.abs(a - b)) / np.max(np.abs(a))
+    if sensitive:
+        assert moved > 1e-3
+    else:
+        assert moved < 1e-9
+
+
 def test_literal_one_dt_reading_diverges_and_is_reported():
     """Δt_h = Δt with block chaining (docs/method.md §6.1, the literal reading): status "diverged"
     with the step and reason; arrays keep their shapes, NaN after the divergence."""
