@@ -136,8 +136,9 @@ def band_matvec(band, v, out):
     Column by column: out[r] = J[r, r] v[r] + Σ_{c<r} J[r, c] v[c] (c ascending), then
     + Σ_{d≥1} J[r + d, r] v[r + d].  For the engine's half-bandwidth 8 the partial sums
     of the eight rows below the current column are kept in scalars instead of memory,
-    which removes the store-to-load chains and is 1.9× faster from n ≈ 300 on (the
-    same additions in the same order, so bit for bit the same result).
+    down to the last column, which removes the store-to-load chains: 1.9× faster from
+    n ≈ 300 on, 1.6× at n = 12 (the same additions in the same order, so bit for bit
+    the same result; benchmarks/bench_linalg.py).
     """
     n = v.shape[0]
     nb = band.shape[0] - 1
@@ -174,18 +175,40 @@ def band_matvec(band, v, out):
             s6 = s7 + a7 * vc
             s7 = band[0, c + 8] * v[c + 8] + a8 * vc
             c += 1
-        out[c] = s0
-        out[c + 1] = s1
-        out[c + 2] = s2
-        out[c + 3] = s3
-        out[c + 4] = s4
-        out[c + 5] = s5
-        out[c + 6] = s6
-        out[c + 7] = s7
-    else:
-        for i in range(n):
-            out[i] = band[0, i] * v[i]
-    for cc in range(c, n):  # the last columns (all of them for other bandwidths)
+        while c < n:  # the last 8 columns: m = n-1-c rows below, the window shrinks
+            m = n - 1 - c
+            vc = v[c]
+            a1, a2, a3, a4 = band[1, c], band[2, c], band[3, c], band[4, c]
+            a5, a6, a7 = band[5, c], band[6, c], band[7, c]
+            acc = 0.0
+            if m >= 1:
+                acc += a1 * v[c + 1]
+            if m >= 2:
+                acc += a2 * v[c + 2]
+            if m >= 3:
+                acc += a3 * v[c + 3]
+            if m >= 4:
+                acc += a4 * v[c + 4]
+            if m >= 5:
+                acc += a5 * v[c + 5]
+            if m >= 6:
+                acc += a6 * v[c + 6]
+            if m >= 7:
+                acc += a7 * v[c + 7]
+            out[c] = s0 + acc
+            # rows beyond n take band entries outside J (never read back)
+            s0 = s1 + a1 * vc
+            s1 = s2 + a2 * vc
+            s2 = s3 + a3 * vc
+            s3 = s4 + a4 * vc
+            s4 = s5 + a5 * vc
+            s5 = s6 + a6 * vc
+            s6 = s7 + a7 * vc
+            c += 1
+        return
+    for i in range(n):
+        out[i] = band[0, i] * v[i]
+    for cc in range(n):  # other bandwidths, and n <= 8
         vc = v[cc]
         acc = 0.0
         for d in range(1, nb + 1):
@@ -200,16 +223,17 @@ def band_matvec(band, v, out):
 
 @njit(cache=True, nogil=True)
 def band_matvec2(band, a, out_a, b, out_b):
-    """out_a = J a and out_b = J b, each bit for bit as :func:`band_matvec`.  Small
-    horizons are latency-bound (each output is one serial chain of additions), so the
-    two independent products in one pass cost about one; large ones use the scalar
-    window of band_matvec twice.  Modified in place: out_a, out_b."""
+    """out_a = J a and out_b = J b, each bit for bit as :func:`band_matvec`.  For the
+    engine's half-bandwidth 8 (n > 8) and for n > 64: band_matvec twice, whose scalar
+    window beats one pass with the partial sums in memory (1.5× at n = 12,
+    benchmarks/bench_linalg.py); other small bands: both products in one column pass.
+    Modified in place: out_a, out_b."""
     n = a.shape[0]
-    if n > 64:
+    nb = band.shape[0] - 1
+    if n > 64 or (nb == 8 and n > 8):
         band_matvec(band, a, out_a)
         band_matvec(band, b, out_b)
         return
-    nb = band.shape[0] - 1
     for i in range(n):
         out_a[i] = band[0, i] * a[i]
         out_b[i] = band[0, i] * b[i]

@@ -149,7 +149,7 @@ def fpt(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, dp
         if it == iters:
             break
         if A_opt > 0.0 and it > 0:
-            # J∇Φ and the first of the 3 warm power steps of safe_lambda in one pass
+            # J∇Φ and the first of the 3 warm power steps of safe_lambda in one call
             # (independent products; same operations as apart, so the same bits)
             nv = norm2(pv)
             for i in range(pv.shape[0]):

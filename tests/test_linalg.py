@@ -69,6 +69,27 @@ def test_band_matvec2_is_two_band_matvecs_bit_for_bit(n):
     oa, ob = np.full(n, np.nan), np.full(n, np.nan)
     band_matvec2(band, a, oa, b, ob)
     assert np.array_equal(oa, ra) and np.array_equal(ob, rb)
+    assert np.array_equal(oa, _matvec_columns(band, a))
+    assert np.array_equal(ob, _matvec_columns(band, b))
+
+
+@pytest.mark.parametrize("n", [9, 12, 16, 40])
+def test_band_storage_outside_the_matrix_is_never_read_into_a_result(n):
+    """The band's last columns hold entries below row n (band[d, c] with c + d >= n) that
+    belong to no matrix; whatever they contain (here NaN) must not reach J v."""
+    from fptmpc.engine.linalg import band_matvec2
+
+    rng = np.random.default_rng(n)
+    band = _random_band(rng, 8, n)
+    v, w = rng.standard_normal(n), rng.standard_normal(n)
+    ref = _matvec_columns(band, v)
+    for d in range(1, 9):
+        band[d, n - d:] = np.nan
+    out, out_w = np.empty(n), np.empty(n)
+    band_matvec(band, v, out)
+    assert np.array_equal(out, ref)
+    band_matvec2(band, v, out, w, out_w)
+    assert np.array_equal(out, ref) and np.all(np.isfinite(out_w))
 
 
 def test_power_steps_continue_power_lambda_max_exactly():

@@ -1,0 +1,118 @@
+"""The 8 paper scenarios' time under two or more git revisions, in alternating fresh processes.
+
+Each revision is exported (``git archive``) into a temporary directory, laid out as the
+``fptmpc`` package and given its own numba and kernel caches; a first process per revision
+compiles its kernels.  Then every round starts one process per revision in turn, pinned to
+the core this script runs on; each runs the 8 presets warm, best of ``--repeat`` each, and
+reports the mean over the presets.  The best round per revision is printed last: on a shared
+VM whose speed changes by tens of percent within minutes, alternating rounds and taking
+each revision's best is what makes two revisions comparable.  The arrays of the presets are
+compared too: a speed-up must not change them.
+
+    taskset -c 1 python benchmarks/bench_revisions.py --rounds 6 --repeat 15 6adbe89 HEAD
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import tarfile
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+CHILD = r"""
+import hashlib, json, sys, time
+import numpy as np
+from fptmpc.engine.closed_loop import run_scenario
+from fptmpc.engine.presets import paper_scenario
+import fptmpc.engine
+src, repeat = sys.argv[1], int(sys.argv[2])
+assert fptmpc.engine.__file__.startswith(src), fptmpc.engine.__file__
+names = [f"{a}-{b}-{c}" for a in ("fast", "slow") for b in ("loose", "strict")
+         for c in ("sharp", "soft")]
+times, digest = [], hashlib.sha256()
+for name in names:
+    cfg = paper_scenario(name)
+    res = run_scenario(cfg)
+    for key in sorted(res.arrays):
+        digest.update(key.encode())
+        digest.update(np.ascontiguousarray(res.arrays[key]).tobytes())
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        run_scenario(cfg)
+        best = min(best, time.perf_counter() - t0)
+    times.append(best)
+print(json.dumps({"mean_ms": 1e3 * sum(times) / len(times), "arrays": digest.hexdigest()}))
+"""
+
+
+def export(rev: str, dest: Path) -> Path:
+    """The package tree of ``rev`` under ``dest`` (``dest/src/fptmpc/...``)."""
+    archive = dest / "rev.tar"
+    with open(archive, "wb") as f:
+        subprocess.run(["git", "-C", str(ROOT), "archive", rev], stdout=f, check=True)
+    tree = dest / "tree"
+    with tarfile.open(archive) as tar:
+        tar.extractall(tree, filter="data")
+    pkg = dest / "src" / "fptmpc"
+    pkg.mkdir(parents=True)
+    (tree / "fptmpc" / "__init__.py").rename(pkg / "__init__.py")
+    for sub in ("engine", "studies", "analysis"):
+        (tree / sub).rename(pkg / sub)
+    return dest / "src"
+
+
+def run(src: Path, caches: Path, repeat: int, cpu: int) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(src), NUMBA_CACHE_DIR=str(caches / "numba"),
+               FPTMPC_CACHE_DIR=str(caches / "kernels"), NUMBA_NUM_THREADS="1",
+               OMP_NUM_THREADS="1")
+    out = subprocess.run(["taskset", "-c", str(cpu), sys.executable, "-c", CHILD, str(src),
+                          str(repeat)], env=env, cwd=caches, check=True,
+                         capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("revisions", nargs="+", help="git revisions (first: the baseline)")
+    ap.add_argument("--rounds", type=int, default=6)
+    ap.add_argument("--repeat", type=int, default=15)
+    args = ap.parse_args()
+    cpu = max(os.sched_getaffinity(0))
+    with tempfile.TemporaryDirectory() as tmp:
+        trees = {}
+        for rev in args.revisions:
+            commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev],
+                                    check=True, capture_output=True, text=True).stdout.strip()
+            d = Path(tmp) / hashlib.sha1(rev.encode()).hexdigest()[:8]
+            d.mkdir()
+            trees[rev] = (commit, export(rev, d), d)
+            run(trees[rev][1], d, 1, cpu)  # compile this revision's kernels
+        print(f"load average {os.getloadavg()[0]:.2f}; core {cpu}; mean over the 8 presets "
+              f"of the best of {args.repeat} [ms]")
+        best: dict[str, float] = {}
+        arrays: dict[str, str] = {}
+        for r in range(args.rounds):
+            cells = []
+            for rev, (commit, src, d) in trees.items():
+                res = run(src, d, args.repeat, cpu)
+                best[rev] = min(best.get(rev, float("inf")), res["mean_ms"])
+                arrays[rev] = res["arrays"]
+                cells.append(f"{rev} ({commit}) {res['mean_ms']:.2f}")
+            print(f"round {r + 1}: " + ", ".join(cells))
+        base = args.revisions[0]
+        for rev in args.revisions:
+            same = "same arrays as" if arrays[rev] == arrays[base] else "DIFFERENT arrays from"
+            print(f"best {rev} ({trees[rev][0]}): {best[rev]:.2f} ms, "
+                  f"{best[base] / best[rev]:.2f}x the baseline; {same} {base}")
+
+
+if __name__ == "__main__":
+    main()
