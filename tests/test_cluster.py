@@ -292,9 +292,16 @@ def test_registered_plant_travels_with_the_task_and_does_not_outlive_it(client, 
         study = parse_study(PENDULUM, source="pendulum.toml")
         sc = study.expand()
         path = tmp_path / "pendulum.h5"
+        # the reference runs below compile the plant's kernels in this process too (it is
+        # not importable, so nothing is cached): compile them while a worker compiles its own
+        local = {}
+        here = threading.Thread(target=lambda: local.setdefault("res", run_scenario(
+            sc[0].config)))
+        here.start()
         with StudyStore.open(path, study, sc) as store:  # one task: one worker compiles
             report = run_study(sc, store, client, batch_size=2)
-        assert report.counts == {"ok": 2}
+        here.join()
+        assert report.counts == {"ok": 2} and local["res"].status == "ok"
         assert_file_equals_direct(path, sc)
         # the workers never registered it: it lived only inside the tasks
         for kinds in client.run(registry.plant_kinds).values():
