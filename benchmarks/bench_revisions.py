@@ -4,9 +4,10 @@ Each revision is exported (``git archive``) into a temporary directory, laid out
 ``fptmpc`` package and given its own numba and kernel caches; a first process per revision
 compiles its kernels.  Then every round starts one process per revision in turn, pinned to
 the core this script runs on; each runs the 8 presets warm, best of ``--repeat`` each, and
-reports the mean over the presets.  The best round per revision is printed last: on a shared
-VM whose speed changes by tens of percent within minutes, alternating rounds and taking
-each revision's best is what makes two revisions comparable.  The arrays of the presets are
+reports the mean over the presets.  Printed last: each revision's best round, and the median
+over the rounds of the baseline's time / the revision's time in the same round.  On a shared
+VM whose speed changes by tens of percent within minutes, alternating rounds (and comparing
+within a round) is what makes two revisions comparable.  The arrays of the presets are
 compared too: a speed-up must not change them.
 
     taskset -c 1 python benchmarks/bench_revisions.py --rounds 6 --repeat 15 6adbe89 HEAD
@@ -18,6 +19,7 @@ import argparse
 import hashlib
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tarfile
@@ -97,21 +99,24 @@ def main() -> None:
             run(trees[rev][1], d, 1, cpu)  # compile this revision's kernels
         print(f"load average {os.getloadavg()[0]:.2f}; core {cpu}; mean over the 8 presets "
               f"of the best of {args.repeat} [ms]")
-        best: dict[str, float] = {}
+        times: dict[str, list[float]] = {rev: [] for rev in trees}
         arrays: dict[str, str] = {}
         for r in range(args.rounds):
             cells = []
             for rev, (commit, src, d) in trees.items():
                 res = run(src, d, args.repeat, cpu)
-                best[rev] = min(best.get(rev, float("inf")), res["mean_ms"])
+                times[rev].append(res["mean_ms"])
                 arrays[rev] = res["arrays"]
                 cells.append(f"{rev} ({commit}) {res['mean_ms']:.2f}")
             print(f"round {r + 1}: " + ", ".join(cells))
         base = args.revisions[0]
         for rev in args.revisions:
             same = "same arrays as" if arrays[rev] == arrays[base] else "DIFFERENT arrays from"
-            print(f"best {rev} ({trees[rev][0]}): {best[rev]:.2f} ms, "
-                  f"{best[base] / best[rev]:.2f}x the baseline; {same} {base}")
+            paired = statistics.median(b / t for b, t in zip(times[base], times[rev],
+                                                              strict=True))
+            print(f"best {rev} ({trees[rev][0]}): {min(times[rev]):.2f} ms, "
+                  f"{min(times[base]) / min(times[rev]):.2f}x the baseline's best; median "
+                  f"of the rounds' ratios {paired:.3f}x; {same} {base}")
 
 
 if __name__ == "__main__":
