@@ -241,7 +241,9 @@ _BUILT_MAX = 1024
 def _built_plant(cls: type, pc: PlantConfig) -> tuple[Any, FrozenMap]:
     """``(cls.from_config(pc.params, pc.f, pc.units), FrozenMap of its params)``, built
     once per distinct input (raises what from_config raises; failures are not kept)."""
-    key = (cls, tuple((k, type(v), v) for k, v in pc.params._items), pc.f, pc.units._items)
+    # repr tells -0.0 from 0.0 (equal as keys, but not in the config's JSON and id)
+    key = (cls, tuple((k, type(v), repr(v)) for k, v in pc.params._items), pc.f,
+           pc.units._items)
     hit = _BUILT_PLANTS.get(key)
     if hit is None:
         plant = cls.from_config(pc.params, pc.f, pc.units)

@@ -1,5 +1,7 @@
 """Bad arguments raise ValueError naming the argument and the allowed range."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -164,6 +166,12 @@ def test_plant_validation_is_built_once_per_input_and_still_refuses_every_time()
     for _ in range(2):  # the refusal is not remembered as a success
         with pytest.raises(ValueError, match=r"^exact.params.m: must be > 0"):
             config_replace(ScenarioConfig(), {"exact.params.m": -1.0})
+    # equal as dict keys, different in a config's JSON and id: each keeps its own sign
+    for first, second in ((0.0, -0.0), (-0.0, 0.0)):
+        a = config_replace(ScenarioConfig(), {"exact.params.l": first})
+        b = config_replace(ScenarioConfig(), {"exact.params.l": second})
+        assert math.copysign(1, a.exact.params["l"]) == math.copysign(1, first)
+        assert math.copysign(1, b.exact.params["l"]) == math.copysign(1, second)
     built = []
 
     class Counting(Duffing):
