@@ -24,21 +24,21 @@ from pathlib import Path
 
 import numpy as np
 
+from fptmpc.engine.presets import PAPER_SCENARIOS
+
 ROOT = Path(__file__).resolve().parents[1]
 FLAGS = '{"nsz", "arcp", "contract", "afn", "reassoc"}'
-PRESETS = [f"{a}-{b}-{c}" for a in ("fast", "slow") for b in ("loose", "strict")
-           for c in ("sharp", "soft")]
 COMPARED = ("x_realized", "x_optimized", "u_plan", "force", "grad_norm", "jtj_eigenvalues")
 
 CHILD = r"""
 import json, os, sys, time
 import numpy as np
 from fptmpc.engine.closed_loop import run_scenario
-from fptmpc.engine.presets import paper_scenario
+from fptmpc.engine.presets import PAPER_SCENARIOS, paper_scenario
 import fptmpc.engine
 out, repeat = sys.argv[1], int(sys.argv[2])
 times = {}
-for name in json.loads(sys.argv[3]):
+for name in PAPER_SCENARIOS:
     cfg = paper_scenario(name)
     res = run_scenario(cfg)
     best = float("inf")
@@ -73,8 +73,8 @@ def run_child(out: Path, repeat: int, env: dict[str, str]) -> dict:
     """Run the presets in a fresh process started in ``out`` (not in the repository, whose
     ``fptmpc`` folder would shadow the copy on PYTHONPATH)."""
     out.mkdir(parents=True, exist_ok=True)
-    subprocess.run([sys.executable, "-c", CHILD, str(out), str(repeat), json.dumps(PRESETS)],
-                   check=True, env=env, cwd=out)
+    subprocess.run([sys.executable, "-c", CHILD, str(out), str(repeat)], check=True, env=env,
+                   cwd=out)
     return json.loads((out / "times.json").read_text())
 
 
@@ -96,7 +96,7 @@ def main() -> None:
         print("| preset | installed [ms] | fast-math [ms] | ratio | "
               + " | ".join(f"{k} moved" for k in COMPARED) + " |")
         print("|---|---:|---:|---:|" + "---:|" * len(COMPARED))
-        for name in PRESETS:
+        for name in PAPER_SCENARIOS:
             a = np.load(tmp / "base" / f"{name}.npz")
             b = np.load(tmp / "fastmath" / f"{name}.npz")
             moved = []

@@ -32,14 +32,12 @@ CHILD = r"""
 import hashlib, json, sys, time
 import numpy as np
 from fptmpc.engine.closed_loop import run_scenario
-from fptmpc.engine.presets import paper_scenario
+from fptmpc.engine.presets import PAPER_SCENARIOS, paper_scenario
 import fptmpc.engine
 src, repeat = sys.argv[1], int(sys.argv[2])
 assert fptmpc.engine.__file__.startswith(src), fptmpc.engine.__file__
-names = [f"{a}-{b}-{c}" for a in ("fast", "slow") for b in ("loose", "strict")
-         for c in ("sharp", "soft")]
 times, digest = [], hashlib.sha256()
-for name in names:
+for name in PAPER_SCENARIOS:
     cfg = paper_scenario(name)
     res = run_scenario(cfg)
     for key in sorted(res.arrays):
