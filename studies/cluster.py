@@ -206,12 +206,63 @@ def _ssl_reason(exc: BaseException) -> str:
     return text.split(" (_ssl.c", 1)[0].strip() or type(exc).__name__
 
 
+#: seconds the TLS probe waits for the server's first bytes
+TLS_PROBE_TIMEOUT_S = 3.0
+
+
+def speaks_tls(hostport: str, timeout_s: float = TLS_PROBE_TIMEOUT_S) -> bool | None:
+    """Does the server at ``HOST:PORT`` answer a TLS ClientHello with a TLS record?
+
+    Sends the ClientHello that Python's ssl module makes (no certificates involved) over a
+    plain socket and reads the first 5 bytes of the reply: a TLS server answers with a
+    handshake (0x16) or alert (0x15) record of version 3.x.  A plain Dask scheduler waits
+    for a frame length or closes the connection.  True/False; None if the server cannot
+    be reached at all (then nothing is known about it).
+    """
+    import socket
+    import ssl
+
+    host, _, port = hostport.rpartition(":")
+    host = host.strip("[]")
+    ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
+    ctx.check_hostname = False
+    ctx.verify_mode = ssl.CERT_NONE
+    incoming, outgoing = ssl.MemoryBIO(), ssl.MemoryBIO()
+    tls = ctx.wrap_bio(incoming, outgoing, server_side=False)
+    try:
+        tls.do_handshake()
+    except ssl.SSLWantReadError:  # the ClientHello is written, the reply is awaited
+        pass
+    hello = outgoing.read()
+    try:
+        sock = socket.create_connection((host, int(port)), timeout=timeout_s)
+    except (OSError, ValueError):
+        return None
+    try:
+        sock.settimeout(timeout_s)
+        sock.sendall(hello)
+        head = b""
+        while len(head) < 5:
+            chunk = sock.recv(5 - len(head))
+            if not chunk:
+                break
+            head += chunk
+    except OSError:  # timeout or reset: no TLS record came back
+        head = b""
+    finally:
+        sock.close()
+    return len(head) == 5 and head[0] in (0x15, 0x16) and head[1] == 0x03
+
+
 def _connect_hint(address: str, exc: BaseException) -> str:
     """What to change when connecting to ``address`` failed with ``exc`` (its cause
     included: Dask wraps ssl errors in CommClosedError)."""
     text = " ".join(str(e) for e in (exc, exc.__cause__, exc.__context__) if e is not None)
     tls = address.startswith("tls://")
     hostport = address.split("://", 1)[-1]
+    if tls and speaks_tls(hostport) is False:  # asked of the server, not of the error text
+        return (f"the scheduler does not speak TLS: if it is a plain one, write "
+                f"tcp://{hostport} without --tls-*")
     if "CERTIFICATE_VERIFY_FAILED" in text or "certificate does not match" in text:
         return ("the scheduler's certificate is not signed by the CA of --tls-ca-file (or "
                 "distributed.comm.tls.ca-file): give the CA that signed the cluster's "
@@ -374,11 +425,16 @@ def _probe_scheduler(address: str, security: Security | None, timeout_s: float) 
         f"by default; 8787 is its dashboard)")
     try:  # connect's own timeout first (refused, unreachable); then the silent port's
         reply = asyncio.run(asyncio.wait_for(identity(), timeout_s + 2.0))
-    except TimeoutError:
+    except TimeoutError as exc:
+        if address.startswith("tls://") and speaks_tls(address.split("://", 1)[1]) is False:
+            raise ClusterError(f"--scheduler: cannot connect to the scheduler at {address} "
+                               f"within {timeout_s:g} s; {_connect_hint(address, exc)}") \
+                from None
         raise silent from None
     except Exception as exc:  # noqa: BLE001 - OSError, ssl errors, a handshake timeout
         reason = str(exc) or type(exc).__name__
-        if "handshake" in reason:
+        if "handshake" in reason and not (address.startswith("tls://") and
+                                          speaks_tls(address.split("://", 1)[1]) is False):
             raise silent from None
         raise ClusterError(f"--scheduler: cannot connect to the scheduler at {address} "
                            f"within {timeout_s:g} s ({reason}); "

@@ -170,3 +170,55 @@ def test_tls_mistakes_name_the_flag_to_fix(tls_cluster, tmp_path):
         msg = refused(tcp.replace("tcp://", "tls://"), TLSFiles(ca, cert, key))
     assert f"does not speak TLS: if it is a plain one, write {tcp}" in msg
     assert "Traceback" not in msg
+
+
+def test_speaks_tls_asks_the_server_not_the_error_text(tmp_path):
+    """The tls-to-plain diagnosis probes the socket with a ClientHello: a TLS server
+    answers with a TLS record, a silent or closing plain server does not, a closed port
+    tells nothing (None)."""
+    import ssl
+    import threading
+
+    from fptmpc.studies.cluster import speaks_tls
+
+    creds = write_credentials(tmp_path, Security.temporary())
+    ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+    ctx.load_cert_chain(creds["cert"], creds["key"])
+
+    def serve(kind: str) -> tuple[str, threading.Thread]:
+        srv = socket.socket()
+        srv.bind(("127.0.0.1", 0))
+        srv.listen(1)
+        srv.settimeout(10)
+
+        def run() -> None:
+            with srv:
+                conn, _ = srv.accept()
+                with conn:
+                    if kind == "tls":
+                        try:
+                            with ctx.wrap_socket(conn, server_side=True) as tls:
+                                tls.recv(1)
+                        except (ssl.SSLError, OSError):
+                            pass
+                    elif kind == "silent":  # a plain Dask comm waits for a frame length
+                        conn.settimeout(5)
+                        try:
+                            conn.recv(65536)
+                            time.sleep(1.0)
+                        except OSError:
+                            pass
+                    # "closing": close at once
+
+        th = threading.Thread(target=run, daemon=True)
+        th.start()
+        return f"127.0.0.1:{srv.getsockname()[1]}", th
+
+    for kind, want in (("tls", True), ("silent", False), ("closing", False)):
+        hostport, th = serve(kind)
+        assert speaks_tls(hostport, timeout_s=0.5) is want, kind
+        th.join(10)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        free = s.getsockname()[1]
+    assert speaks_tls(f"127.0.0.1:{free}", timeout_s=0.5) is None
