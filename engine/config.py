@@ -19,19 +19,39 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, fields, is_dataclass
 from types import MappingProxyType
 from typing import Any
 
 from fptmpc.engine import registry
+from fptmpc.engine.fields import (
+    Choice,
+    ConfigError,
+    Declaration,
+    Flag,
+    Integer,
+    Real,
+    Reals,
+    Text,
+    check_fields,
+    declaration,
+    declare,
+    declared_fields,
+    is_int,
+    is_real,
+)
 
 __all__ = [
     "FrozenMap",
     "PlantConfig",
     "ExactConfig",
-    "ModelConfig",
+    "ConfigError",
+    "field_declaration",
+    "SOLVER_METHODS",
+    "FIXED_POINT_METHODS",
+    "budget_field",
+    "solver_fields",
     "CostConfig",
     "SolverConfig",
     "ControllerConfig",
@@ -60,65 +80,29 @@ MAX_STEPS = 10**12
 
 # ----------------------------------------------------------------------------- values
 
-
-def _is_real(value: Any) -> bool:
-    if type(value) is float:  # the common case, without the ABC check
-        return True
-    return isinstance(value, numbers.Real) and not isinstance(value, bool) and \
-        type(value).__name__ != "bool_"
-
-
-def _is_int(value: Any) -> bool:
-    if type(value) is int:
-        return True
-    return isinstance(value, numbers.Integral) and not isinstance(value, bool) and \
-        type(value).__name__ != "bool_"
+_is_real = is_real
+_is_int = is_int
 
 
 def _finite(path: str, value: Any) -> float:
-    if not _is_real(value):
-        raise ValueError(f"{path}: expected a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ValueError(f"{path}: must be finite, got {value!r}")
-    return v
+    Real().check(path, value)
+    return float(value)
 
 
 def _positive(path: str, value: Any) -> float:
-    v = _finite(path, value)
-    if v <= 0.0:
-        raise ValueError(f"{path}: must be > 0, got {value!r}")
-    return v
+    Real(lo=0.0, lo_open=True).check(path, value)
+    return float(value)
 
 
-def _choice(path: str, value: Any, allowed: tuple[str, ...]) -> str:
-    if value not in allowed:
-        raise ValueError(f"{path}: must be one of {', '.join(allowed)}; got {value!r}")
-    return value
-
-
-def _integer(path: str, value: Any, lo: int, hi: int | None = None) -> int:
-    if not _is_int(value):
-        raise ValueError(f"{path}: expected an integer, got {value!r}")
-    if value < lo or (hi is not None and value > hi):
-        rng = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
-        raise ValueError(f"{path}: must be {rng}, got {value!r}")
-    return int(value)
-
-
-def _boolean(path: str, value: Any) -> bool:
-    if not isinstance(value, bool) and type(value).__name__ != "bool_":
-        raise ValueError(f"{path}: expected true or false, got {value!r}")
-    return bool(value)
-
-
-def _f(default: Any = dataclasses.MISSING, *, unit: str = "", doc: str = "", rng: str = "",
-       paper: bool = False, factory: Any = dataclasses.MISSING) -> Any:
-    """A dataclass field with its metadata: unit, allowed range, meaning, paper source."""
-    meta = {"unit": unit, "doc": doc, "range": rng, "paper": paper}
-    if factory is not dataclasses.MISSING:
-        return field(default_factory=factory, metadata=meta)
-    return field(default=default, metadata=meta)
+#: checks used by several declarations
+_POSITIVE = Real(lo=0.0, lo_open=True)
+_NONNEGATIVE = Real(lo=0.0)
+_NEGATIVE = Real(hi=0.0, hi_open=True)
+_ANY = Real()
+_GAIN = Real(lo=1.0, lo_open=True)
+#: the φ families of eq. 44 (fptmpc.engine.phi gives each its kernel code)
+PHI_FAMILIES = ("tanh", "algebraic")
+_PHI = Choice(PHI_FAMILIES)
 
 
 class FrozenMap(Mapping):
@@ -181,22 +165,27 @@ class PlantConfig:
     the unit of every parameter and of ``x`` and ``u`` (defaults m and N).
     """
 
-    kind: str = _f("duffing", doc="registered plant kind: duffing, vanderpol, expression, "
-                   "or one registered with fptmpc.engine.register_plant")
-    params: FrozenMap = _f(factory=FrozenMap, doc="the plant's own parameters by name "
-                           "(see `fptmpc fields` for each kind's)")
-    f: str = _f("", doc="expression plants only: ẍ = f(x, v, u; params), e.g. "
-                "\"(-k*x - b*v + u)/m\"")
-    units: FrozenMap = _f(factory=FrozenMap, doc="expression plants only: unit of each "
-                          "parameter and of x and u, e.g. {x = \"rad\", u = \"N m\"}")
+    kind: str = declare("duffing", Choice(values_of=registry.plant_kinds),
+                        doc="registered plant kind: duffing, vanderpol, expression, "
+                        "or one registered with fptmpc.engine.register_plant")
+    params: FrozenMap = field(default_factory=FrozenMap, metadata={
+        "doc": "the plant's own parameters by name (see `fptmpc fields` for each kind's)"})
+    f: str = declare("", Text(empty=True), also="only with kind = \"expression\"",
+                     doc="expression plants only: ẍ = f(x, v, u; params), e.g. "
+                     "\"(-k*x - b*v + u)/m\"")
+    units: FrozenMap = field(default_factory=FrozenMap, metadata={
+        "doc": "expression plants only: unit of each parameter and of x and u, e.g. "
+               "{x = \"rad\", u = \"N m\"}"})
 
     def __post_init__(self) -> None:
         params = self.params if isinstance(self.params, Mapping) else None
         units = self.units if isinstance(self.units, Mapping) else None
         if params is None:
-            raise ValueError(f"params: expected a table of name = number, got {self.params!r}")
+            raise ConfigError("params", f"expected a table of name = number, got "
+                                        f"{self.params!r}")
         if units is None:
-            raise ValueError(f"units: expected a table of name = \"unit\", got {self.units!r}")
+            raise ConfigError("units", f"expected a table of name = \"unit\", got "
+                                       f"{self.units!r}")
         object.__setattr__(self, "params", FrozenMap(params))
         object.__setattr__(self, "units", FrozenMap(units))
 
@@ -205,23 +194,24 @@ class PlantConfig:
 
     def validate(self, prefix: str) -> None:
         if not isinstance(self.kind, str):
-            raise ValueError(f"{prefix}.kind: expected a string, got {self.kind!r}")
+            raise ConfigError(f"{prefix}.kind", f"expected a string, got {self.kind!r}")
         try:
             cls = registry.plant_class(self.kind)
-        except ValueError as exc:
-            raise ValueError(f"{prefix}.{exc}") from None
-        if not isinstance(self.f, str):
-            raise ValueError(f"{prefix}.f: expected a string, got {self.f!r}")
+        except ConfigError as exc:
+            raise exc.under(prefix) from None
+        check_fields(self, prefix)
         for name, unit in self.units.items():
             if not isinstance(unit, str):
-                raise ValueError(f"{prefix}.units.{name}: expected a string, got {unit!r}")
+                raise ConfigError(f"{prefix}.units.{name}", f"expected a string, got {unit!r}")
         for name, value in self.params.items():
             if not _is_real(value):
-                raise ValueError(f"{prefix}.params.{name}: expected a number, got {value!r}")
+                raise ConfigError(f"{prefix}.params.{name}", f"expected a number, got {value!r}")
         try:
             _, full = _built_plant(cls, self)
-        except ValueError as exc:
-            raise ValueError(_prefixed(prefix, str(exc))) from None
+        except ConfigError as exc:
+            raise _in_plant(prefix, exc) from None
+        except ValueError as exc:  # a plant class of the user's: its message as it is
+            raise ConfigError(prefix, str(exc)) from None
         # the config holds the complete parameter set, in the plant's order
         object.__setattr__(self, "params", full)
 
@@ -254,15 +244,13 @@ def _built_plant(cls: type, pc: PlantConfig) -> tuple[Any, FrozenMap]:
     return hit
 
 
-def _prefixed(prefix: str, msg: str) -> str:
-    """``"k: must be ..."`` -> ``"exact.params.k: must be ..."`` (plant messages name the
-    parameter or field without the role)."""
-    head, sep, rest = msg.partition(":")
-    if sep and " " not in head:
-        if head in ("f", "units", "kind") or head.startswith("units."):
-            return f"{prefix}.{head}:{rest}"
-        return f"{prefix}.params.{head}:{rest}"
-    return f"{prefix}: {msg}"
+def _in_plant(prefix: str, exc: ConfigError) -> ConfigError:
+    """A plant's error (path ``k``, ``f``, ``units.x``: relative to the plant) put under
+    its role: ``exact.params.k``, ``exact.f``, ``exact.units.x``."""
+    head = exc.path.split(".")[0]
+    if not exc.path or head in ("f", "units", "kind", "params"):
+        return exc.under(prefix)
+    return exc.under(f"{prefix}.params")
 
 
 @dataclass(frozen=True)
@@ -270,32 +258,26 @@ class ExactConfig(PlantConfig):
     """The Exact plant (the simulated real system): a plant plus how it is stepped and
     the actuator limits of the force it receives."""
 
-    integrator: str = _f("euler", doc="plant integration over one controller step: "
-                         "\"euler\" (explicit, the horizon constraints' scheme) or \"rk4\"")
-    u_min: float = _f(-math.inf, unit="[u]", doc="actuator lower limit: the plant receives "
-                      "min(max(u, u_min), u_max); -inf = none", rng="< u_max")
-    u_max: float = _f(math.inf, unit="[u]", doc="actuator upper limit: the plant receives "
-                      "min(max(u, u_min), u_max); inf = none", rng="> u_min")
+    integrator: str = declare("euler", Choice(("euler", "rk4")),
+                              doc="plant integration over one controller step: \"euler\" "
+                              "(explicit, the horizon constraints' scheme) or \"rk4\"")
+    u_min: float = declare(-math.inf, Real(allow_inf=True), unit="[u]", also="< u_max",
+                           doc="actuator lower limit: the plant receives "
+                           "min(max(u, u_min), u_max); -inf = none")
+    u_max: float = declare(math.inf, Real(allow_inf=True), unit="[u]", also="> u_min",
+                           doc="actuator upper limit: the plant receives "
+                           "min(max(u, u_min), u_max); inf = none")
 
     def validate(self, prefix: str) -> None:
         super().validate(prefix)
-        _choice(f"{prefix}.integrator", self.integrator, ("euler", "rk4"))
-        for name in ("u_min", "u_max"):
-            v = getattr(self, name)
-            if not _is_real(v) or math.isnan(float(v)):
-                raise ValueError(f"{prefix}.{name}: expected a number (or inf), got {v!r}")
         if float(self.u_max) == -math.inf or float(self.u_min) == math.inf:
             name = "u_max" if float(self.u_max) == -math.inf else "u_min"
-            raise ValueError(f"{prefix}.{name}: {getattr(self, name)!r} leaves no admissible "
-                             f"input; use a finite limit (or {'inf' if name == 'u_max' else '-inf'}"
-                             f" for none)")
+            raise ConfigError(f"{prefix}.{name}", f"{getattr(self, name)!r} leaves no "
+                              f"admissible input; use a finite limit (or "
+                              f"{'inf' if name == 'u_max' else '-inf'} for none)")
         if not float(self.u_min) < float(self.u_max):
-            raise ValueError(f"{prefix}.u_min: must be < {prefix}.u_max, got "
-                             f"u_min = {self.u_min!r}, u_max = {self.u_max!r}")
-
-
-#: the v0.1 name of a plant config
-ModelConfig = PlantConfig
+            raise ConfigError(f"{prefix}.u_min", f"must be < {prefix}.u_max, got "
+                              f"u_min = {self.u_min!r}, u_max = {self.u_max!r}")
 
 
 # ----------------------------------------------------------------------------- groups
@@ -309,36 +291,38 @@ class CostConfig:
     The sign in h', h'' is softened as tanh(e/w).
     """
 
-    kind: str = _f("tamed", doc="\"tamed\": ln(1 + M (|e|/A)^α); \"power\": (|e|/A)^α "
-                   "(the paper's original form)", paper=True)
-    A_x: float = _f(0.1, unit="[x]", rng="> 0", paper=True,
-                    doc="tracking cost width: 0.1 \"loose\", 0.05 \"strict\"")
-    alpha_x: float = _f(6.0, rng=">= 1", paper=True,
-                        doc="tracking cost exponent: 6 \"sharp\", 2 \"soft\"")
-    B_x: float = _f(1.0, rng=">= 0", doc="tracking weight (eq. 8 has none; proposed 1)")
-    A_u: float = _f(1.0, unit="[u]", rng="> 0", paper=True, doc="effort cost width")
-    alpha_u: float = _f(3.0, rng=">= 1", paper=True, doc="effort cost exponent")
-    B_u: float = _f(1.0, rng=">= 0", paper=True, doc="effort weight")
-    M: float = _f(0.01, rng="> 0", paper=True, doc="taming constant of the tamed cost")
-    w: float = _f(1e-6, unit="[x] or [u]", rng="> 0", paper=True,
-                  doc="softening width of sgn(e) ≈ tanh(e/w) in h' and h''")
-    B_terminal: float = _f(0.0, rng=">= 0",
-                           doc="extra weight on the last grid point's tracking term (paper: "
-                           "none)")
+    kind: str = declare("tamed", Choice(values_of=registry.cost_kinds), paper=True,
+                        slot="C_KIND", doc="\"tamed\": ln(1 + M (|e|/A)^α); \"power\": "
+                        "(|e|/A)^α (the paper's original form)")
+    A_x: float = declare(0.1, _POSITIVE, unit="[x]", paper=True, slot="C_A_X",
+                         doc="tracking cost width: 0.1 \"loose\", 0.05 \"strict\"")
+    alpha_x: float = declare(6.0, Real(lo=1.0), paper=True, slot="C_ALPHA_X",
+                             doc="tracking cost exponent: 6 \"sharp\", 2 \"soft\"")
+    B_x: float = declare(1.0, _NONNEGATIVE, slot="C_B_X",
+                         doc="tracking weight (eq. 8 has none; proposed 1)")
+    A_u: float = declare(1.0, _POSITIVE, unit="[u]", paper=True, slot="C_A_U",
+                         doc="effort cost width")
+    alpha_u: float = declare(3.0, Real(lo=1.0), paper=True, slot="C_ALPHA_U",
+                             doc="effort cost exponent")
+    B_u: float = declare(1.0, _NONNEGATIVE, paper=True, slot="C_B_U", doc="effort weight")
+    M: float = declare(0.01, _POSITIVE, paper=True, slot="C_M",
+                       doc="taming constant of the tamed cost")
+    w: float = declare(1e-6, _POSITIVE, unit="[x] or [u]", paper=True, slot="C_W",
+                       doc="softening width of sgn(e) ≈ tanh(e/w) in h' and h''")
+    B_terminal: float = declare(0.0, _NONNEGATIVE, slot="C_B_TERMINAL",
+                                doc="extra weight on the last grid point's tracking term "
+                                "(paper: none)")
 
     def validate(self, prefix: str) -> None:
-        _choice(f"{prefix}.kind", self.kind, tuple(registry.cost_kinds()))
-        for name in ("A_x", "A_u", "M", "w"):
-            _positive(f"{prefix}.{name}", getattr(self, name))
-        for name in ("alpha_x", "alpha_u"):
-            if _finite(f"{prefix}.{name}", getattr(self, name)) < 1.0:
-                raise ValueError(f"{prefix}.{name}: must be >= 1, got {getattr(self, name)!r}")
-        for name in ("B_x", "B_u", "B_terminal"):
-            if _finite(f"{prefix}.{name}", getattr(self, name)) < 0.0:
-                raise ValueError(f"{prefix}.{name}: must be >= 0, got {getattr(self, name)!r}")
+        check_fields(self, prefix)
 
 
+#: the horizon solvers (kernel codes: fptmpc.engine.solver_kernels; options: the
+#: ``methods`` of each SolverConfig declaration)
 SOLVER_METHODS = ("fpt", "anderson", "fpt-scaled", "fpt-newton", "newton", "ipopt")
+#: the methods that iterate eq. (44) (budget ``iterations``, contraction certificate)
+FIXED_POINT_METHODS = ("fpt", "anderson", "fpt-scaled", "fpt-newton")
+_FP = FIXED_POINT_METHODS
 
 
 @dataclass(frozen=True)
@@ -346,113 +330,117 @@ class SolverConfig:
     """Horizon solver: "fpt" (paper eq. 44 on Jᵀ∇Φ), "anderson" (Anderson-accelerated
     fpt), "fpt-scaled" (eq. 44 in Jacobi-scaled unknowns), "fpt-newton" (eq. 44 on the
     Newton direction), "newton" (inertia-corrected Newton-KKT), "ipopt" (CasADi + IPOPT,
-    optional extra).  Fields a method does not use are ignored by it (docs/solvers.md)."""
+    optional extra).  Fields a method does not use are ignored by it (docs/solvers.md);
+    each declaration's ``methods`` says which use it and ``api`` its keyword name in
+    ``HorizonSolver``."""
 
-    method: str = _f("fpt", doc="horizon solver: fpt (the paper's), anderson, fpt-scaled, "
-                     "fpt-newton, newton, ipopt (needs pip install 'fptmpc[ipopt]')",
-                     paper=True)
-    iterations: int = _f(100, rng="[1, 1000000]", paper=True,
-                         doc="fixed-point methods (fpt, anderson, fpt-scaled, fpt-newton): "
-                         "iterations per horizon")
-    tol: float = _f(0.0, rng=">= 0", doc="fixed-point methods: stop when ‖∇Φ‖ < tol; 0 runs "
-                    "the fixed count (paper)")
-    phi: str = _f("tanh", doc="φ family of eq. 44: \"tanh\" (g·tanh ξ) or \"algebraic\" "
-                  "(g·ξ/(1+|ξ|))")
-    phi_gain: float = _f(2.0, rng="> 1", doc="g in φ; > 1 so that φ has an attractive "
-                         "fixed point ξ* > 0")
-    A_opt_mode: str = _f("safe", doc="\"safe\": A_opt from the method's convergence "
-                         "condition (fpt: −κ/(φ'(ξ*) λ_max(JᵀJ)), tracked along the "
-                         "iterations; fpt-newton: −κ/φ'(ξ*)); \"fixed\": use A_opt")
-    A_opt: float = _f(-0.05, rng="< 0", doc="fixed optimizer A (A_opt_mode = \"fixed\"); "
-                      "fpt: locally convergent for −2/(φ'(ξ*) λ_max(JᵀJ)) < A_opt < 0")
-    kappa: float = _f(1.0, rng="(0, 2)", doc="safety factor of the safe A_opt")
-    u_ini: float = _f(10.0, unit="[u]", paper=True, doc="starting value of every u")
-    warm_start: bool = _f(False, doc="start each horizon from the previous solution, "
-                          "shifted")
-    anderson_memory: int = _f(5, rng="[1, 50]", doc="anderson: depth of the mixing memory")
-    step_norm: str = _f("plan", doc="fpt-newton: norm of h in eq. 44, \"plan\" (over x and "
-                        "u; the multipliers follow unbounded) or \"all\" (every unknown)")
-    certificate: bool = _f(False, doc="fixed-point methods: record each horizon's "
-                           "contraction certificate (predicted factor, iterations to "
-                           "certificate_tol) from the extreme eigenvalues of the linearised "
-                           "map at the final iterate; costly (~140 banded factorisations)")
-    certificate_tol: float = _f(1e-8, rng="> 0", doc="‖∇Φ‖ the certificate's predicted "
-                                "iteration count aims at")
-    newton_tol: float = _f(1e-10, rng="> 0", doc="newton: stop when ‖∇Φ‖ < newton_tol")
-    newton_max_iter: int = _f(100, rng="[1, 100000]", doc="newton: iteration budget")
-    ipopt_tol: float = _f(1e-10, rng="> 0", doc="ipopt: IPOPT's tol (its scaled KKT error)")
-    ipopt_max_iter: int = _f(100, rng="[1, 100000]", doc="ipopt: IPOPT's max_iter")
+    method: str = declare("fpt", Choice(SOLVER_METHODS), paper=True,
+                          doc="horizon solver: fpt (the paper's), anderson, fpt-scaled, "
+                          "fpt-newton, newton, ipopt (needs pip install 'fptmpc[ipopt]')")
+    iterations: int = declare(100, Integer(1, 1_000_000), paper=True, methods=_FP,
+                              budget=True, doc="fixed-point methods (fpt, anderson, "
+                              "fpt-scaled, fpt-newton): iterations per horizon")
+    tol: float = declare(0.0, _NONNEGATIVE, methods=_FP, doc="fixed-point methods: stop "
+                         "when ‖∇Φ‖ < tol; 0 runs the fixed count (paper)")
+    phi: str = declare("tanh", _PHI, methods=_FP, doc="φ family of eq. 44: \"tanh\" "
+                       "(g·tanh ξ) or \"algebraic\" (g·ξ/(1+|ξ|))")
+    phi_gain: float = declare(2.0, _GAIN, methods=_FP, doc="g in φ; > 1 so that φ has an "
+                              "attractive fixed point ξ* > 0")
+    A_opt_mode: str = declare("safe", Choice(("safe", "fixed")), methods=_FP, api="A_opt",
+                              doc="\"safe\": A_opt from the method's convergence "
+                              "condition (fpt: −κ/(φ'(ξ*) λ_max(JᵀJ)), tracked along the "
+                              "iterations; fpt-newton: −κ/φ'(ξ*)); \"fixed\": use A_opt")
+    A_opt: float = declare(-0.05, _NEGATIVE, methods=_FP, doc="fixed optimizer A "
+                           "(A_opt_mode = \"fixed\"); fpt: locally convergent for "
+                           "−2/(φ'(ξ*) λ_max(JᵀJ)) < A_opt < 0")
+    kappa: float = declare(1.0, Real(lo=0.0, hi=2.0, lo_open=True, hi_open=True),
+                           methods=_FP, doc="safety factor of the safe A_opt")
+    u_ini: float = declare(10.0, _ANY, unit="[u]", paper=True, methods=SOLVER_METHODS,
+                           doc="starting value of every u")
+    warm_start: bool = declare(False, Flag(), doc="start each horizon from the previous "
+                               "solution, shifted")
+    anderson_memory: int = declare(5, Integer(1, 50), methods=("anderson",), api="memory",
+                                   doc="anderson: depth of the mixing memory")
+    step_norm: str = declare("plan", Choice(("plan", "all")), methods=("fpt-newton",),
+                             doc="fpt-newton: norm of h in eq. 44, \"plan\" (over x and "
+                             "u; the multipliers follow unbounded) or \"all\" (every "
+                             "unknown)")
+    certificate: bool = declare(False, Flag(), methods=_FP, doc="fixed-point methods: "
+                                "record each horizon's contraction certificate (predicted "
+                                "factor, iterations to certificate_tol) from the extreme "
+                                "eigenvalues of the linearised map at the final iterate; "
+                                "costly (~140 banded factorisations)")
+    certificate_tol: float = declare(1e-8, _POSITIVE, methods=_FP, doc="‖∇Φ‖ the "
+                                     "certificate's predicted iteration count aims at")
+    newton_tol: float = declare(1e-10, _POSITIVE, methods=("newton",), api="tol",
+                                doc="newton: stop when ‖∇Φ‖ < newton_tol")
+    newton_max_iter: int = declare(100, Integer(1, 100_000), methods=("newton",),
+                                   api="max_iter", budget=True,
+                                   doc="newton: iteration budget")
+    ipopt_tol: float = declare(1e-10, _POSITIVE, methods=("ipopt",), api="tol",
+                               doc="ipopt: IPOPT's tol (its scaled KKT error)")
+    ipopt_max_iter: int = declare(100, Integer(1, 100_000), methods=("ipopt",),
+                                  api="max_iter", budget=True, doc="ipopt: IPOPT's max_iter")
 
     def validate(self, prefix: str) -> None:
-        _choice(f"{prefix}.method", self.method, SOLVER_METHODS)
-        _integer(f"{prefix}.iterations", self.iterations, 1, 1_000_000)
-        if _finite(f"{prefix}.tol", self.tol) < 0:
-            raise ValueError(f"{prefix}.tol: must be >= 0, got {self.tol!r}")
-        _choice(f"{prefix}.phi", self.phi, ("tanh", "algebraic"))
-        if _finite(f"{prefix}.phi_gain", self.phi_gain) <= 1.0:
-            raise ValueError(f"{prefix}.phi_gain: must be > 1, got {self.phi_gain!r}")
-        _choice(f"{prefix}.A_opt_mode", self.A_opt_mode, ("safe", "fixed"))
-        if _finite(f"{prefix}.A_opt", self.A_opt) >= 0:
-            raise ValueError(f"{prefix}.A_opt: must be < 0, got {self.A_opt!r}")
-        k = _finite(f"{prefix}.kappa", self.kappa)
-        if not 0.0 < k < 2.0:
-            raise ValueError(f"{prefix}.kappa: must be in (0, 2), got {self.kappa!r}")
-        _finite(f"{prefix}.u_ini", self.u_ini)
-        _boolean(f"{prefix}.warm_start", self.warm_start)
-        _integer(f"{prefix}.anderson_memory", self.anderson_memory, 1, 50)
-        _choice(f"{prefix}.step_norm", self.step_norm, ("plan", "all"))
-        _boolean(f"{prefix}.certificate", self.certificate)
-        _positive(f"{prefix}.certificate_tol", self.certificate_tol)
-        _positive(f"{prefix}.newton_tol", self.newton_tol)
-        _integer(f"{prefix}.newton_max_iter", self.newton_max_iter, 1, 100_000)
-        _positive(f"{prefix}.ipopt_tol", self.ipopt_tol)
-        _integer(f"{prefix}.ipopt_max_iter", self.ipopt_max_iter, 1, 100_000)
+        check_fields(self, prefix)
         if self.method == "ipopt":
             from fptmpc.engine.ipopt import INSTALL_HINT, available
 
             if not available():
-                raise ValueError(f"{prefix}.method: 'ipopt' needs CasADi, which is not "
-                                 f"installed; install the optional extra: {INSTALL_HINT}")
+                raise ConfigError(f"{prefix}.method", f"'ipopt' needs CasADi, which is not "
+                                  f"installed; install the optional extra: {INSTALL_HINT}")
 
     @property
     def budget(self) -> int:
-        """Iterations the method may take per horizon (its history has budget + 1 entries)."""
-        if self.method == "newton":
-            return self.newton_max_iter
-        if self.method == "ipopt":
-            return self.ipopt_max_iter
-        return self.iterations
+        """Iterations the method may take per horizon (its history has budget + 1 entries):
+        the field declared as the budget of this method."""
+        return getattr(self, budget_field(self.method))
+
+
+def budget_field(method: str) -> str:
+    """The SolverConfig field that is ``method``'s iteration budget."""
+    for name, decl in declared_fields(SolverConfig):
+        if decl.budget and method in (decl.methods or ()):
+            return name
+    raise ConfigError("solver.method", f"must be one of {', '.join(SOLVER_METHODS)}; got "
+                      f"{method!r}")
+
+
+def solver_fields(method: str) -> dict[str, str]:
+    """The SolverConfig fields that ``method`` uses, by their ``HorizonSolver`` keyword:
+    keyword -> field name (``A_opt`` stands for A_opt_mode and A_opt together)."""
+    out: dict[str, str] = {}
+    for name, decl in declared_fields(SolverConfig):
+        if decl.methods is not None and method in decl.methods:
+            out.setdefault(decl.api or name, name)
+    return out
 
 
 @dataclass(frozen=True)
 class ControllerConfig:
     """FPT-based adaptive tracking controller (paper §IV, eqs. 44/45)."""
 
-    Lambda: float = _f(1.0, unit="1/s", rng="> 0", paper=True,
-                       doc="kinematic-block time exponent Λ (eq. 45)")
-    A: float = _f(-3.0, rng="< 0", paper=True,
-                  doc="deformation parameter: −3 \"fast\", −0.3 \"slow\"")
-    phi: str = _f("tanh", doc="φ family of the deformation: \"tanh\" or \"algebraic\"")
-    phi_gain: float = _f(2.0, rng="> 1", doc="gain g of φ (presets: 3, φ = 3 tanh, "
-                         "ξ* = 2.985)")
-    deform_from_step: int = _f(11, rng=">= 1", doc="first controller step (1-based) with "
-                               "deformation; before it the desired acceleration is applied")
-    adaptive: bool = _f(True, doc="deformation on; off gives the plain approximate-model "
-                        "computed torque")
-    accel_source: str = _f("second-difference", doc="optimized acceleration fed forward: "
-                           "\"second-difference\" of the plan, or \"model\" (the generator's "
-                           "f at the plan)")
+    Lambda: float = declare(1.0, _POSITIVE, unit="1/s", paper=True,
+                            doc="kinematic-block time exponent Λ (eq. 45)")
+    A: float = declare(-3.0, _NEGATIVE, paper=True,
+                       doc="deformation parameter: −3 \"fast\", −0.3 \"slow\"")
+    phi: str = declare("tanh", _PHI, doc="φ family of the deformation: \"tanh\" or "
+                       "\"algebraic\"")
+    phi_gain: float = declare(2.0, _GAIN, doc="gain g of φ (presets: 3, φ = 3 tanh, "
+                              "ξ* = 2.985)")
+    deform_from_step: int = declare(11, Integer(1), doc="first controller step (1-based) "
+                                    "with deformation; before it the desired acceleration "
+                                    "is applied")
+    adaptive: bool = declare(True, Flag(), doc="deformation on; off gives the plain "
+                             "approximate-model computed torque")
+    accel_source: str = declare("second-difference", Choice(("second-difference", "model")),
+                                doc="optimized acceleration fed forward: "
+                                "\"second-difference\" of the plan, or \"model\" (the "
+                                "generator's f at the plan)")
 
     def validate(self, prefix: str) -> None:
-        _positive(f"{prefix}.Lambda", self.Lambda)
-        if _finite(f"{prefix}.A", self.A) >= 0:
-            raise ValueError(f"{prefix}.A: must be < 0, got {self.A!r}")
-        _choice(f"{prefix}.phi", self.phi, ("tanh", "algebraic"))
-        if _finite(f"{prefix}.phi_gain", self.phi_gain) <= 1.0:
-            raise ValueError(f"{prefix}.phi_gain: must be > 1, got {self.phi_gain!r}")
-        _integer(f"{prefix}.deform_from_step", self.deform_from_step, 1)
-        _boolean(f"{prefix}.adaptive", self.adaptive)
-        _choice(f"{prefix}.accel_source", self.accel_source, ("second-difference", "model"))
+        check_fields(self, prefix)
 
 
 @dataclass(frozen=True)
@@ -464,23 +452,20 @@ class NominalConfig:
     seconds from t = 0 (held constant after the last sample).
     """
 
-    kind: str = _f("sine", doc="\"sine\" or \"samples\"")
-    amplitude: float = _f(0.4, unit="[x]", doc="sine amplitude")
-    omega: float = _f(5.0, unit="rad/s", doc="sine angular frequency")
-    phase: float = _f(0.0, unit="rad", doc="sine phase")
-    offset: float = _f(0.0, unit="[x]", doc="constant offset")
-    values: tuple[float, ...] = _f((), unit="[x]", doc="samples of x^N (kind = \"samples\")")
-    sample_dt: float = _f(0.01, unit="s", rng="> 0", doc="sample spacing of values")
+    kind: str = declare("sine", Choice(("sine", "samples")), doc="\"sine\" or \"samples\"")
+    amplitude: float = declare(0.4, _ANY, unit="[x]", doc="sine amplitude")
+    omega: float = declare(5.0, _ANY, unit="rad/s", doc="sine angular frequency")
+    phase: float = declare(0.0, _ANY, unit="rad", doc="sine phase")
+    offset: float = declare(0.0, _ANY, unit="[x]", doc="constant offset")
+    values: tuple[float, ...] = declare((), Reals(), unit="[x]", also="at least 2 for kind "
+                                        "= \"samples\"", doc="samples of x^N (kind = "
+                                        "\"samples\")")
+    sample_dt: float = declare(0.01, _POSITIVE, unit="s", doc="sample spacing of values")
 
     def validate(self, prefix: str) -> None:
-        _choice(f"{prefix}.kind", self.kind, ("sine", "samples"))
-        for name in ("amplitude", "omega", "phase", "offset"):
-            _finite(f"{prefix}.{name}", getattr(self, name))
-        _positive(f"{prefix}.sample_dt", self.sample_dt)
+        check_fields(self, prefix)
         if self.kind == "samples" and len(self.values) < 2:
-            raise ValueError(f"{prefix}.values: kind='samples' needs at least 2 values")
-        for i, v in enumerate(self.values):
-            _finite(f"{prefix}.values[{i}]", v)
+            raise ConfigError(f"{prefix}.values", "kind='samples' needs at least 2 values")
 
 
 def _exact_default() -> ExactConfig:
@@ -504,68 +489,62 @@ class ScenarioConfig:
     reading documented in docs/method.md (Δt = 1 ms, Δt_h = 50 ms, T = 10 s).
     """
 
-    name: str = _f("scenario", doc="scenario name (set by the study)")
-    exact: ExactConfig = _f(factory=_exact_default, paper=True,
-                            doc="the simulated real plant (Table 1, Exact)")
-    approximate: PlantConfig = _f(factory=_approximate_default, paper=True,
-                                  doc="the controller's model (Table 1, Approximate)")
-    generator: PlantConfig = _f(factory=_generator_default, paper=True,
-                                doc="the horizon optimizer's model (Table 1, Traj. Generator)")
-    cost: CostConfig = _f(factory=CostConfig)
-    solver: SolverConfig = _f(factory=SolverConfig)
-    controller: ControllerConfig = _f(factory=ControllerConfig)
-    nominal: NominalConfig = _f(factory=NominalConfig)
-    dt: float = _f(1e-3, unit="s", rng="> 0", doc="controller and plant step")
-    dt_h: float = _f(5e-2, unit="s", rng="whole multiple of dt",
-                     doc="horizon grid step; dt_h = dt with chaining = \"block\" is the "
-                     "literal one-Δt reading (diverges)")
-    T: float = _f(10.0, unit="s", rng=">= dt_h", doc="simulated time")
-    N: int = _f(6, rng=f"[4, {MAX_N}]", paper=True, doc="horizon grid points (x_1, x_2 fixed; "
-                "3(N−2) unknowns)")
-    chaining: str = _f("first-interval", doc="\"first-interval\": re-plan every dt_h from "
-                       "the realized state, track the plan's first interval; \"block\": track "
-                       "N−2 intervals, then re-plan")
-    q0: float = _f(0.0, unit="[x]", doc="initial position")
-    v0: float = _f(0.0, unit="[x]/s", doc="initial velocity")
-    eigenvalues: bool = _f(True, doc="compute the JᵀJ spectrum at each horizon's final "
-                           "iterate (paper Figs. 4, 7, …)")
-    bound_x: float = _f(100.0, unit="[x]", rng="> 0",
-                        doc="divergence bound on |q| and on the plan")
+    name: str = declare("scenario", Text(), doc="scenario name (set by the study)")
+    exact: ExactConfig = field(default_factory=_exact_default, metadata={
+        "paper": True, "doc": "the simulated real plant (Table 1, Exact)"})
+    approximate: PlantConfig = field(default_factory=_approximate_default, metadata={
+        "paper": True, "doc": "the controller's model (Table 1, Approximate)"})
+    generator: PlantConfig = field(default_factory=_generator_default, metadata={
+        "paper": True, "doc": "the horizon optimizer's model (Table 1, Traj. Generator)"})
+    cost: CostConfig = field(default_factory=CostConfig)
+    solver: SolverConfig = field(default_factory=SolverConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    nominal: NominalConfig = field(default_factory=NominalConfig)
+    dt: float = declare(1e-3, _POSITIVE, unit="s", doc="controller and plant step")
+    dt_h: float = declare(5e-2, _POSITIVE, unit="s", also="a whole multiple of dt",
+                          doc="horizon grid step; dt_h = dt with chaining = \"block\" is "
+                          "the literal one-Δt reading (diverges)")
+    T: float = declare(10.0, _POSITIVE, unit="s", also=">= dt_h", doc="simulated time")
+    N: int = declare(6, Integer(4, MAX_N), paper=True, doc="horizon grid points (x_1, x_2 "
+                     "fixed; 3(N−2) unknowns)")
+    chaining: str = declare("first-interval", Choice(("first-interval", "block")),
+                            doc="\"first-interval\": re-plan every dt_h from the realized "
+                            "state, track the plan's first interval; \"block\": track N−2 "
+                            "intervals, then re-plan")
+    q0: float = declare(0.0, _ANY, unit="[x]", doc="initial position")
+    v0: float = declare(0.0, _ANY, unit="[x]/s", doc="initial velocity")
+    eigenvalues: bool = declare(True, Flag(), doc="compute the JᵀJ spectrum at each "
+                                "horizon's final iterate (paper Figs. 4, 7, …)")
+    bound_x: float = declare(100.0, _POSITIVE, unit="[x]",
+                             doc="divergence bound on |q| and on the plan")
 
     def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name:
-            raise ValueError("name: must be a non-empty string")
+        Text().check("name", self.name)
         for part in PLANT_ROLES:
             group = getattr(self, part)
             want = ExactConfig if part == "exact" else PlantConfig
             if not isinstance(group, want):
-                raise ValueError(f"{part}: expected a {want.__name__}, got {group!r}")
+                raise ConfigError(part, f"expected a {want.__name__}, got {group!r}")
             group.validate(part)
         self.cost.validate("cost")
         self.solver.validate("solver")
         self.controller.validate("controller")
         self.nominal.validate("nominal")
-        dt = _positive("dt", self.dt)
-        dt_h = _positive("dt_h", self.dt_h)
-        T = _positive("T", self.T)
+        check_fields(self)
+        dt, dt_h, T = float(self.dt), float(self.dt_h), float(self.T)
         ratio = dt_h / dt
         if not math.isfinite(ratio) or ratio > MAX_STEPS:
-            raise ValueError(f"dt_h: dt_h/dt = {ratio:.3g} controller steps per horizon "
-                             f"interval; at most {MAX_STEPS:g}")
+            raise ConfigError("dt_h", f"dt_h/dt = {ratio:.3g} controller steps per horizon "
+                              f"interval; at most {MAX_STEPS:g}")
         if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
-            raise ValueError(f"dt_h: must be a whole multiple of dt (dt={dt}), got {dt_h!r}")
+            raise ConfigError("dt_h", f"must be a whole multiple of dt (dt={dt}), got "
+                              f"{self.dt_h!r}")
         if T < dt_h:
-            raise ValueError(f"T: must be >= dt_h ({dt_h}), got {T!r}")
+            raise ConfigError("T", f"must be >= dt_h ({dt_h}), got {self.T!r}")
         steps = T / dt
         if not math.isfinite(steps) or steps > MAX_STEPS:
-            raise ValueError(f"T: T/dt = {steps:.3g} controller steps; at most {MAX_STEPS:g} "
-                             f"(shorten T or lengthen dt)")
-        _integer("N", self.N, 4, MAX_N)
-        _choice("chaining", self.chaining, ("first-interval", "block"))
-        _finite("q0", self.q0)
-        _finite("v0", self.v0)
-        _boolean("eigenvalues", self.eigenvalues)
-        _positive("bound_x", self.bound_x)
+            raise ConfigError("T", f"T/dt = {steps:.3g} controller steps; at most "
+                              f"{MAX_STEPS:g} (shorten T or lengthen dt)")
         _shared_state_meaning(self)
         _usable_at_start(self)
 
@@ -588,9 +567,9 @@ def _shared_state_meaning(cfg: ScenarioConfig) -> None:
         if len(set(seen.values())) > 1:
             listing = ", ".join(f"{p} ({getattr(cfg, p).kind}) in {u!r}"
                                 for p, u in seen.items())
-            raise ValueError(
+            raise ConfigError(
                 f"{'exact' if seen['exact'] != seen['generator'] else 'approximate'}.units."
-                f"{what}: the plants disagree on the unit of {what}: {listing}; the three "
+                f"{what}", f"the plants disagree on the unit of {what}: {listing}; the three "
                 f"roles must share one state meaning (set units.{what} of the expression "
                 f"plants to match)")
 
@@ -626,6 +605,19 @@ def is_plant_path(path: str) -> bool:
     parts = path.split(".")
     return len(parts) == 3 and parts[0] in PLANT_ROLES and parts[1] in _MAP_FIELDS \
         and bool(parts[2])
+
+
+def field_declaration(path: str) -> Declaration | None:
+    """The :class:`Declaration` of a static dotted field path (None for plant parameters,
+    units and unknown paths)."""
+    group, _, name = path.rpartition(".")
+    cls = _GROUPS.get(group) if group else ScenarioConfig
+    if cls is None:
+        return None
+    for fname, decl in declared_fields(cls):
+        if fname == name:
+            return decl
+    return None
 
 
 def field_paths() -> Mapping[str, type]:
@@ -667,7 +659,7 @@ def _py_type(annotation: Any) -> type:
 
 
 def _coerce(path: str, value: Any, typ: type) -> Any:
-    bad = ValueError(f"{path}: expected {typ.__name__}, got {value!r}")
+    bad = ConfigError(path, f"expected {typ.__name__}, got {value!r}")
     if typ is float:
         if not _is_real(value):
             raise bad
@@ -700,7 +692,7 @@ def config_from_dict(data: dict[str, Any], base: ScenarioConfig | None = None) -
         if key not in paths and not is_plant_path(key):
             close = [p for p in paths if p.split(".")[-1] == key.split(".")[-1]]
             hint = f" (did you mean {' or '.join(close)}?)" if close else ""
-            raise ValueError(f"{key}: unknown field{hint}")
+            raise ConfigError(key, f"unknown field{hint}")
     return config_replace(base or ScenarioConfig(), flat)
 
 
@@ -715,13 +707,13 @@ def _flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def _unknown(key: str, paths: Mapping[str, type]) -> ValueError:
+def _unknown(key: str, paths: Mapping[str, type]) -> ConfigError:
     head = key.split(".")[0]
     if head in PLANT_ROLES and len(key.split(".")) == 2:
         name = key.split(".")[1]
-        return ValueError(f"{key}: unknown field (plant parameters live under "
-                          f"{head}.params; did you mean {head}.params.{name}?)")
-    return ValueError(f"{key}: unknown field")
+        return ConfigError(key, f"unknown field (plant parameters live under {head}.params; "
+                                f"did you mean {head}.params.{name}?)")
+    return ConfigError(key, "unknown field")
 
 
 def _replace_plant(group: PlantConfig, sub: dict[str, Any], prefix: str) -> PlantConfig:
@@ -761,9 +753,9 @@ def config_replace(cfg: ScenarioConfig, changes: Mapping[str, Any]) -> ScenarioC
         if is_plant_path(key):
             typ = float if key.split(".")[1] == "params" else str
             if typ is float and not _is_real(value):
-                raise ValueError(f"{key}: expected float, got {value!r}")
+                raise ConfigError(key, f"expected float, got {value!r}")
             if typ is str and not isinstance(value, str):
-                raise ValueError(f"{key}: expected str, got {value!r}")
+                raise ConfigError(key, f"expected str, got {value!r}")
             value = float(value) if typ is float else value
         elif key not in paths:
             raise _unknown(key, paths)
@@ -860,18 +852,24 @@ def _static_infos(cfg: ScenarioConfig | None = None) -> list[FieldInfo]:
             for sub in fields(_GROUPS[f.name]):
                 if sub.name in _MAP_FIELDS:
                     continue
-                m = sub.metadata
+                unit, rng, doc, paper = _described(sub)
                 value = getattr(group_default, sub.name)
                 out.append(FieldInfo(f"{f.name}.{sub.name}", _type_name(_py_type(sub.type)),
                                      list(value) if isinstance(value, tuple) else value,
-                                     _unit_text(m.get("unit", ""), cfg), m.get("range", ""),
-                                     m.get("doc", ""), bool(m.get("paper", False))))
+                                     _unit_text(unit, cfg), rng, doc, paper))
         else:
-            m = f.metadata
+            unit, rng, doc, paper = _described(f)
             out.append(FieldInfo(f.name, _type_name(_py_type(f.type)), getattr(default, f.name),
-                                 _unit_text(m.get("unit", ""), cfg), m.get("range", ""),
-                                 m.get("doc", ""), bool(m.get("paper", False))))
+                                 _unit_text(unit, cfg), rng, doc, paper))
     return out
+
+
+def _described(f: dataclasses.Field) -> tuple[str, str, str, bool]:
+    """(unit, range, meaning, paper) of a field, from its declaration."""
+    d = declaration(f)
+    if d is None:  # a group or a plant's parameter table: only a meaning
+        return "", "", f.metadata.get("doc", ""), bool(f.metadata.get("paper", False))
+    return d.unit, d.range_text(), d.doc, d.paper
 
 
 def _param_range(p: registry.Param) -> str:
@@ -926,4 +924,4 @@ def field_info(path: str, cfg: ScenarioConfig | None = None) -> FieldInfo:
     for info in _static_infos(cfg):
         if info.path == path:
             return info
-    raise ValueError(f"{path}: unknown field")
+    raise ConfigError(path, "unknown field")

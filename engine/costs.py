@@ -20,18 +20,21 @@ Kernels see a cost as a float64 parameter vector (see :data:`COST_LAYOUT`).
 from __future__ import annotations
 
 import math
-import numbers
 
 import numpy as np
 from numba import njit
 
 from fptmpc.engine import registry
+from fptmpc.engine.config import CostConfig
+from fptmpc.engine.fields import declared_fields
+from fptmpc.engine.slots import COST_FIELDS, N_COST
 
 __all__ = ["TamedPowerCost", "PowerCost", "cost_from_config", "COST_LAYOUT", "h_derivs",
            "h_d12", "h_value", "soft_sign"]
 
-#: index of each entry in the kernels' cost vector
-COST_LAYOUT = ("kind", "A_x", "alpha_x", "B_x", "A_u", "alpha_u", "B_u", "M", "w", "B_terminal")
+#: the CostConfig field of each entry in the kernels' cost vector (slots C_*: engine.slots)
+COST_LAYOUT = COST_FIELDS
+_CHECKS = {name: d.check for name, d in declared_fields(CostConfig)}
 TAMED, POWER = 0.0, 1.0
 
 
@@ -84,36 +87,18 @@ def h_derivs(e, kind, A, alpha, M, w):
     return h_value(e, kind, A, alpha, M), d1, d2
 
 
-def _check(name: str, value: float, lo: float, strict: bool) -> float:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        raise ValueError(f"{name}: expected a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ValueError(f"{name}: must be finite, got {value!r}")
-    if (strict and v <= lo) or (not strict and v < lo):
-        op = ">" if strict else ">="
-        raise ValueError(f"{name}: must be {op} {lo:g}, got {value!r}")
-    return v
-
-
 class _Cost:
     kind = TAMED
 
     def __init__(self, A_x, alpha_x, A_u, alpha_u, B_x, B_u, M, w, B_terminal) -> None:
-        self.A_x = _check("A_x", A_x, 0.0, True)
-        self.alpha_x = _check("alpha_x", alpha_x, 1.0, False)
-        self.A_u = _check("A_u", A_u, 0.0, True)
-        self.alpha_u = _check("alpha_u", alpha_u, 1.0, False)
-        self.B_x = _check("B_x", B_x, 0.0, False)
-        self.B_u = _check("B_u", B_u, 0.0, False)
-        self.M = _check("M", M, 0.0, True)
-        self.w = _check("w", w, 0.0, True)
-        self.B_terminal = _check("B_terminal", B_terminal, 0.0, False)
-        self.params = np.array(
-            [self.kind, self.A_x, self.alpha_x, self.B_x, self.A_u, self.alpha_u, self.B_u,
-             self.M, self.w, self.B_terminal],
-            dtype=np.float64,
-        )
+        values = dict(A_x=A_x, alpha_x=alpha_x, A_u=A_u, alpha_u=alpha_u, B_x=B_x, B_u=B_u,
+                      M=M, w=w, B_terminal=B_terminal)
+        for name, value in values.items():  # the CostConfig declarations' checks
+            _CHECKS[name].check(name, value)
+            setattr(self, name, float(value))
+        self.params = np.empty(N_COST, dtype=np.float64)
+        for i, name in enumerate(COST_FIELDS):
+            self.params[i] = self.kind if name == "kind" else getattr(self, name)
 
     def tracking(self, e: float) -> tuple[float, float, float]:
         """(h_q, h_q', h_q'') at tracking error e = x^N − x [m] (unweighted)."""
@@ -124,8 +109,7 @@ class _Cost:
         return h_derivs(float(u), self.kind, self.A_u, self.alpha_u, self.M, self.w)
 
     def __repr__(self) -> str:
-        names = ("A_x", "alpha_x", "A_u", "alpha_u", "B_x", "B_u", "M", "w", "B_terminal")
-        args = ", ".join(f"{n}={getattr(self, n)!r}" for n in names)
+        args = ", ".join(f"{n}={getattr(self, n)!r}" for n in COST_FIELDS if n != "kind")
         return f"{type(self).__name__}({args})"
 
 
@@ -162,8 +146,7 @@ registry._builtin_cost("power", PowerCost)
 def cost_from_config(cc) -> _Cost:
     """Cost from an :class:`fptmpc.engine.config.CostConfig`, through the registry."""
     cls = registry.cost_class(cc.kind)
-    kw = dict(A_x=cc.A_x, alpha_x=cc.alpha_x, A_u=cc.A_u, alpha_u=cc.alpha_u, B_x=cc.B_x,
-              B_u=cc.B_u, w=cc.w, B_terminal=cc.B_terminal)
-    if cls is TamedPowerCost:
-        kw["M"] = cc.M
+    kw = {name: getattr(cc, name) for name in COST_FIELDS if name != "kind"}
+    if cls is PowerCost:  # no taming constant
+        del kw["M"]
     return cls(**kw)

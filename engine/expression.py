@@ -62,6 +62,7 @@ from fptmpc.engine.expression_tree import (
     evaluate_partials,
     parse_expression,
 )
+from fptmpc.engine.fields import ConfigError
 from fptmpc.engine.models import Plant
 from fptmpc.engine.registry import Param
 
@@ -137,11 +138,11 @@ class ExpressionPlant(Plant):
                if not math.isfinite(p)]
         at = f"x = {x:g}, v = {v:g}, u = {u:g}"
         if bad:
-            raise ValueError(f"{role}.f: not finite at the scenario's start ({at}): "
+            raise ConfigError(f"{role}.f", f"not finite at the scenario's start ({at}): "
                              f"{', '.join(bad)}; change {role}.f, its parameters or q0/v0"
                              f"{'/solver.u_ini' if role == 'generator' else ''}")
         if role == "approximate" and values[3] == 0.0:
-            raise ValueError(f"{role}.f: ∂f/∂u = 0 at the scenario's start ({at}); the "
+            raise ConfigError(f"{role}.f", f"∂f/∂u = 0 at the scenario's start ({at}); the "
                              f"controller inverts the approximate model through ∂f/∂u")
 
     @property
@@ -198,7 +199,7 @@ def _validated_cached(f: Any, params: tuple, units: tuple) -> tuple[type, tuple,
 
 def _validate(f: Any, params: Any, units: Any) -> tuple[type, tuple, tuple]:
     if not isinstance(f, str):
-        raise ValueError(f"f: expected the expression as a string, got {f!r}")
+        raise ConfigError("f", f"expected the expression as a string, got {f!r}")
     expr = parse_expression(f)
     names = _check_names(expr, params)
     values = tuple((n, Param(n, 0.0).check(n, params[n])) for n in names)
@@ -211,28 +212,28 @@ def _check_names(expr: ExpressionTree, params: Mapping[str, float] | None) -> tu
     if params is None:
         params = {}
     if not isinstance(params, Mapping):
-        raise ValueError(f"params: expected a mapping of name -> number, got {params!r}")
+        raise ConfigError("params", f"expected a mapping of name -> number, got {params!r}")
     for name in params:
         if not isinstance(name, str) or not name.isidentifier() or keyword.iskeyword(name):
-            raise ValueError(f"{name}: a parameter name must be an identifier "
+            raise ConfigError(f"{name}", f"a parameter name must be an identifier "
                              f"(letters, digits, _), got {name!r}")
         folded = unicodedata.normalize("NFKC", name)
         if folded != name:  # Python reads identifiers in f in NFKC form ("ℓ" is "l")
-            raise ValueError(f"{name}: Python reads the name {name!r} in an expression as "
+            raise ConfigError(f"{name}", f"Python reads the name {name!r} in an expression as "
                              f"{folded!r} (it folds look-alike characters); name the "
                              f"parameter {folded!r}")
         if name in RESERVED:
             what = "a variable" if name in VARIABLES else \
                 "a constant" if name == "pi" else "a function"
-            raise ValueError(f"{name}: {name!r} is {what} of the expression language; "
+            raise ConfigError(f"{name}", f"{name!r} is {what} of the expression language; "
                              f"rename the parameter")
     names = tuple(sorted(params))
     missing = [p for p in expr.params if p not in params]
     if missing:
-        raise ValueError(f"f: unknown name {missing[0]!r} in {expr.text!r}; declare it under "
+        raise ConfigError("f", f"unknown name {missing[0]!r} in {expr.text!r}; declare it under "
                          f"params or use x, v, u, pi ({allowed_text(names)})")
     if "u" not in expr.variables:
-        raise ValueError(f"f: {expr.text!r} does not use u; the horizon and the controller "
+        raise ConfigError("f", f"{expr.text!r} does not use u; the horizon and the controller "
                          f"need ∂f/∂u (write the input into f, e.g. '... + u/m')")
     return names
 
@@ -241,17 +242,17 @@ def _check_units(units: Mapping[str, str] | None, names: tuple[str, ...]) -> dic
     if units is None:
         return {}
     if not isinstance(units, Mapping):
-        raise ValueError(f"units: expected a mapping of name -> unit text, got {units!r}")
+        raise ConfigError("units", f"expected a mapping of name -> unit text, got {units!r}")
     out = {}
     allowed = ("x", "u") + names
     for name, unit in units.items():
         if name == "v":
-            raise ValueError("units.v: v's unit is x's unit per second; set units.x")
+            raise ConfigError("units.v", "v's unit is x's unit per second; set units.x")
         if name not in allowed:
-            raise ValueError(f"units.{name}: {name!r} is neither x, u nor a parameter; "
+            raise ConfigError(f"units.{name}", f"{name!r} is neither x, u nor a parameter; "
                              f"units may name {', '.join(allowed)}")
         if not isinstance(unit, str):
-            raise ValueError(f"units.{name}: expected a string, got {unit!r}")
+            raise ConfigError(f"units.{name}", f"expected a string, got {unit!r}")
         out[name] = unit
     return out
 

@@ -37,6 +37,7 @@ from typing import Any
 
 from fptmpc.engine import codegen
 from fptmpc.engine.expression_tree import VARIABLES, ExpressionTree
+from fptmpc.engine.fields import ConfigError
 
 __all__ = ["GENERATOR_VERSION", "SIMPLIFY_MAX_OPS", "generate_source", "load_derivs", "module_for",
            "to_sympy", "tree_source"]
@@ -117,7 +118,7 @@ def _to_float(value: Any, shown: Any) -> float:
     except OverflowError:
         out = math.inf
     if not math.isfinite(out):
-        raise ValueError(f"f: a coefficient of f or of its derivatives ({shown.evalf(3)}) "
+        raise ConfigError("f", f"a coefficient of f or of its derivatives ({shown.evalf(3)}) "
                          f"is beyond the range of a float; scale the expression's "
                          f"constants or parameters")
     return out
@@ -194,7 +195,7 @@ def generate_source(expr: ExpressionTree, param_names: tuple[str, ...]) -> str:
 
     partials = _partials(sp, expr)
     if any(e.has(sp.I) for e in partials):
-        raise ValueError(f"f: the derivatives of {expr.canonical!r} are complex (a square "
+        raise ConfigError("f", f"the derivatives of {expr.canonical!r} are complex (a square "
                          f"root or logarithm of a negative number, a power of a negative "
                          f"base?); write f so that it is real for real x, v, u")
     replacements, reduced = sp.cse(partials, symbols=sp.numbered_symbols("_t"),

@@ -38,6 +38,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from fptmpc.engine.fields import ConfigError
+
 __all__ = [
     "FUNCTIONS",
     "VARIABLES",
@@ -124,12 +126,12 @@ def _segment(text: str, node: ast.AST) -> str:
 def parse_expression(text: str) -> ExpressionTree:
     """Parse and validate ``text`` (cached per text); ValueError starting with ``f:``."""
     if not isinstance(text, str):
-        raise ValueError(f"f: expected a string, got {text!r}")
+        raise ConfigError("f", f"expected a string, got {text!r}")
     if not text.strip():
-        raise ValueError("f: expression plants need f, the right-hand side of "
+        raise ConfigError("f", "expression plants need f, the right-hand side of "
                          "ẍ = f(x, v, u; params), e.g. \"(-k*x - b*v + u)/m\"")
     if len(text) > MAX_LENGTH:
-        raise ValueError(f"f: the expression has {len(text)} characters; at most {MAX_LENGTH}")
+        raise ConfigError("f", f"the expression has {len(text)} characters; at most {MAX_LENGTH}")
     try:
         module = ast.parse(text.strip(), mode="eval")
     except SyntaxError as exc:

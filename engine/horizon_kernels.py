@@ -25,6 +25,18 @@ import numpy as np
 from numba import njit
 
 from fptmpc.engine.costs import h_d12, h_value
+from fptmpc.engine.slots import (
+    C_A_U,
+    C_A_X,
+    C_ALPHA_U,
+    C_ALPHA_X,
+    C_B_TERMINAL,
+    C_B_U,
+    C_B_X,
+    C_KIND,
+    C_M,
+    C_W,
+)
 
 # isort: split
 # >>> plant binding: generated modules replace this block
@@ -67,8 +79,9 @@ def evaluate(z, x1, x2, xn, cp, th, dt, grad, band, want_band, want_phi=True):
         for d in range(BANDWIDTH + 1):
             for c in range(n3):
                 band[d, c] = 0.0
-    kind, A_x, al_x, B_x = cp[0], cp[1], cp[2], cp[3]
-    A_u, al_u, B_u, M, w, B_T = cp[4], cp[5], cp[6], cp[7], cp[8], cp[9]
+    kind, A_x, al_x, B_x = cp[C_KIND], cp[C_A_X], cp[C_ALPHA_X], cp[C_B_X]
+    A_u, al_u, B_u, M = cp[C_A_U], cp[C_ALPHA_U], cp[C_B_U], cp[C_M]
+    w, B_T = cp[C_W], cp[C_B_TERMINAL]
     dt2 = dt * dt
     phi = 0.0
     for k in range(n):
@@ -138,8 +151,9 @@ def evaluate(z, x1, x2, xn, cp, th, dt, grad, band, want_band, want_phi=True):
 def objective(z, x1, x2, xn, cp, th, dt):
     """(cost, ‖g‖₁, ‖g‖₂) at z — the parts of the ℓ1 merit function."""
     n = xn.shape[0]
-    kind, A_x, al_x, B_x = cp[0], cp[1], cp[2], cp[3]
-    A_u, al_u, B_u, M, B_T = cp[4], cp[5], cp[6], cp[7], cp[9]
+    kind, A_x, al_x, B_x = cp[C_KIND], cp[C_A_X], cp[C_ALPHA_X], cp[C_B_X]
+    A_u, al_u, B_u, M = cp[C_A_U], cp[C_ALPHA_U], cp[C_B_U], cp[C_M]
+    B_T = cp[C_B_TERMINAL]
     dt2 = dt * dt
     cost = 0.0
     g1 = 0.0
@@ -174,8 +188,9 @@ def constraints(z, x1, x2, xn, th, dt, out):
 def cost_gradient(z, xn, cp, out):
     """Gradient of the cost part of Φ (zero in λ slots) into ``out`` (3n,)."""
     n = xn.shape[0]
-    kind, A_x, al_x, B_x = cp[0], cp[1], cp[2], cp[3]
-    A_u, al_u, B_u, M, w, B_T = cp[4], cp[5], cp[6], cp[7], cp[8], cp[9]
+    kind, A_x, al_x, B_x = cp[C_KIND], cp[C_A_X], cp[C_ALPHA_X], cp[C_B_X]
+    A_u, al_u, B_u, M = cp[C_A_U], cp[C_ALPHA_U], cp[C_B_U], cp[C_M]
+    w, B_T = cp[C_W], cp[C_B_TERMINAL]
     for k in range(n):
         wq = B_x + (B_T if k == n - 1 else 0.0)
         out[3 * k] = -wq * h_d12(xn[k] - z[3 * k], kind, A_x, al_x, M, w)[0]

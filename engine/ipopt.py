@@ -29,10 +29,18 @@ from typing import Any
 
 import numpy as np
 
+from fptmpc.engine.slots import COST_SLOTS
+
 __all__ = ["IpoptUnavailable", "INSTALL_HINT", "available", "require_casadi", "IpoptHorizon",
            "ipopt_for", "IpoptResult"]
 
 INSTALL_HINT = "pip install 'fptmpc[ipopt]'"
+
+#: the engine's cost-vector entries the CasADi NLP takes as parameters, in its order
+#: (the kind selects the NLP's form; w only softens the engine's h', h'')
+_CASADI_COST = ("C_A_X", "C_ALPHA_X", "C_B_X", "C_A_U", "C_ALPHA_U", "C_B_U", "C_M",
+                "C_B_TERMINAL")
+_CASADI_COST_INDEX = np.array([COST_SLOTS[name] for name in _CASADI_COST])
 
 
 class IpoptUnavailable(ImportError):
@@ -229,8 +237,8 @@ class IpoptHorizon:
         x1, x2, dt = ca.SX.sym("x1"), ca.SX.sym("x2"), ca.SX.sym("dt")
         xn = ca.SX.sym("xn", n)
         th = ca.SX.sym("theta", n_theta)
-        cp = ca.SX.sym("cost", 8)  # A_x, alpha_x, B_x, A_u, alpha_u, B_u, M, B_T
-        A_x, al_x, B_x, A_u, al_u, B_u, M, B_T = (cp[i] for i in range(8))
+        cp = ca.SX.sym("cost", len(_CASADI_COST))  # the engine's cost slots _CASADI_COST
+        A_x, al_x, B_x, A_u, al_u, B_u, M, B_T = (cp[i] for i in range(len(_CASADI_COST)))
         f = _traced_plant(ca, derivs, n_theta)
         f_cost = 0
         grid = [x1, x2] + [x[j] for j in range(n)]
@@ -266,8 +274,7 @@ class IpoptHorizon:
         p[0], p[1], p[2] = x1, x2, dt
         p[3:3 + n] = xn
         p[3 + n:3 + n + self._n_theta] = th
-        # COST_LAYOUT: kind, A_x, alpha_x, B_x, A_u, alpha_u, B_u, M, w, B_terminal
-        p[3 + n + self._n_theta:] = (cp[1], cp[2], cp[3], cp[4], cp[5], cp[6], cp[7], cp[9])
+        p[3 + n + self._n_theta:] = cp[_CASADI_COST_INDEX]
         w0 = self._w0
         w0[0::2] = z0[0::3]
         w0[1::2] = z0[1::3]

@@ -41,6 +41,7 @@ import numpy as np
 from numba import njit
 
 from fptmpc.engine import registry
+from fptmpc.engine.fields import ConfigError
 from fptmpc.engine.registry import Param
 
 __all__ = ["Plant", "Param", "Duffing", "VanDerPol", "check_derivatives", "model_from_config"]
@@ -69,7 +70,7 @@ class Plant:
         for name, value in params.items():
             spec = specs.get(name)
             if spec is None and declared:
-                raise ValueError(f"{name}: {type(self).__name__} has no parameter {name!r}; "
+                raise ConfigError(f"{name}", f"{type(self).__name__} has no parameter {name!r}; "
                                  f"its parameters are {', '.join(specs)}")
             values[name] = (spec or Param(name, 0.0)).check(name, value)
         if declared:
@@ -99,16 +100,16 @@ class Plant:
                     units: Mapping[str, str] | None = None) -> Plant:
         """The plant of a config's ``params`` (``f``/``units`` are for expression plants)."""
         if f:
-            raise ValueError(f"f: only kind = 'expression' plants take an expression; "
+            raise ConfigError("f", f"only kind = 'expression' plants take an expression; "
                              f"{cls.__name__} is defined by its derivs kernel")
         if units:
             own = ", ".join(f"{k} [{v}]" for k, v in cls.units_of_class().items())
-            raise ValueError(f"units: {cls.__name__} declares its own units ({own}); "
+            raise ConfigError("units", f"{cls.__name__} declares its own units ({own}); "
                              f"only expression plants take units")
         names = [p.name for p in cls.param_specs()]
         for name in params:
             if name not in names:
-                raise ValueError(f"{name}: {cls.__name__} has no parameter {name!r}; its "
+                raise ConfigError(f"{name}", f"{cls.__name__} has no parameter {name!r}; its "
                                  f"parameters are {', '.join(names) or '(none)'}")
         return cls(**dict(params))
 

@@ -25,6 +25,8 @@ from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from fptmpc.engine.fields import ConfigError
+
 __all__ = [
     "Param",
     "register_plant",
@@ -58,16 +60,16 @@ class Param:
     def check(self, where: str, value: Any) -> float:
         """``value`` as a float; ValueError naming ``where`` if not a finite number in range."""
         if isinstance(value, bool) or not _is_number(value):
-            raise ValueError(f"{where}: expected a number, got {value!r}")
+            raise ConfigError(f"{where}", f"expected a number, got {value!r}")
         try:
             v = float(value)
         except OverflowError:  # an int beyond the float range
             v = math.inf
         if not math.isfinite(v):
-            raise ValueError(f"{where}: must be finite, got {value!r}")
+            raise ConfigError(f"{where}", f"must be finite, got {value!r}")
         if self.lo is not None and (v <= self.lo if self.lo_open else v < self.lo):
             op = ">" if self.lo_open else ">="
-            raise ValueError(f"{where}: must be {op} {self.lo:g}, got {value!r}")
+            raise ConfigError(f"{where}", f"must be {op} {self.lo:g}, got {value!r}")
         return v
 
 
@@ -101,12 +103,12 @@ def _check_plant_class(kind: str, cls: type) -> None:
     from fptmpc.engine.models import Plant
 
     if not (isinstance(cls, type) and issubclass(cls, Plant)):
-        raise ValueError(f"{kind}: expected a subclass of fptmpc.engine.Plant, got {cls!r}")
+        raise ConfigError(f"{kind}", f"expected a subclass of fptmpc.engine.Plant, got {cls!r}")
     if getattr(cls, "derivs", None) is None:
-        raise ValueError(f"{kind}: {cls.__name__} has no jitted derivs(x, v, u, theta)")
+        raise ConfigError(f"{kind}", f"{cls.__name__} has no jitted derivs(x, v, u, theta)")
     names = [p.name for p in cls.param_specs()]
     if len(set(names)) != len(names):
-        raise ValueError(f"{kind}: {cls.__name__} declares a parameter twice: {names}")
+        raise ConfigError(f"{kind}", f"{cls.__name__} declares a parameter twice: {names}")
 
 
 def register_plant(kind: str, cls: type, *, replace: bool = False) -> None:
@@ -117,13 +119,13 @@ def register_plant(kind: str, cls: type, *, replace: bool = False) -> None:
     Re-registering a kind needs ``replace=True``; built-in kinds cannot be replaced.
     """
     if not isinstance(kind, str) or not _KIND_RE.match(kind):
-        raise ValueError(f"kind: use lower-case letters, digits, '-' or '_' starting with a "
+        raise ConfigError("kind", f"use lower-case letters, digits, '-' or '_' starting with a "
                          f"letter, got {kind!r}")
     if kind in BUILTIN_PLANTS:
-        raise ValueError(f"kind: {kind!r} is a built-in plant and cannot be replaced; "
+        raise ConfigError("kind", f"{kind!r} is a built-in plant and cannot be replaced; "
                          f"register your plant under another name")
     if kind in _PLANTS and not replace and _PLANTS[kind] is not cls:
-        raise ValueError(f"kind: {kind!r} is already registered ({_PLANTS[kind].__name__}); "
+        raise ConfigError("kind", f"{kind!r} is already registered ({_PLANTS[kind].__name__}); "
                          f"pass replace=True to replace it")
     _check_plant_class(kind, cls)
     _PLANTS[kind] = cls
@@ -132,7 +134,7 @@ def register_plant(kind: str, cls: type, *, replace: bool = False) -> None:
 def unregister_plant(kind: str) -> None:
     """Remove a user-registered plant kind (built-ins stay)."""
     if kind in BUILTIN_PLANTS:
-        raise ValueError(f"kind: {kind!r} is built in and cannot be removed")
+        raise ConfigError("kind", f"{kind!r} is built in and cannot be removed")
     _PLANTS.pop(kind, None)
 
 
@@ -167,7 +169,7 @@ def plant_class(kind: str) -> type:
         return scoped[kind]
     if kind in _PLANTS:
         return _PLANTS[kind]
-    raise ValueError(f"kind: unknown plant {kind!r}; known plants are "
+    raise ConfigError("kind", f"unknown plant {kind!r}; known plants are "
                      f"{', '.join(plant_kinds())} (register your own with "
                      f"fptmpc.engine.register_plant)")
 
@@ -181,7 +183,7 @@ def cost_class(kind: str) -> type:
     """The cost class of ``kind`` (``tamed`` or ``power``)."""
     _ensure_builtins()
     if kind not in _COSTS:
-        raise ValueError(f"kind: unknown cost {kind!r}; use one of {', '.join(cost_kinds())}")
+        raise ConfigError("kind", f"unknown cost {kind!r}; use one of {', '.join(cost_kinds())}")
     return _COSTS[kind]
 
 

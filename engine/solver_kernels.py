@@ -60,6 +60,18 @@ from fptmpc.engine.linalg import (
     solve_small,
 )
 from fptmpc.engine.phi import phi_value
+from fptmpc.engine.slots import (
+    C_A_U,
+    C_A_X,
+    C_ALPHA_U,
+    C_ALPHA_X,
+    C_B_TERMINAL,
+    C_B_U,
+    C_B_X,
+    C_KIND,
+    C_M,
+    C_W,
+)
 
 # isort: split
 # >>> plant binding: generated modules replace this block
@@ -289,8 +301,9 @@ def convexify(band, z, xn, cp, K):
     and the constraint curvature λ·Δt²·f'' are J's.  Modified in place: K.
     """
     n = xn.shape[0]
-    kind, A_x, al_x, B_x = cp[0], cp[1], cp[2], cp[3]
-    A_u, al_u, B_u, M, w, B_T = cp[4], cp[5], cp[6], cp[7], cp[8], cp[9]
+    kind, A_x, al_x, B_x = cp[C_KIND], cp[C_A_X], cp[C_ALPHA_X], cp[C_B_X]
+    A_u, al_u, B_u, M = cp[C_A_U], cp[C_ALPHA_U], cp[C_B_U], cp[C_M]
+    w, B_T = cp[C_W], cp[C_B_TERMINAL]
     for d in range(band.shape[0]):
         for c in range(band.shape[1]):
             K[d, c] = band[d, c]

@@ -24,7 +24,6 @@ ipopt          max_iter, tol  (needs the optional extra: pip install 'fptmpc[ipo
 from __future__ import annotations
 
 import math
-import numbers
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -32,6 +31,13 @@ from typing import Any
 import numpy as np
 
 from fptmpc.engine import solver_kernels as sk
+from fptmpc.engine.config import (
+    FIXED_POINT_METHODS,
+    SOLVER_METHODS,
+    SolverConfig,
+    solver_fields,
+)
+from fptmpc.engine.fields import Choice, ConfigError, Flag, Integer, Real, declared_fields
 from fptmpc.engine.horizon import BANDWIDTH, HorizonProblem
 from fptmpc.engine.linalg import band_ldlt
 from fptmpc.engine.phi import PHI_KINDS, phi_fixed_point
@@ -79,91 +85,73 @@ STATUS_NAMES = {
     STATUS_FAILED: "solver_failed",
     STATUS_INACCURATE: "tolerance_not_met",
 }
-#: method name -> kernel code (ipopt's code is refused by the kernel: it runs in CasADi)
-METHODS = {"fpt": sk.FPT, "anderson": sk.ANDERSON, "newton": sk.NEWTON,
-           "fpt-scaled": sk.FPT_SCALED, "fpt-newton": sk.FPT_NEWTON, "ipopt": sk.IPOPT}
-#: the methods that iterate eq. (44) (budget ``iterations``, contraction certificate)
-FIXED_POINT_METHODS = ("fpt", "anderson", "fpt-scaled", "fpt-newton")
-_PHI_KINDS = PHI_KINDS
-
-_FPT_OPTIONS = ("iterations", "tol", "phi", "phi_gain", "A_opt", "kappa", "certificate",
-                "certificate_tol", "u_ini")
-_OPTIONS: dict[str, tuple[str, ...]] = {
-    "fpt": _FPT_OPTIONS,
-    "anderson": _FPT_OPTIONS + ("memory",),
-    "fpt-scaled": _FPT_OPTIONS,
-    "fpt-newton": _FPT_OPTIONS + ("step_norm",),
-    "newton": ("max_iter", "tol", "u_ini"),
-    "ipopt": ("max_iter", "tol", "u_ini"),
-}
-_DEFAULTS: dict[str, Any] = dict(iterations=100, phi="tanh", phi_gain=2.0, A_opt="safe",
-                                 kappa=1.0, certificate=False, certificate_tol=1e-8,
-                                 u_ini=10.0, memory=5, step_norm="plan", max_iter=100)
-_STEP_NORMS = ("plan", "all")
+#: method name -> kernel code, the code named like the method ("fpt-scaled" ->
+#: solver_kernels.FPT_SCALED; ipopt's code is refused by the kernel: it runs in CasADi)
+METHODS = {name: getattr(sk, name.upper().replace("-", "_")) for name in SOLVER_METHODS}
 
 
 def method_options(method: str) -> tuple[str, ...]:
-    """The option names ``method`` takes (ValueError for an unknown method)."""
-    _check_method(method)
-    return _OPTIONS[method]
+    """The keyword options ``method`` takes (the SolverConfig fields whose declaration
+    lists the method, by their ``api`` names; ValueError for an unknown method)."""
+    return tuple(solver_fields(_check_method(method)))
 
 
 def _check_method(method: Any) -> str:
-    if not isinstance(method, str) or method not in _OPTIONS:
-        raise ValueError(f"method: must be one of {', '.join(_OPTIONS)}; got {method!r}")
+    Choice(SOLVER_METHODS).check("method", method)
     return method
 
 
-def solver_options(method: str, *, iterations: int = 100, tol: float | None = None,
-                   phi: str = "tanh", phi_gain: float = 2.0, A_opt: str | float = "safe",
-                   kappa: float = 1.0, memory: int = 5, max_iter: int = 100,
-                   u_ini: float = 10.0, certificate: bool = False,
-                   certificate_tol: float = 1e-8, step_norm: str = "plan") -> np.ndarray:
-    """The kernel options vector (fptmpc.engine.solver_kernels O_* layout) of ``method``.
+def _keyword_default(method: str, keyword: str) -> Any:
+    name = solver_fields(method)[keyword]
+    return getattr(_DEFAULT_SOLVER, name)
 
-    ``tol`` is the method's own tolerance (None: 0 for the fpt family, the paper's fixed
-    count; 1e-10 for newton).  A_opt "safe" is encoded as +1 (the kernel then uses its
-    safe rule).  Arguments are assumed validated (HorizonSolver and SolverConfig do that).
+
+_DEFAULT_SOLVER = SolverConfig()
+
+
+def solver_options(method: str, **options: Any) -> np.ndarray:
+    """The kernel options vector (fptmpc.engine.solver_kernels O_* layout) of ``method``
+    from its keyword options (missing ones take their declared defaults).
+
+    ``tol`` is the method's own tolerance (fpt family: 0 runs the paper's fixed count;
+    newton: newton_tol).  A_opt "safe" is encoded as +1 (the kernel then uses its safe
+    rule).  Arguments are assumed validated (HorizonSolver and SolverConfig do that).
     """
+    o = {kw: _keyword_default(method, kw) for kw in solver_fields(method)}
+    o.update({k: v for k, v in options.items() if v is not None})
     fixed_point = method in FIXED_POINT_METHODS
-    if tol is None:
-        tol = 0.0 if fixed_point else 1e-10
+    phi, phi_gain = o.get("phi", "tanh"), o.get("phi_gain", _DEFAULT_SOLVER.phi_gain)
     xi, dphi = phi_fixed_point(phi, phi_gain)
+    A_opt = o.get("A_opt", "safe")
     opts = np.zeros(sk.N_OPTS)
-    opts[sk.O_ITERATIONS] = iterations
-    opts[sk.O_TOL] = tol if fixed_point else 0.0
+    opts[sk.O_ITERATIONS] = o.get("iterations", _DEFAULT_SOLVER.iterations)
+    opts[sk.O_TOL] = o["tol"] if fixed_point else 0.0
     opts[sk.O_PHI_KIND] = PHI_KINDS[phi]
     opts[sk.O_GAIN] = phi_gain
     opts[sk.O_XI] = xi
     opts[sk.O_A_OPT] = 1.0 if isinstance(A_opt, str) else float(A_opt)
-    opts[sk.O_KAPPA] = kappa
+    opts[sk.O_KAPPA] = o.get("kappa", _DEFAULT_SOLVER.kappa)
     opts[sk.O_DPHI] = dphi
-    opts[sk.O_MEMORY] = memory if method == "anderson" else 1
-    opts[sk.O_NEWTON_TOL] = 1e-10 if fixed_point else tol
-    opts[sk.O_MAX_ITER] = max_iter
-    opts[sk.O_U_INI] = u_ini
-    opts[sk.O_CERTIFICATE] = 1.0 if certificate else 0.0
-    opts[sk.O_CERT_TOL] = certificate_tol
-    opts[sk.O_STEP_NORM] = 0.0 if step_norm == "plan" else 1.0
+    opts[sk.O_MEMORY] = o["memory"] if method == "anderson" else 1
+    opts[sk.O_NEWTON_TOL] = _DEFAULT_SOLVER.newton_tol if fixed_point else o["tol"]
+    opts[sk.O_MAX_ITER] = o.get("max_iter", _DEFAULT_SOLVER.newton_max_iter)
+    opts[sk.O_U_INI] = o["u_ini"]
+    opts[sk.O_CERTIFICATE] = 1.0 if o.get("certificate", False) else 0.0
+    opts[sk.O_CERT_TOL] = o.get("certificate_tol", _DEFAULT_SOLVER.certificate_tol)
+    opts[sk.O_STEP_NORM] = 0.0 if o.get("step_norm", "plan") == "plan" else 1.0
     return opts
 
 
 def config_options(sc: Any) -> dict[str, Any]:
     """The HorizonSolver options of a :class:`fptmpc.engine.config.SolverConfig`: the
-    fields its method uses, by their API names (the scenario kernel and the Python
-    reference loop pack the same vector from them)."""
-    m = sc.method
-    if m in ("newton", "ipopt"):
-        if m == "newton":
-            return dict(max_iter=sc.newton_max_iter, tol=sc.newton_tol, u_ini=sc.u_ini)
-        return dict(max_iter=sc.ipopt_max_iter, tol=sc.ipopt_tol, u_ini=sc.u_ini)
-    out = dict(iterations=sc.iterations, tol=sc.tol, phi=sc.phi, phi_gain=sc.phi_gain,
-               A_opt="safe" if sc.A_opt_mode == "safe" else sc.A_opt, kappa=sc.kappa,
-               certificate=sc.certificate, certificate_tol=sc.certificate_tol, u_ini=sc.u_ini)
-    if m == "anderson":
-        out["memory"] = sc.anderson_memory
-    if m == "fpt-newton":
-        out["step_norm"] = sc.step_norm
+    fields its method uses (their declarations' ``methods``), by their keyword names (the
+    scenario kernel and the Python reference loop pack the same vector from them)."""
+    out = {}
+    for keyword, name in solver_fields(sc.method).items():
+        if keyword == "A_opt":
+            out[keyword] = "safe" if sc.A_opt_mode == "safe" else sc.A_opt
+        else:
+            out[keyword] = getattr(sc, name)
     return out
 
 
@@ -239,76 +227,50 @@ class HorizonSolution:
 # ---------------------------------------------------------------------------
 # option checks
 # ---------------------------------------------------------------------------
-#: budgets beyond these would only allocate (the history holds one float per iterate);
-#: the same bounds as the study fields solver.iterations and solver.*_max_iter
-MAX_ITERATIONS = 1_000_000
-MAX_NEWTON_ITER = 100_000
-
-
-def _number(name: str, value, *, lo=None, hi=None, lo_open=False, integer=False):
-    """``value`` checked as a (NumPy or Python) real number; ValueError naming ``name``."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        raise ValueError(f"{name}: expected a number, got {value!r}")
-    if integer and not isinstance(value, numbers.Integral):
-        raise ValueError(f"{name}: expected an integer, got {value!r}")
-    value = int(value) if integer else float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name}: must be finite, got {value!r}")
-    if lo is not None and (value <= lo if lo_open else value < lo):
-        raise ValueError(f"{name}: must be {'>' if lo_open else '>='} {lo}, got {value!r}")
-    if hi is not None and value > hi:
-        raise ValueError(f"{name}: must be <= {hi}, got {value!r}")
-    return value
-
-
 def _checked_options(method: str, options: dict[str, Any]) -> dict[str, Any]:
-    """The options of ``method`` with defaults filled in, each value validated; an option
-    of another method (or none) is refused naming the option and the method."""
-    allowed = _OPTIONS[method]
+    """The keyword options of ``method`` with defaults filled in, each value checked by
+    its SolverConfig declaration (a ConfigError names the keyword); an option of another
+    method (or none) is refused naming the option and the method."""
+    allowed = solver_fields(method)
     for name in options:
         if name not in allowed:
-            owners = [m for m, names in _OPTIONS.items() if name in names]
+            owners = [m for m in SOLVER_METHODS if name in solver_fields(m)]
             hint = (f"it belongs to {', '.join(owners)}" if owners else "no method takes it")
-            raise ValueError(f"{name}: not an option of method {method!r} ({hint}); "
-                             f"{method} takes {', '.join(allowed)}")
-    fixed_point = method in FIXED_POINT_METHODS
-    o = {name: options.get(name, _DEFAULTS.get(name)) for name in allowed}
-    if o.get("tol") is None:
-        o["tol"] = 0.0 if fixed_point else 1e-10
-    o["u_ini"] = _number("u_ini", o["u_ini"])
-    if fixed_point:
-        o["tol"] = _number("tol", o["tol"], lo=0.0)
-        o["iterations"] = _number("iterations", o["iterations"], lo=1, hi=MAX_ITERATIONS,
-                                  integer=True)
-        phi_fixed_point(o["phi"], o["phi_gain"])  # validates phi and phi_gain
-        o["phi_gain"] = float(o["phi_gain"])
-        A_opt = o["A_opt"]
-        if isinstance(A_opt, str):
-            if A_opt != "safe":
-                raise ValueError(f"A_opt: must be 'safe' or a negative number, got {A_opt!r}")
+            raise ConfigError(name, f"not an option of method {method!r} ({hint}); "
+                              f"{method} takes {', '.join(allowed)}")
+    o: dict[str, Any] = {}
+    for keyword, field_name in allowed.items():
+        value = options.get(keyword)
+        if value is None:  # A_opt's default is A_opt_mode's: "safe"
+            value = _keyword_default(method, keyword)
+        if keyword == "A_opt":
+            if isinstance(value, str):
+                if value != "safe":
+                    raise ConfigError("A_opt", f"must be 'safe' or a negative number, got "
+                                      f"{value!r}")
+            else:
+                _DECL["A_opt"].check.check("A_opt", value)
+                value = float(value)
         else:
-            A_opt = _number("A_opt", A_opt)
-            if A_opt >= 0:
-                raise ValueError(f"A_opt: must be < 0 (descent) or 'safe', got {A_opt!r}")
-            o["A_opt"] = A_opt
-        o["kappa"] = _number("kappa", o["kappa"], lo=0.0, lo_open=True)
-        if o["kappa"] >= 2.0:
-            raise ValueError(f"kappa: must be in (0, 2), got {o['kappa']!r}")
-        if not isinstance(o["certificate"], (bool, np.bool_)):
-            raise ValueError(f"certificate: expected True or False, got {o['certificate']!r}")
-        o["certificate"] = bool(o["certificate"])
-        o["certificate_tol"] = _number("certificate_tol", o["certificate_tol"], lo=0.0,
-                                       lo_open=True)
-        if method == "anderson":
-            o["memory"] = _number("memory", o["memory"], lo=1, hi=50, integer=True)
-        if method == "fpt-newton" and o["step_norm"] not in _STEP_NORMS:
-            raise ValueError(f"step_norm: must be one of {', '.join(_STEP_NORMS)}; got "
-                             f"{o['step_norm']!r}")
-    else:
-        o["tol"] = _number("tol", o["tol"], lo=0.0, lo_open=True)
-        o["max_iter"] = _number("max_iter", o["max_iter"], lo=1, hi=MAX_NEWTON_ITER,
-                                integer=True)
+            _DECL[field_name].check.check(keyword, value)
+            value = _as_declared(field_name, value)
+        o[keyword] = value
     return o
+
+
+_DECL = dict(declared_fields(SolverConfig))
+
+
+def _as_declared(name: str, value: Any) -> Any:
+    """``value`` as the Python type of its declaration (NumPy scalars become float/int)."""
+    check = _DECL[name].check
+    if isinstance(check, Real):
+        return float(value)
+    if isinstance(check, Integer):
+        return int(value)
+    if isinstance(check, Flag):
+        return bool(value)
+    return value
 
 
 # ---------------------------------------------------------------------------

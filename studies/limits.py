@@ -175,12 +175,12 @@ def _shapes(values: dict[str, Any]) -> dict[str, tuple[int, ...]] | None:
         spi = max(1, int(round(dt_h / dt)))
     except (TypeError, ValueError, OverflowError, ZeroDivisionError):
         return None
+    from fptmpc.engine.config import ConfigError, budget_field
+
     method = values["solver.method"]
-    budget = {"newton": "solver.newton_max_iter", "ipopt": "solver.ipopt_max_iter"}.get(
-        method, "solver.iterations")
     try:
-        iters = int(values[budget])
-    except (KeyError, TypeError, ValueError):
+        iters = int(values["solver." + budget_field(method)])
+    except (KeyError, TypeError, ValueError, ConfigError):
         return None
     cfg = SimpleNamespace(
         n_steps=n_steps, steps_per_interval=spi, N=N, chaining=values["chaining"],

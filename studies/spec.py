@@ -46,9 +46,11 @@ from typing import Any
 
 from fptmpc.engine.config import (
     PLANT_ROLES,
+    ConfigError,
     ScenarioConfig,
     config_replace,
     config_to_flat,
+    field_declaration,
     field_paths,
     is_plant_path,
 )
@@ -62,7 +64,6 @@ _STORE_KEYS = ("level", "trajectory_step", "float32")
 STORE_LEVELS = ("metrics", "summary", "full")
 _STUDY_KEYS = ("name", "description", "repeats")
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
-_CROSS_FIELD = ("whole multiple of dt", ">= dt_h", "kind='samples'")
 _TYPE_FIX = {
     float: "write a number, e.g. 0.1",
     int: "write a whole number without a decimal point, e.g. 6",
@@ -443,20 +444,17 @@ def _check_value(key: str, value: Any, typ: type, source: str, where: str) -> An
     if key.endswith(".f") and key.split(".")[0] in PLANT_ROLES and value.strip():
         try:  # the expression's syntax and whitelist; its names need the plant's params
             parse_expression(value)
-        except ValueError as exc:
-            raise StudyError(f"{source}: {where} {key}: {_strip(str(exc), 'f')}") from None
+        except ConfigError as exc:
+            raise StudyError(f"{source}: {where} {key}: {exc.problem}") from None
         return value
     if is_plant_path(key):
         return value  # depends on the plant kind: validated when the scenarios are built
-    try:  # range check of this one value on the defaults (engine's own message)
-        config_replace(ScenarioConfig(), {key: value})
-    except OverflowError as exc:
-        raise StudyError(f"{source}: {where} {key}: {exc}; write a smaller number") from None
-    except ValueError as exc:
-        msg = str(exc)
-        # errors that depend on other fields are reported when the scenarios are built
-        if msg.startswith(f"{key}:") and not any(s in msg for s in _CROSS_FIELD):
-            raise StudyError(f"{source}: {where} {key}: {_strip(msg, key)}") from None
+    decl = field_declaration(key)
+    try:  # this one value against its declaration; rules between fields are checked
+        if decl is not None:  # when the scenarios are built
+            decl.check.check(key, value)
+    except ConfigError as exc:
+        raise StudyError(f"{source}: {where} {key}: {exc.problem}") from None
     return value
 
 
@@ -466,11 +464,6 @@ def _fits_float(v: int) -> bool:
     except OverflowError:
         return False
     return True
-
-
-def _strip(msg: str, key: str) -> str:
-    prefix = f"{key}: "
-    return msg[len(prefix):] if msg.startswith(prefix) else msg
 
 
 def _fields(table: Any, source: str, where: str) -> dict[str, Any]:
@@ -574,7 +567,7 @@ def _apply(cfg: ScenarioConfig, changes: dict[str, Any], source: str,
         return config_replace(cfg, changes)
     except (ValueError, OverflowError) as exc:  # OverflowError: a number beyond float
         msg = str(exc)
-        field = msg.split(":", 1)[0]
+        field = exc.path if isinstance(exc, ConfigError) else ""
         if where.startswith("[") and changes and field not in changes:
             # the failing field was not written here (e.g. dt_h/dt after a tiny dt)
             listing = ", ".join(f"{k} = {v!r}" for k, v in list(changes.items())[:6])

@@ -308,7 +308,7 @@ def test_fields_markdown_has_one_row_per_field():
     rows = [ln for ln in md.splitlines() if ln.startswith("| `")]
     assert len(rows) == len(describe_fields())
     assert "| `solver.kappa` | float | `1.0` |  | (0, 2) |  | safety factor" in md
-    assert "| `exact.u_max` | float | `inf` | N | > u_min |" in md
+    assert "| `exact.u_max` | float | `inf` | N | a number or ±inf; > u_min |" in md
 
 
 def test_fields_filter_and_bad_pattern(capsys):

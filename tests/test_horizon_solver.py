@@ -134,7 +134,7 @@ def test_options_of_another_method_are_refused(method, option, owner):
 
 def test_unknown_option_is_refused_with_the_list():
     with pytest.raises(ValueError, match=r"maxiter: not an option of method 'newton' \(no "
-                                         r"method takes it\); newton takes max_iter, tol, u_ini"):
+                                         r"method takes it\); newton takes u_ini, tol, max_iter"):
         engine.solve_horizon(problem(), "newton", maxiter=3)
 
 
@@ -165,9 +165,9 @@ def test_method_and_budgets_are_checked_with_the_field_named():
     prob = problem()
     with pytest.raises(ValueError, match=r"^method: must be one of .*got \['fpt'\]"):
         engine.solve_horizon(prob, ["fpt"])
-    with pytest.raises(ValueError, match=r"^iterations: must be <= 1000000"):
+    with pytest.raises(ValueError, match=r"^iterations: must be in \[1, 1000000\]"):
         engine.HorizonSolver(prob, "fpt", iterations=10**10)
-    with pytest.raises(ValueError, match=r"^max_iter: must be <= 100000"):
+    with pytest.raises(ValueError, match=r"^max_iter: must be in \[1, 100000\]"):
         engine.HorizonSolver(prob, "newton", max_iter=10**12)
 
 

@@ -267,7 +267,7 @@ def test_a_non_utf8_study_file_is_a_message(tmp_path):
     ('[grid]\n"cost.A_x" = [0.1, 1' + "0" * 400 + "]\n",
      "bad.toml: [grid] cost.A_x: a 401-digit number is beyond the largest float"),
     ("[base]\nN = 1" + "0" * 30 + "\n", "bad.toml: [base] N: must be in [4, 10000000]"),
-    ("[base]\nT = 1e308\n", "bad.toml: [base] T: T/dt = inf controller steps; at most 1e+12"),
+    ("[base]\nT = 1e308\n", "bad.toml: [base]: T: T/dt = inf controller steps; at most 1e+12"),
     ("[base]\ndt = 1e-300\n", "controller steps per horizon interval; at most 1e+12 ([base] "
                               "sets dt = 1e-300)"),
     ("[base]\nexact.params = 3\n", "bad.toml: [base] exact.params: a table of the plant's "
