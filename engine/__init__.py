@@ -1,12 +1,20 @@
 """fptmpc engine: pure numerics (numba-jitted kernels, no I/O, no Dask).
 
+Everything the documentation calls on ``fptmpc.engine`` is here: the configs, plants,
+costs, the horizon problem and its solvers, the closed loop (:func:`run_scenario`, its
+Python reference :func:`simulate`), the paper's presets (:func:`paper_scenario`) and every
+submodule as an attribute (``engine.presets``, ``engine.ipopt``, …).
+
 Names load on first use (PEP 562), so importing a light submodule such as
 ``fptmpc.engine.config`` or ``fptmpc.engine.presets`` does not compile or even import
-numba; ``from fptmpc.engine import Duffing`` works as before."""
+numba; ``from fptmpc.engine import Duffing`` works as before.  ``__all__`` is the
+exported names followed by the submodules; ``dir(engine)`` shows both."""
 
 from __future__ import annotations
 
 import importlib
+
+from fptmpc import _submodule_names
 
 #: exported name -> submodule that defines it
 _WHERE = {
@@ -42,8 +50,23 @@ _WHERE = {
     "plant_kinds": "registry",
     "register_plant": "registry",
     "unregister_plant": "registry",
+    "KernelReport": "closed_loop",
+    "compile_kernels": "closed_loop",
+    "kernel_key": "closed_loop",
+    "run_scenario": "closed_loop",
+    "simulate": "closed_loop",
+    "PAPER_SCENARIOS": "presets",
+    "paper_scenario": "presets",
     "ScenarioResult": "result",
     "result_shapes": "result",
+    "STATUS_CONVERGED": "solvers",
+    "STATUS_MAX_ITER": "solvers",
+    "STATUS_LINESEARCH": "solvers",
+    "STATUS_NOT_MINIMUM": "solvers",
+    "STATUS_NONFINITE": "solvers",
+    "STATUS_STATIONARY": "solvers",
+    "STATUS_FAILED": "solvers",
+    "STATUS_INACCURATE": "solvers",
     "STATUS_NAMES": "solvers",
     "HorizonSolution": "solvers",
     "HorizonSolver": "solvers",
@@ -55,56 +78,11 @@ _WHERE = {
 }
 
 
-__all__ = [
-    "BANDWIDTH",
-    "Duffing",
-    "ExpressionPlant",
-    "HorizonProblem",
-    "HorizonSolution",
-    "HorizonSolver",
-    "Param",
-    "Plant",
-    "PowerCost",
-    "STATUS_NAMES",
-    "TamedPowerCost",
-    "VanDerPol",
-    "check_derivatives",
-    "contraction_factor",
-    "cost_from_config",
-    "extreme_jtj_eigenvalues",
-    "jtj_eigenvalues",
-    "model_from_config",
-    "phi_fixed_point",
-    "plant_class",
-    "plant_kinds",
-    "register_plant",
-    "solve_horizon",
-    "unregister_plant",
-    "ControllerConfig",
-    "CostConfig",
-    "ExactConfig",
-    "FieldInfo",
-    "FrozenMap",
-    "ModelConfig",
-    "NominalConfig",
-    "PlantConfig",
-    "ScenarioConfig",
-    "SolverConfig",
-    "ScenarioResult",
-    "config_from_dict",
-    "config_replace",
-    "config_to_flat",
-    "describe_fields",
-    "field_info",
-    "field_paths",
-    "result_shapes",
-]
+#: every submodule of the engine, each an attribute of the package (listed from the folder,
+#: so a new module is never missing)
+_SUBMODULES: tuple[str, ...] = _submodule_names(__path__)
 
-
-_SUBMODULES = ("adaptive", "closed_loop", "codegen", "config", "costs", "expression",
-               "horizon", "horizon_kernels", "kernels", "linalg", "loop_common", "loop_kernels",
-               "models", "phi", "presets", "reference", "registry", "result", "solver_kernels",
-               "solvers", "spectrum")
+__all__ = sorted(_WHERE) + list(_SUBMODULES)
 
 
 def __getattr__(name: str):
@@ -119,4 +97,4 @@ def __getattr__(name: str):
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_WHERE))
+    return sorted(set(__all__) | {n for n in globals() if n.startswith("__")})
