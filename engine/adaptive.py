@@ -28,7 +28,6 @@ from fptmpc.engine import loop_kernels as lk
 from fptmpc.engine.kernels import loop_kernels
 from fptmpc.engine.models import Plant
 from fptmpc.engine.phi import (
-    PHI_ALGEBRAIC,
     PHI_TANH,
     phi_code,
     phi_derivative,
@@ -38,11 +37,9 @@ from fptmpc.engine.phi import (
 
 __all__ = [
     "PHI_TANH",
-    "PHI_ALGEBRAIC",
     "ACCEL_SECOND_DIFFERENCE",
     "ACCEL_MODEL",
     "INTEGRATORS",
-    "STATE_SIZE",
     "phi_code",
     "phi_value",
     "phi_derivative",
@@ -53,7 +50,6 @@ __all__ = [
 
 ACCEL_SECOND_DIFFERENCE = lk.ACCEL_SECOND_DIFFERENCE
 ACCEL_MODEL = lk.ACCEL_MODEL
-STATE_SIZE = lk.STATE_SIZE
 #: integrator name -> kernel code
 INTEGRATORS = {"euler": lk.EULER, "rk4": lk.RK4}
 

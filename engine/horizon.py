@@ -29,10 +29,10 @@ import numpy as np
 from fptmpc.engine.costs import _Cost
 from fptmpc.engine.horizon_kernels import BANDWIDTH
 from fptmpc.engine.kernels import plan_kernels
-from fptmpc.engine.linalg import band_matvec, band_to_dense
+from fptmpc.engine.linalg import band_to_dense
 from fptmpc.engine.models import Plant
 
-__all__ = ["HorizonProblem", "BANDWIDTH", "band_matvec", "band_to_dense"]
+__all__ = ["HorizonProblem", "BANDWIDTH"]
 
 
 def _as_finite_array(name: str, value, length: int | None = None) -> np.ndarray:
