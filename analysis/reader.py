@@ -26,7 +26,7 @@ from typing import Any, BinaryIO
 import h5py
 import numpy as np
 
-from fptmpc.studies.store_format import (
+from fptmpc.store.format import (
     ARRAY_META,
     LEVEL_OF_ARRAY,
     LEVELS,
@@ -36,7 +36,7 @@ from fptmpc.studies.store_format import (
     SCHEMA_VERSION,
     STATUSES,
 )
-from fptmpc.studies.store_read import file_level, open_reader
+from fptmpc.store.read import file_level, open_reader
 
 __all__ = ["Study", "Scenario", "open_study", "LevelError", "SCHEMA", "SCHEMA_VERSION",
            "v1_param_name"]
@@ -670,6 +670,6 @@ class Scenario:
 
 def open_study(source: str | os.PathLike | BinaryIO) -> Study:
     """Open a study file for reading (see :class:`Study`); raises ValueError (a
-    :class:`fptmpc.studies.store_read.StoreError` for missing, damaged or foreign
+    :class:`fptmpc.store.health.StoreError` for missing, damaged or foreign
     files, with a one-line message)."""
     return Study(source)

@@ -25,10 +25,10 @@ import tempfile
 import time
 from pathlib import Path
 
+from fptmpc.store.writer import StudyStore
 from fptmpc.studies.cluster import open_client
 from fptmpc.studies.runner import run_study, warm_up
 from fptmpc.studies.spec import load_study
-from fptmpc.studies.store import StudyStore
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -23,10 +23,10 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 from bench_common import best_scenario_time  # noqa: E402
 
 from fptmpc.engine.closed_loop import run_scenario  # noqa: E402
+from fptmpc.engine.config import config_replace  # noqa: E402
 from fptmpc.engine.presets import paper_scenario  # noqa: E402
 from fptmpc.engine.result import horizon_count  # noqa: E402
 from fptmpc.studies.runner import SECONDS_PER_UNIT, cost_units  # noqa: E402
-from fptmpc.studies.spec import config_replace  # noqa: E402
 
 CASES: list[tuple[str, dict]] = [
     ("paper (N = 6, fpt 100, eigenvalues)", {}),

@@ -22,9 +22,9 @@ from pathlib import Path
 
 import matplotlib
 
-from fptmpc.analysis.cli import write_paper_outputs
 from fptmpc.analysis.figures import PAPER_SCENARIOS, save_figure_set
 from fptmpc.analysis.reader import open_study
+from fptmpc.cli.analysis import write_paper_outputs
 
 
 def read_all(path: Path) -> int:

@@ -43,8 +43,9 @@ from fptmpc.engine.closed_loop import run_scenario
 from fptmpc.engine.config import config_replace
 from fptmpc.engine.presets import PAPER_SCENARIOS, paper_scenario
 from fptmpc.engine.result import ScenarioResult
-from fptmpc.studies.spec import StoreOptions, parse_study
-from fptmpc.studies.store import StudyStore
+from fptmpc.store.inputs import StoreOptions
+from fptmpc.store.writer import StudyStore
+from fptmpc.studies.spec import parse_study
 
 ROOT = Path(__file__).resolve().parents[1]
 SCHEMA1_BYTES = 850e3  # a 10 s paper scenario in a schema 1 file (the measurement)

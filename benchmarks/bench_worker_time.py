@@ -61,10 +61,10 @@ def _summary(label: str, logdir: Path, run_s: float) -> None:
 
 
 def _run(n: int, scheduler: str | None, tmp: Path, label: str) -> None:
+    from fptmpc.store.writer import StudyStore
     from fptmpc.studies.cluster import open_client
     from fptmpc.studies.runner import run_study
     from fptmpc.studies.spec import load_study
-    from fptmpc.studies.store import StudyStore
 
     logdir = tmp / label
     logdir.mkdir()

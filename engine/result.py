@@ -103,7 +103,7 @@ class ScenarioResult:
     arrays: dict[str, np.ndarray] = field(default_factory=dict)
     metrics: dict[str, float] = field(default_factory=dict)
     #: None: ``arrays`` are the full result arrays; else (store level, sampling step) of
-    #: arrays already reduced to what a study file keeps (fptmpc.studies.store_format)
+    #: arrays already reduced to what a study file keeps (fptmpc.store.format)
     stored_as: tuple[str, int] | None = None
 
     def __getattr__(self, name: str) -> np.ndarray:

@@ -109,9 +109,9 @@ def main(out_dir: Path) -> None:
 
     # 4. a small grid through the study API (what `fptmpc run` does)
     from fptmpc.analysis.reader import open_study
+    from fptmpc.store.writer import StudyStore
     from fptmpc.studies.runner import open_client, run_study
     from fptmpc.studies.spec import parse_study
-    from fptmpc.studies.store import StudyStore
 
     study = parse_study(STUDY, source="example study")
     scenarios = study.expand()

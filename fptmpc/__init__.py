@@ -1,10 +1,16 @@
 """fptmpc: receding-horizon control whose horizon problems are solved by fixed-point iteration.
 
-Subpackages (each a top-level folder of the repository):
+Subpackages, in layer order (a layer imports only the layers above it in this list;
+tests/test_layers.py checks it):
 
-* :mod:`fptmpc.engine` — pure numerics: numba kernels, plants, costs, solvers, closed loop;
-* :mod:`fptmpc.studies` — study files, Dask execution, the HDF5 store, the ``fptmpc`` command;
-* :mod:`fptmpc.analysis` — reading study files, figures and tables.
+* :mod:`fptmpc.engine` (folder engine/) — pure numerics: numba kernels, plants, costs,
+  solvers, closed loop;
+* :mod:`fptmpc.store` (fptmpc/store/) — the HDF5 study file: format, writer, readers,
+  checks, upgrade;
+* :mod:`fptmpc.studies` (studies/) — study files, Dask execution;
+* :mod:`fptmpc.analysis` (analysis/) — reading study files, figures and tables (never
+  imports studies);
+* :mod:`fptmpc.cli` (fptmpc/cli/) — the ``fptmpc`` command.
 
 ``import fptmpc`` is cheap: the subpackages load on first attribute access.
 """
@@ -19,10 +25,10 @@ try:
 except metadata.PackageNotFoundError:  # a source tree that was never installed
     __version__ = "0+unknown"
 
-__all__ = ["engine", "studies", "analysis", "__version__"]
+__all__ = ["engine", "store", "studies", "analysis", "cli", "__version__"]
 
 
 def __getattr__(name: str):
-    if name in ("engine", "studies", "analysis"):
+    if name in ("engine", "store", "studies", "analysis", "cli"):
         return importlib.import_module(f"fptmpc.{name}")
     raise AttributeError(f"module 'fptmpc' has no attribute {name!r}")

@@ -311,18 +311,38 @@ def security_for(address: str, tls: TLSFiles | None = None) -> Security | None:
 # ----------------------------------------------------------------- package versions
 
 
+#: the packages whose Python sources a worker runs (each folder with its subfolders)
+_SOURCE_PACKAGES = ("fptmpc", "fptmpc.engine", "fptmpc.store", "fptmpc.studies",
+                    "fptmpc.analysis", "fptmpc.cli")
+
+
+def _source_files() -> dict[str, Path]:
+    """Every .py file of the fptmpc package tree, keyed by its module-relative name
+    (``fptmpc/store/writer.py``), whether the packages are folders of a checkout or of an
+    installed package.  The folders are located without importing the packages."""
+    files: dict[str, Path] = {}
+    for pkg in _SOURCE_PACKAGES:
+        spec = importlib.util.find_spec(pkg)
+        if spec is None or not spec.submodule_search_locations:
+            raise ImportError(f"cannot find the package {pkg}")
+        prefix = pkg.replace(".", "/")
+        for folder in spec.submodule_search_locations:
+            for path in Path(folder).rglob("*.py"):
+                rel = path.relative_to(folder)
+                if any(part.startswith(".") or part == "__pycache__" for part in rel.parts):
+                    continue
+                files.setdefault(f"{prefix}/{rel.as_posix()}", path)
+    return files
+
+
 @lru_cache(maxsize=1)
 def _source_hash() -> str:
-    """12-hex sha256 over the engine's and the studies' Python sources (what a worker runs)."""
-    import fptmpc.engine
-    import fptmpc.studies
-
+    """12-hex sha256 over every Python source of the fptmpc package tree (what a worker
+    runs: fptmpc/, engine/, studies/, analysis/ and their subfolders), by name and bytes."""
     h = hashlib.sha256()
-    for pkg in (fptmpc.engine, fptmpc.studies):
-        folder = Path(pkg.__file__).parent
-        for path in sorted(folder.glob("*.py")):
-            h.update(path.name.encode())
-            h.update(path.read_bytes())
+    for name, path in sorted(_source_files().items()):
+        h.update(name.encode())
+        h.update(path.read_bytes())
     return h.hexdigest()[:12]
 
 

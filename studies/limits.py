@@ -14,7 +14,7 @@ scenario
 file size (estimate)   the free space on the output's file system   --max-file-bytes
 =====================  ===========================================  ==================
 
-Sizes are estimates before compression (``estimate_scenario_bytes`` of studies/store.py
+Sizes are estimates before compression (``estimate_scenario_bytes`` of fptmpc/store/writer.py
 for one scenario); arrays stored once per group are not counted.
 """
 
@@ -31,7 +31,7 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
-from fptmpc.studies.store_format import (
+from fptmpc.store.format import (
     LEVELS,
     METRIC_META,
     REASON_BYTES,

@@ -39,6 +39,8 @@ from distributed import Client, as_completed
 from fptmpc.engine import registry
 from fptmpc.engine.config import PLANT_ROLES, ScenarioConfig, config_replace
 from fptmpc.engine.result import METRIC_NAMES, ScenarioResult, horizon_count, result_shapes
+from fptmpc.store.format import reduce_result
+from fptmpc.store.writer import StudyStore
 from fptmpc.studies.cluster import (
     ClusterError,
     InProcess,
@@ -48,9 +50,7 @@ from fptmpc.studies.cluster import (
     package_fingerprint,
     version_mismatch,
 )
-from fptmpc.studies.spec import Scenario, load_study
-from fptmpc.studies.store import StudyStore
-from fptmpc.studies.store_format import reduce_result
+from fptmpc.studies.spec import ScenarioSpec, load_study
 
 __all__ = ["open_client", "run_study", "run_study_file", "run_batch", "warm_up", "RunReport",
            "Progress", "InProcess", "cost_units", "estimate_seconds", "study_plants",
@@ -119,7 +119,7 @@ def run_batch(items: list[tuple[int, ScenarioConfig]],
     fptmpc refuses with :class:`WorkerVersionError`.  The first time a worker sees a kind
     of scenario it runs a two-horizon copy first so that numba compiles outside the
     timed runs (``warmup_s``).  ``store`` (the file's StoreOptions): results are reduced
-    here to what the file keeps at its level (:func:`store_format.reduce_result`), so
+    here to what the file keeps at its level (:func:`fptmpc.store.format.reduce_result`), so
     only that crosses the network (≈ 25 kB instead of ≈ 900 kB for a 10 s scenario at
     the summary level).
     """
@@ -146,7 +146,7 @@ def _warm_only(configs: list[ScenarioConfig],
         return sum(_ensure_warm(cfg, fn) for cfg in configs)
 
 
-def warm_up(client: Client, scenarios: list[Scenario],
+def warm_up(client: Client, scenarios: list[ScenarioSpec],
             run_fn: Callable[[ScenarioConfig], ScenarioResult] | None = None
             ) -> dict[str, float]:
     """Compile the kernels every kind of scenario in ``scenarios`` needs on every current
@@ -503,13 +503,13 @@ class _DaskTasks:
             self.client.cancel(handles)
 
 
-def study_plants(scenarios: list[Scenario]) -> dict[str, type]:
+def study_plants(scenarios: list[ScenarioSpec]) -> dict[str, type]:
     """Snapshot of the user-registered plant kinds the scenarios' three roles use."""
     kinds = {getattr(s.config, role).kind for s in scenarios for role in PLANT_ROLES}
     return registry.snapshot(sorted(kinds))
 
 
-def run_study(scenarios: list[Scenario], store: StudyStore, client: Client | InProcess, *,
+def run_study(scenarios: list[ScenarioSpec], store: StudyStore, client: Client | InProcess, *,
               run_fn: Callable[[ScenarioConfig], ScenarioResult] | None = None,
               target_task_s: float = 1.0, batch_size: int | None = None,
               progress_stream=None, progress_every_s: float = 10.0,

@@ -1,4 +1,4 @@
-"""Study files: TOML text -> validated :class:`Study` -> list of :class:`Scenario`.
+"""Study files: TOML text -> validated :class:`StudySpec` -> list of :class:`ScenarioSpec`.
 
 A study file has these tables (nothing in it is evaluated as code)::
 
@@ -22,7 +22,8 @@ A study file has these tables (nothing in it is evaluated as code)::
     name = "fast-loose-sharp"
     controller.A = -3.0
 
-    [store]                      # optional: what the HDF5 file keeps (StoreOptions)
+    [store]                      # optional: what the HDF5 file keeps
+                                 # (fptmpc.store.inputs.StoreOptions)
     level = "summary"            # "metrics" | "summary" (default) | "full"
     trajectory_step = 0.05       # s, summary level: trajectory sample step (default dt_h)
     float32 = false              # store trajectories as float32
@@ -35,7 +36,6 @@ and the fix.
 from __future__ import annotations
 
 import difflib
-import hashlib
 import json
 import re
 import tomllib
@@ -53,13 +53,12 @@ from fptmpc.engine.config import (
     is_plant_path,
 )
 from fptmpc.engine.expression_tree import parse_expression
+from fptmpc.store.inputs import StoreOptions, scenario_id
 
-__all__ = ["Study", "Scenario", "StudyError", "StoreOptions", "STORE_LEVELS", "load_study",
-           "parse_study", "scenario_id"]
+__all__ = ["StudySpec", "ScenarioSpec", "StudyError", "load_study", "parse_study"]
 
 _TABLES = ("study", "base", "grid", "zip", "scenario", "store")
 _STORE_KEYS = ("level", "trajectory_step", "float32")
-STORE_LEVELS = ("metrics", "summary", "full")
 _STUDY_KEYS = ("name", "description", "repeats")
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 _CROSS_FIELD = ("whole multiple of dt", ">= dt_h", "kind='samples'")
@@ -77,40 +76,13 @@ class StudyError(ValueError):
 
 
 @dataclass(frozen=True)
-class StoreOptions:
-    """What the study file keeps (the ``[store]`` table; ``fptmpc run --store`` overrides
-    ``level``).
-
-    level : "metrics" (the scenario table only), "summary" (metrics, trajectories sampled
-        every ``trajectory_step``, final ‖∇Φ‖ and iteration count per horizon, eigenvalue
-        extremes) or "full" (every array at full resolution).
-    trajectory_step : sample step of the summary level's trajectories [s]; None: each
-        scenario's horizon step dt_h.
-    float32 : store trajectories as float32 instead of float64.
-    """
-
-    level: str = "summary"
-    trajectory_step: float | None = None
-    float32: bool = False
-
-    def __post_init__(self) -> None:
-        if self.level not in STORE_LEVELS:
-            raise ValueError(f"level: must be one of {', '.join(STORE_LEVELS)}; "
-                             f"got {self.level!r}")
-        ts = self.trajectory_step
-        if ts is not None and (isinstance(ts, bool) or not isinstance(ts, (int, float))
-                               or not 0 < ts < float("inf")):
-            raise ValueError(f"trajectory_step: must be a number of seconds > 0, got {ts!r}")
-        if not isinstance(self.float32, bool):
-            raise ValueError(f"float32: expected true or false, got {self.float32!r}")
-
-
-@dataclass(frozen=True)
-class Scenario:
-    """One expanded scenario of a study.
+class ScenarioSpec:
+    """One expanded scenario of a study: what to run (its results, read back from the
+    study file, are :class:`fptmpc.analysis.reader.Scenario`).
 
     ``index`` is its row in the HDF5 scenario table; ``id`` the 16-hex content hash
-    (see :func:`scenario_id`); ``config_json`` the canonical flat config JSON.
+    (see :func:`fptmpc.store.inputs.scenario_id`); ``config_json`` the canonical flat
+    config JSON.
     """
 
     index: int
@@ -122,8 +94,10 @@ class Scenario:
 
 
 @dataclass(frozen=True)
-class Study:
-    """A validated study file (see the module docstring for the format)."""
+class StudySpec:
+    """A validated study file (see the module docstring for the format): the definition
+    of a study (its results, read back from the study file, are
+    :class:`fptmpc.analysis.reader.Study`)."""
 
     name: str
     description: str
@@ -157,16 +131,16 @@ class Study:
         """Number of distinct configurations (scenarios without the repeats)."""
         return self.n_scenarios() // self.repeats
 
-    def expand(self) -> list[Scenario]:
+    def expand(self) -> list[ScenarioSpec]:
         """All scenarios, in table order, each with a validated ScenarioConfig."""
         return list(self.iter_scenarios())
 
-    def iter_scenarios(self) -> Iterator[Scenario]:
+    def iter_scenarios(self) -> Iterator[ScenarioSpec]:
         """The scenarios of :meth:`expand` one at a time (nothing kept)."""
         for c in range(self.n_configs()):
             yield from self._repeats(c)
 
-    def scenario(self, index: int) -> Scenario:
+    def scenario(self, index: int) -> ScenarioSpec:
         """Scenario number ``index`` of :meth:`expand`, built without the others."""
         n = self.n_scenarios()
         if not 0 <= index < n:
@@ -174,7 +148,7 @@ class Study:
         c, r = divmod(index, self.repeats)
         return self._repeats(c, only=r)[0]
 
-    def _repeats(self, c: int, only: int | None = None) -> list[Scenario]:
+    def _repeats(self, c: int, only: int | None = None) -> list[ScenarioSpec]:
         """The repeats of configuration number ``c`` (named scenario outermost, then the
         grid in file order with the last axis fastest, then the zip); ``only``: just
         that repeat."""
@@ -202,8 +176,9 @@ class Study:
         cjson = json.dumps(config_to_flat(cfg), sort_keys=True)
         first = c * self.repeats
         which = range(self.repeats) if only is None else [only]
-        return [Scenario(first + r, scenario_id(cjson, r), label if r == 0 else f"{label}-r{r}",
-                         r, cfg, cjson) for r in which]
+        return [ScenarioSpec(first + r, scenario_id(cjson, r),
+                             label if r == 0 else f"{label}-r{r}", r, cfg, cjson)
+                for r in which]
 
     def _named_config(self, i: int) -> ScenarioConfig:
         """[base] with named scenario ``i``'s overrides (cached per study object)."""
@@ -219,18 +194,7 @@ class Study:
         return cache[i]
 
 
-def scenario_id(config_json: str, repeat: int = 0) -> str:
-    """16-hex id: sha1 of ``config_json`` (plus ``"#repeat=k"`` for repeat k > 0)."""
-    text = config_json if repeat == 0 else f"{config_json}#repeat={repeat}"
-    return hashlib.sha1(text.encode()).hexdigest()[:16]
-
-
-def study_fingerprint(scenarios: list[Scenario]) -> str:
-    """sha256 hex of the ordered scenario ids: equal iff the expanded studies agree."""
-    return hashlib.sha256("\n".join(s.id for s in scenarios).encode()).hexdigest()
-
-
-def load_study(path: str | Path) -> Study:
+def load_study(path: str | Path) -> StudySpec:
     """Read and validate a study file; raises :class:`StudyError`."""
     path = Path(path)
     try:
@@ -246,7 +210,7 @@ def load_study(path: str | Path) -> Study:
     return parse_study(text, source=str(path))
 
 
-def parse_study(text: str, source: str = "<study>") -> Study:
+def parse_study(text: str, source: str = "<study>") -> StudySpec:
     """Validate study TOML ``text``; ``source`` names the file in error messages."""
     try:
         data = tomllib.loads(text)
@@ -298,13 +262,14 @@ def parse_study(text: str, source: str = "<study>") -> Study:
                 table = "[grid]" if k in grid else "[zip]"
                 raise StudyError(f"{source}: [[scenario]] {sname}: {k} is also a {table} axis; "
                                  f"set it in one place only")
-    study = Study(name=name, description=description, source=source, text=text,
-                  repeats=repeats, base=base, grid=grid, zip=zipped, named=named, store=store)
+    study = StudySpec(name=name, description=description, source=source, text=text,
+                      repeats=repeats, base=base, grid=grid, zip=zipped, named=named,
+                      store=store)
     _check_sweeps(study)
     return study
 
 
-def _check_sweeps(study: Study) -> None:
+def _check_sweeps(study: StudySpec) -> None:
     """Refuse a [grid]/[zip] axis over an expression plant's parameter that f uses in no
     scenario (declared-but-unused parameters are allowed, but sweeping one changes
     nothing: most likely a typo of the name)."""

@@ -16,13 +16,14 @@ import pytest
 
 from fptmpc.analysis.reader import open_study
 from fptmpc.analysis.tables import summary_markdown
+from fptmpc.cli import build_parser, main
 from fptmpc.engine.presets import PAPER_SCENARIOS
-from fptmpc.studies.cli import build_parser, main
+from fptmpc.store.read import open_reader, read_status
+from fptmpc.store.writer import StudyStore
 from fptmpc.studies.spec import parse_study
-from fptmpc.studies.store import StudyStore, open_reader, read_status
 
 ROOT = Path(__file__).resolve().parents[1]
-CLI = [sys.executable, "-m", "fptmpc.studies.cli"]
+CLI = [sys.executable, "-m", "fptmpc.cli"]
 
 
 def run_main(capsys, *argv: str) -> tuple[int, str, str]:

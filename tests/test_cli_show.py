@@ -9,11 +9,11 @@ from pathlib import Path
 
 import pytest
 
-from fptmpc.studies.cli import main
-from fptmpc.studies.cli_show import EXACT_LIMIT
+from fptmpc.cli import main
+from fptmpc.cli.show import EXACT_LIMIT
+from fptmpc.store.writer import estimate_scenario_bytes
 from fptmpc.studies.runner import SECONDS_PER_UNIT, cost_units
 from fptmpc.studies.spec import load_study
-from fptmpc.studies.store import estimate_scenario_bytes
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = sorted((ROOT / "studies").glob("*.toml"))
@@ -133,8 +133,8 @@ def test_the_cost_model_counts_what_dominates_large_or_ipopt_scenarios():
     N = 300 they cost more than the 100 fpt iterations), an IPOPT horizon is a Python call
     of milliseconds, an fpt-newton iteration is a factorisation; and the model stays
     additive in horizons (benchmarks/bench_cost_model.py checks it against timings)."""
+    from fptmpc.engine.config import config_replace
     from fptmpc.engine.presets import paper_scenario
-    from fptmpc.studies.spec import config_replace
 
     paper = paper_scenario("fast-loose-sharp")
 

@@ -13,11 +13,12 @@ from pathlib import Path
 
 import pytest
 
+from fptmpc.store.read import read_status
+from fptmpc.store.writer import StudyStore
 from fptmpc.studies.spec import load_study
-from fptmpc.studies.store import StudyStore, read_status
 
 ROOT = Path(__file__).resolve().parents[1]
-CLI = [sys.executable, "-m", "fptmpc.studies.cli"]
+CLI = [sys.executable, "-m", "fptmpc.cli"]
 MESSAGE = "finished scenarios are kept, run the same command again to resume"
 
 

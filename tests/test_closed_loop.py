@@ -9,13 +9,13 @@ import math
 import numpy as np
 import pytest
 
+from fptmpc.cli.scenario import add_scenario_parser
 from fptmpc.engine import closed_loop
 from fptmpc.engine.closed_loop import EnginePlanner, run_scenario, simulate
 from fptmpc.engine.config import ScenarioConfig, config_replace
 from fptmpc.engine.horizon import HorizonProblem
 from fptmpc.engine.presets import PAPER_SCENARIOS, paper_scenario
 from fptmpc.engine.result import METRIC_NAMES, result_shapes
-from fptmpc.studies.cli_scenario import add_scenario_parser
 
 
 @pytest.fixture(scope="module")

@@ -20,10 +20,12 @@ import numpy as np
 import pytest
 from numba import njit
 
+from fptmpc.cli import main
 from fptmpc.engine import Param, Plant, registry
 from fptmpc.engine.closed_loop import run_scenario
+from fptmpc.store.read import open_reader, read_status
+from fptmpc.store.writer import StudyStore
 from fptmpc.studies import cluster
-from fptmpc.studies.cli import main
 from fptmpc.studies.cluster import (
     ClusterError,
     InProcess,
@@ -33,7 +35,6 @@ from fptmpc.studies.cluster import (
 )
 from fptmpc.studies.runner import Progress, run_batch, run_study
 from fptmpc.studies.spec import parse_study
-from fptmpc.studies.store import StudyStore, open_reader, read_status
 
 SMALL = """
 [study]

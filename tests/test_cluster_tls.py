@@ -15,9 +15,9 @@ import dask
 import pytest
 from distributed.security import Security
 
-from fptmpc.studies.cli import main
+from fptmpc.cli import main
+from fptmpc.store.read import read_status
 from fptmpc.studies.cluster import ClusterError, security_for
-from fptmpc.studies.store import read_status
 
 STUDY = """
 [study]

@@ -28,8 +28,8 @@ import tokenize
 from collections.abc import Iterator
 from pathlib import Path, PurePosixPath
 
-from fptmpc.studies.cli import main
-from fptmpc.studies.cli_fields import REGENERATE, field_rows, format_markdown, format_text
+from fptmpc.cli import main
+from fptmpc.cli.fields import REGENERATE, field_rows, format_markdown, format_text
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -271,7 +271,7 @@ def test_fields_md_is_current():
     """docs/fields.md must equal the output of `fptmpc fields --markdown`, run as a command
     in a fresh process (only the built-in plant kinds registered); regenerate it after a
     field changes."""
-    res = subprocess.run([sys.executable, "-m", "fptmpc.studies.cli", "fields", "--markdown"],
+    res = subprocess.run([sys.executable, "-m", "fptmpc.cli", "fields", "--markdown"],
                          cwd=ROOT, capture_output=True, timeout=300,
                          env={**os.environ, "PYTHONIOENCODING": "utf-8"})
     assert res.returncode == 0, res.stderr.decode()

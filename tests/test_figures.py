@@ -1,7 +1,7 @@
 """analysis.figures / tables / cli: plotted data equals stored data (read back
 from the matplotlib artists), the whole paper set is written and not blank,
 summaries match the file, and the CLI works — on synthetic files and on a real
-file written by studies.store from real short runs."""
+file written by fptmpc.store from real short runs."""
 
 from __future__ import annotations
 
@@ -25,9 +25,10 @@ from test_reader import (
 )
 
 from fptmpc.analysis import figures as F
-from fptmpc.analysis.cli import add_analysis_parsers, main, write_figures, write_paper_outputs
 from fptmpc.analysis.reader import open_study
 from fptmpc.analysis.tables import plot_metric_grid, summary_markdown, write_summary
+from fptmpc.cli import main
+from fptmpc.cli.analysis import add_analysis_parsers, write_figures, write_paper_outputs
 from fptmpc.engine.config import ScenarioConfig
 from fptmpc.engine.result import METRIC_NAMES
 
@@ -268,8 +269,8 @@ def write_real_paper_study(path: Path, T: float = 0.5, level: str = "full") -> P
     from fptmpc.engine.closed_loop import run_scenario
     from fptmpc.engine.config import config_replace, config_to_flat
     from fptmpc.engine.presets import paper_scenario
+    from fptmpc.store.writer import StudyStore
     from fptmpc.studies.spec import parse_study
-    from fptmpc.studies.store import StudyStore
 
     configs = [config_replace(paper_scenario(n), {"T": T}) for n in PAPER]
     default = config_to_flat(ScenarioConfig())
@@ -378,7 +379,7 @@ def test_paper_study_without_arrays_gets_its_study_level_figure(tmp_path, capsys
     """The paper study stored at the metrics level keeps none of Figs. 2-25's arrays:
     `fptmpc figures` draws its summary-metrics figure, says which figures it skipped and
     why, and exits 0 (it used to stop with "nothing to draw")."""
-    from fptmpc.studies.cli import main as cli
+    from fptmpc.cli import main as cli
 
     h5 = tmp_path / "paper-metrics.h5"
     study = Path(__file__).resolve().parents[1] / "studies" / "paper.toml"
@@ -397,7 +398,7 @@ def test_paper_study_without_arrays_gets_its_study_level_figure(tmp_path, capsys
 def test_metric_grid_legend_has_only_the_combinations_that_exist(tmp_path):
     """Named scenarios need not span the product of their overrides: two named scenarios
     over controller.A x cost.A_x give two lines, not four; the x axis carries its unit."""
-    from fptmpc.studies.cli import main as cli
+    from fptmpc.cli import main as cli
 
     study = tmp_path / "named.toml"
     study.write_text('[study]\nname = "named"\n[base]\nT = 0.2\n[grid]\nN = [6, 8]\n'

@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 _PROBE = """
 import importlib.util, json, sys
-import fptmpc, fptmpc.engine, fptmpc.studies.cli, fptmpc.analysis.reader
+import fptmpc, fptmpc.engine, fptmpc.store.writer, fptmpc.cli, fptmpc.analysis.reader
 out = {"file": fptmpc.__file__, "engine_file": fptmpc.engine.__file__,
        "version": fptmpc.__version__,
        "top_level": [t for t in ("engine", "studies", "analysis")
@@ -33,7 +33,7 @@ def test_pip_install_gives_one_namespace(tmp_path):
                   and p.name != "bin")
     assert tops == ["fptmpc"], tops  # no top-level engine/, studies/, analysis/
     pkg = target / "fptmpc"
-    for sub in ("engine", "studies", "analysis"):
+    for sub in ("engine", "store", "studies", "analysis", "cli"):
         assert (pkg / sub / "__init__.py").is_file(), sub
     assert (pkg / "py.typed").is_file()
     assert (pkg / "studies" / "paper.toml").is_file()

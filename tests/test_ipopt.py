@@ -111,7 +111,7 @@ def test_cli_without_casadi_prints_the_install_command_not_a_traceback(tmp_path)
     code = textwrap.dedent(f"""
         import sys
         sys.modules["casadi"] = None
-        from fptmpc.studies.cli import main
+        from fptmpc.cli import main
         sys.exit(main(["run", {str(study)!r}, "-o", {str(tmp_path / "s.h5")!r}]))
     """)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

@@ -9,12 +9,13 @@ from pathlib import Path
 
 import pytest
 
+from fptmpc.cli import main
 from fptmpc.engine.config import config_replace
 from fptmpc.engine.presets import paper_scenario
-from fptmpc.studies.cli import main
+from fptmpc.store.inputs import StoreOptions
+from fptmpc.store.writer import estimate_scenario_bytes
 from fptmpc.studies.limits import LimitError, Limits, check_limits, parse_bytes, study_size
-from fptmpc.studies.spec import StoreOptions, parse_study
-from fptmpc.studies.store import estimate_scenario_bytes
+from fptmpc.studies.spec import parse_study
 
 
 def run_main(capsys, *argv):

@@ -18,7 +18,7 @@ from fptmpc.engine.closed_loop import run_scenario
 from fptmpc.studies.spec import StudyError, parse_study
 
 ROOT = Path(__file__).resolve().parents[1]
-CLI = [sys.executable, "-m", "fptmpc.studies.cli"]
+CLI = [sys.executable, "-m", "fptmpc.cli"]
 DUFFING = "(-k*x - l*x**3 - b*v + u)/m"
 PENDULUM = "-(g/l)*sin(x) - c*v + u/(m*l**2)"
 

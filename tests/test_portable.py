@@ -20,8 +20,8 @@ import xarray as xr
 
 from fptmpc.engine.closed_loop import run_scenario
 from fptmpc.engine.presets import PAPER_SCENARIOS, paper_scenario
+from fptmpc.store.writer import StudyStore
 from fptmpc.studies.spec import parse_study
-from fptmpc.studies.store import StudyStore
 
 ROOT = Path(__file__).resolve().parents[1]
 LEVELS = ("metrics", "summary", "full")

@@ -105,7 +105,7 @@ def test_reading_the_table_and_status_import_no_numba(files):
         from fptmpc.analysis import open_study
         df = open_study({str(files['summary'])!r}).to_dataframe()
         engine_after_table = "fptmpc.engine" in sys.modules
-        from fptmpc.studies.cli import main
+        from fptmpc.cli import main
         rc = main(["status", {str(files['summary'])!r}])
         print(json.dumps({{"rows": len(df), "rc": rc, "numba": "numba" in sys.modules,
                           "engine": engine_after_table,
@@ -136,8 +136,8 @@ def test_open_study_reads_a_file_while_a_run_writes_it(tmp_path):
     from test_portable import TEXT as PORT
 
     from fptmpc.engine.closed_loop import run_scenario
+    from fptmpc.store.read import read_status
     from fptmpc.studies.spec import parse_study
-    from fptmpc.studies.store import read_status
 
     st = parse_study(PORT, source="port.toml")
     res = run_scenario(st.expand()[0].config)
@@ -147,7 +147,7 @@ def test_open_study_reads_a_file_while_a_run_writes_it(tmp_path):
     script = textwrap.dedent(f"""
         import pickle, sys
         from fptmpc.studies.spec import parse_study
-        from fptmpc.studies.store import StudyStore
+        from fptmpc.store.writer import StudyStore
         st = parse_study({PORT!r}, source="port.toml")
         sc = st.expand()
         res = pickle.loads(open({str(saved)!r}, "rb").read())

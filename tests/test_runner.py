@@ -15,11 +15,12 @@ import numpy as np
 import pytest
 
 from fptmpc.analysis.reader import open_study
+from fptmpc.cli import main
 from fptmpc.engine.closed_loop import run_scenario
-from fptmpc.studies.cli import main
+from fptmpc.store.read import open_reader
+from fptmpc.store.writer import StudyStore
 from fptmpc.studies.runner import open_client, run_batch, run_study
 from fptmpc.studies.spec import load_study, parse_study
-from fptmpc.studies.store import StudyStore, open_reader
 
 GRID = """
 [study]

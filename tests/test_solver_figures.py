@@ -8,8 +8,8 @@ import pytest
 from fptmpc.analysis import solver_figures as sf
 from fptmpc.analysis.reader import open_study
 from fptmpc.engine.closed_loop import run_scenario
+from fptmpc.store.writer import StudyStore
 from fptmpc.studies.spec import parse_study
-from fptmpc.studies.store import StudyStore
 
 STUDY = """
 [study]

@@ -9,7 +9,8 @@ import pytest
 
 from fptmpc.engine.config import ScenarioConfig, config_replace, config_to_flat
 from fptmpc.engine.presets import PAPER_SCENARIOS, paper_scenario
-from fptmpc.studies.spec import StudyError, load_study, parse_study, scenario_id, study_fingerprint
+from fptmpc.store.inputs import scenario_id, study_fingerprint
+from fptmpc.studies.spec import StudyError, load_study, parse_study
 
 STUDIES = Path(__file__).resolve().parents[1] / "studies"
 

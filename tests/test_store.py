@@ -20,28 +20,22 @@ import pytest
 from fptmpc.engine.closed_loop import run_scenario
 from fptmpc.engine.config import config_to_flat
 from fptmpc.engine.result import METRIC_NAMES, result_shapes
-from fptmpc.studies.spec import parse_study, study_fingerprint
-from fptmpc.studies.store import (
+from fptmpc.store.format import (
     ARRAY_META,
     SCHEMA,
     SCHEMA_VERSION,
-    StoreError,
-    StudyStore,
-    _lookup3,
-    check_study,
-    clear_open_flags,
-    estimate_scenario_bytes,
-    open_reader,
-    read_status,
-)
-from fptmpc.studies.store_format import (
     cf_units,
     reduce_array,
     reduce_block,
     reduce_result,
     row_variables,
 )
-from fptmpc.studies.store_health import lock_path
+from fptmpc.store.health import StoreError, clear_open_flags, lock_path
+from fptmpc.store.health import lookup3 as _lookup3
+from fptmpc.store.inputs import study_fingerprint
+from fptmpc.store.read import check_study, open_reader, read_status
+from fptmpc.store.writer import StudyStore, estimate_scenario_bytes
+from fptmpc.studies.spec import parse_study
 
 TEXT = """
 [study]
@@ -492,7 +486,7 @@ def test_killed_writer_leaves_a_readable_file_that_resumes(tmp_path, study, resu
         import dataclasses, sys, time
         from fptmpc.engine.closed_loop import run_scenario
         from fptmpc.studies.spec import parse_study
-        from fptmpc.studies.store import StudyStore
+        from fptmpc.store.writer import StudyStore
         st = parse_study({TEXT!r}, source="st.toml")
         sc = st.expand()
         o = dataclasses.replace(st.store, level="full")

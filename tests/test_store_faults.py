@@ -24,10 +24,9 @@ import numpy as np
 import pytest
 
 from fptmpc.engine.closed_loop import run_scenario
-from fptmpc.studies.spec import parse_study
-from fptmpc.studies.store import StoreError, StudyStore, check_study
-from fptmpc.studies.store_health import (
+from fptmpc.store.health import (
     LockRecord,
+    StoreError,
     inspect_file,
     lock_path,
     lookup3,
@@ -35,6 +34,9 @@ from fptmpc.studies.store_health import (
     probe_open,
     processes_holding,
 )
+from fptmpc.store.read import check_study
+from fptmpc.store.writer import StudyStore
+from fptmpc.studies.spec import parse_study
 
 ROOT = Path(__file__).resolve().parents[1]
 TEXT = '[study]\nname = "dmg"\nrepeats = 6\n[store]\nlevel = "full"\n[base]\nT = 0.5\n'
@@ -130,7 +132,7 @@ def test_every_command_answers_a_damaged_file_in_one_line_within_5_s(tmp_path, r
     study.write_text(TEXT)
     script = textwrap.dedent("""
         import contextlib, io, json, sys, time
-        from fptmpc.studies.cli import main
+        from fptmpc.cli import main
         out = []
         for path in sys.argv[2:]:
             for cmd in (["status", path], ["check", path], ["summary", path],
@@ -177,7 +179,7 @@ def test_ok_rows_with_unreadable_or_nan_arrays_are_found_and_resume_refuses(tmp_
     assert not rep.ok and rep.bad_rows() == [1, 2]
     text = "\n".join(rep.lines())
     assert "x_realized has non-finite values in an ok row" in text and "rms_force" in text
-    assert subprocess.run([sys.executable, "-m", "fptmpc.studies.cli", "check", str(path)],
+    assert subprocess.run([sys.executable, "-m", "fptmpc.cli", "check", str(path)],
                           capture_output=True, text=True, timeout=120).returncode == 1
     with pytest.raises(StoreError, match="2 finished rows cannot be read back") as info:
         StudyStore.open(path, st, sc)
@@ -208,7 +210,7 @@ def test_check_finds_a_damaged_or_altered_table_and_resume_refuses(tmp_path, res
     else:
         with h5py.File(path, "r+") as f:
             tamper(f)
-    res = subprocess.run([sys.executable, "-m", "fptmpc.studies.cli", "check", str(path)],
+    res = subprocess.run([sys.executable, "-m", "fptmpc.cli", "check", str(path)],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 1, res.stdout + res.stderr
     assert problem in res.stdout and "Traceback" not in res.stderr
@@ -247,7 +249,7 @@ def test_read_only_file_and_directory_get_messages(tmp_path, result):
     assert "chmod u+w" in str(info.value) and "--overwrite" not in str(info.value)
     path.chmod(0o644)
     with read_only_dir(tmp_path / "ro") as d:
-        rc = subprocess.run([sys.executable, "-m", "fptmpc.studies.cli", "run",
+        rc = subprocess.run([sys.executable, "-m", "fptmpc.cli", "run",
                              str(ROOT / "studies" / "paper.toml"), "-o", str(d / "x.h5")],
                             capture_output=True, text=True, timeout=120)
         assert rc.returncode == 2 and "Traceback" not in rc.stderr
@@ -320,7 +322,7 @@ def test_disk_full_keeps_finished_rows_and_resumes(tmp_path, result):
         script = inject + textwrap.dedent(f"""
             import pickle, sys
             from fptmpc.studies.spec import parse_study
-            from fptmpc.studies.store import StoreDiskFull, StudyStore
+            from fptmpc.store.writer import StoreDiskFull, StudyStore
             st = parse_study({text!r}, source="dmg.toml")
             sc = st.expand()
             result = pickle.loads(open({str(saved)!r}, "rb").read())
@@ -364,7 +366,7 @@ def test_disk_full_keeps_finished_rows_and_resumes(tmp_path, result):
         script = textwrap.dedent(f"""
             import pickle
             from fptmpc.studies.spec import parse_study
-            from fptmpc.studies.store import StudyStore
+            from fptmpc.store.writer import StudyStore
             st = parse_study({text!r}, source="dmg.toml")
             sc = st.expand()
             result = pickle.loads(open({str(saved)!r}, "rb").read())
@@ -390,7 +392,7 @@ def test_cli_run_on_a_full_disk_exits_with_the_message_and_resumes(tmp_path):
         if grow is None:
             return _cli_disk_full_injected(tmp_path, study)
         out = tmp_path / "disk" / "disk.h5"
-        cmd = [sys.executable, "-m", "fptmpc.studies.cli", "run", str(study), "-o", str(out),
+        cmd = [sys.executable, "-m", "fptmpc.cli", "run", str(study), "-o", str(out),
                "--workers", "1", "--max-file-bytes", "1G"]
         res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
         assert res.returncode == 2, res.stderr  # a message, not a segfault (139)
@@ -407,7 +409,7 @@ def _cli_disk_full_injected(tmp_path: Path, study: Path) -> None:
     out = tmp_path / "disk.h5"
     script = textwrap.dedent(f"""
         import h5py, sys
-        from fptmpc.studies.cli import main
+        from fptmpc.cli import main
         real = h5py.Dataset.__setitem__
         n = {{"n": 0}}
         def failing(self, key, value):
@@ -421,7 +423,7 @@ def _cli_disk_full_injected(tmp_path: Path, study: Path) -> None:
     res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                          timeout=300)
     assert res.returncode == 2 and "disk full after" in res.stderr, res.stderr
-    res = subprocess.run([sys.executable, "-m", "fptmpc.studies.cli", "run", str(study),
+    res = subprocess.run([sys.executable, "-m", "fptmpc.cli", "run", str(study),
                           "-o", str(out), "--workers", "1"], capture_output=True, text=True,
                          timeout=300)
     assert res.returncode == 0, res.stderr
@@ -434,7 +436,7 @@ def _cli_disk_full_injected(tmp_path: Path, study: Path) -> None:
 def test_a_study_file_given_for_results_is_named_as_such(tmp_path):
     study = tmp_path / "s.toml"
     study.write_text(TEXT)
-    res = subprocess.run([sys.executable, "-m", "fptmpc.studies.cli", "check", str(study)],
+    res = subprocess.run([sys.executable, "-m", "fptmpc.cli", "check", str(study)],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 2
     assert "is a study file (TOML text), not a study's results; `fptmpc show" in res.stderr

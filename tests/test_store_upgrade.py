@@ -15,10 +15,12 @@ import numpy as np
 import pytest
 
 from fptmpc.analysis.reader import open_study
-from fptmpc.studies.cli import main
+from fptmpc.cli import main
+from fptmpc.store.health import StoreError
+from fptmpc.store.read import check_study, read_status
+from fptmpc.store.upgrade import upgrade_file
+from fptmpc.store.writer import StudyStore
 from fptmpc.studies.spec import parse_study
-from fptmpc.studies.store import StoreError, StudyStore, check_study, read_status
-from fptmpc.studies.store_upgrade import upgrade_file
 
 FIXTURE = Path(__file__).parent / "data" / "schema1_study.h5"
 V1_TEXT = ('[study]\nname = "v1"\n[base]\nT = 0.3\n[grid]\nN = [6, 8]\n'

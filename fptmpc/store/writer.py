@@ -1,7 +1,7 @@
 """The HDF5 study file: one file per study, written only by the client process.
 
 Layout and meaning of every object: ``docs/hdf5-schema.md`` (schema version 2; what each
-store level keeps: studies/store_format.py).  The file follows the netCDF-4 data model
+store level keeps: fptmpc/store/format.py).  The file follows the netCDF-4 data model
 (dimension scales with coordinate variables, CF ``units`` and ``long_name``), uses the
 HDF5 1.10 format (``libver=("v110", "v110")``) and only the deflate and shuffle filters,
 so h5py, the HDF5 command-line tools, netCDF-C and xarray all read it.
@@ -20,7 +20,7 @@ import os
 import platform
 import socket
 import subprocess
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from importlib import metadata
@@ -32,9 +32,7 @@ import numpy as np
 
 from fptmpc.engine.config import config_to_flat, field_info
 from fptmpc.engine.result import METRIC_NAMES, ScenarioResult, horizon_count, result_shapes
-from fptmpc.studies.spec import Scenario, StoreOptions, Study, study_fingerprint
-from fptmpc.studies.store_format import (
-    ARRAY_META,
+from fptmpc.store.format import (
     FINISHED,
     REASON_BYTES,
     SCHEMA,
@@ -51,18 +49,18 @@ from fptmpc.studies.store_format import (
     var_bytes,
     var_shape,
 )
-from fptmpc.studies.store_health import (
+from fptmpc.store.health import (
     DamagedFile,
     StoreError,
     WriterLock,
     clear_open_flags,
     describe_holders,
     inspect_file,
-    lookup3,
     processes_holding,
     writer_alive,
 )
-from fptmpc.studies.store_layout import (
+from fptmpc.store.inputs import ScenarioInput, StoreOptions, StudyInput, study_fingerprint
+from fptmpc.store.layout import (
     LIBVER,
     RUN_FIELDS,
     ParamColumn,
@@ -70,18 +68,14 @@ from fptmpc.studies.store_layout import (
     create_runs,
     create_table,
 )
-from fptmpc.studies.store_read import (
-    StatusSummary,
+from fptmpc.store.read import (
     check_study,
     file_level,
     open_reader,
-    read_status,
 )
 
-__all__ = ["StudyStore", "StoreError", "DamagedFile", "StoreDiskFull", "StatusSummary",
-           "read_status", "open_reader", "check_study", "SCHEMA", "SCHEMA_VERSION",
-           "FINISHED", "ARRAY_META", "estimate_scenario_bytes", "LIBVER",
-           "clear_open_flags", "reproducibility_record"]
+__all__ = ["StudyStore", "StoreDiskFull", "MAX_SCENARIO_BYTES", "estimate_scenario_bytes",
+           "reproducibility_record"]
 
 #: default largest row (bytes of one scenario's arrays at the chosen level) the store
 #: accepts; larger scenarios are recorded as failed when the file is created
@@ -160,7 +154,7 @@ def reproducibility_record() -> dict[str, Any]:
 def estimate_scenario_bytes(cfg: Any, options: Any = None, *,
                             nominal_per_row: bool = False) -> int:
     """Bytes the file needs for one scenario of config ``cfg`` stored with ``options``
-    (a :class:`fptmpc.studies.spec.StoreOptions`; None: the full level), before
+    (a :class:`fptmpc.store.inputs.StoreOptions`; None: the full level), before
     compression: its table row plus its arrays at that level.  Arrays stored once per
     group (time grid, horizon times, a shared nominal) are not counted unless
     ``nominal_per_row`` (then x_nominal is)."""
@@ -249,7 +243,7 @@ class StudyStore:
 
     # -------------------------------------------------------------- open / create
     @classmethod
-    def open(cls, path: str | Path, study: Study, scenarios: list[Scenario], *,
+    def open(cls, path: str | Path, study: StudyInput, scenarios: Sequence[ScenarioInput], *,
              overwrite: bool = False, options: StoreOptions | None = None,
              max_scenario_bytes: int = MAX_SCENARIO_BYTES, compression: str = "auto",
              command: str | None = None) -> StudyStore:
@@ -674,7 +668,7 @@ def _open_writer(path: Path, real: Path) -> h5py.File:
                       f"({text[:160]}); `fptmpc check {path}` reports what is readable")
 
 
-def _check_existing(path: Path, real: Path, study: Study, fingerprint: str,
+def _check_existing(path: Path, real: Path, study: StudyInput, fingerprint: str,
                     options: StoreOptions, lock: WriterLock) -> None:
     """Refuse to resume a file that is not this study's, at another level, damaged, or
     possibly written by a live process; clear a verifiably dead writer's open flags."""
@@ -755,7 +749,7 @@ def _check_existing(path: Path, real: Path, study: Study, fingerprint: str,
                          f"be cleared; run `h5clear -s {path}` and rerun to resume")
 
 
-def _group_result_shapes(f: h5py.File, scenarios: list[Scenario]) -> dict[int, dict]:
+def _group_result_shapes(f: h5py.File, scenarios: Sequence[ScenarioInput]) -> dict[int, dict]:
     groups = f["scenarios/group"][:]
     out: dict[int, dict] = {}
     for s in scenarios:
@@ -768,7 +762,7 @@ def _group_result_shapes(f: h5py.File, scenarios: list[Scenario]) -> dict[int, d
 # ------------------------------------------------------------------------ creating
 
 
-def _param_columns(flat: list[dict[str, Any]], scenarios: list[Scenario]
+def _param_columns(flat: list[dict[str, Any]], scenarios: Sequence[ScenarioInput]
                    ) -> list[ParamColumn]:
     """Every parameter column of the study: the union of the scenarios' flat keys (a plant's
     parameters exist only where that plant is used), in first-seen order; rows without a
@@ -811,7 +805,7 @@ def _span(cfg: Any) -> int:
     return cfg.steps_per_interval * (1 if cfg.chaining == "first-interval" else cfg.N - 2)
 
 
-def _create(path: Path, study: Study, scenarios: list[Scenario], fingerprint: str,
+def _create(path: Path, study: StudyInput, scenarios: Sequence[ScenarioInput], fingerprint: str,
             options: StoreOptions, max_row_bytes: int, compression: str) -> None:
     """Write the complete, empty study file to a temporary name, then rename it."""
     tmp = path.with_name(f".{path.name}.creating-{os.getpid()}")
@@ -820,7 +814,7 @@ def _create(path: Path, study: Study, scenarios: list[Scenario], fingerprint: st
     created = _now()
     group = np.full(S, -1, np.int64)
     row = np.full(S, -1, np.int64)
-    members: list[list[Scenario]] = []
+    members: list[Sequence[ScenarioInput]] = []
     failed: dict[int, str] = {}
     if options.level != "metrics":
         sig_group: dict[tuple, int] = {}
@@ -901,9 +895,6 @@ def _plant_units(cfg: Any) -> dict[str, str]:
     return {"x": units["x"], "u": units["u"]}
 
 
-def _nominal_varies(members: list[Scenario]) -> bool:
+def _nominal_varies(members: Sequence[ScenarioInput]) -> bool:
     return len({m.config.nominal for m in members}) > 1
 
-
-#: schema 1 name of lookup3
-_lookup3 = lookup3

@@ -1,7 +1,7 @@
 """Creating the objects of a study file from plain data (no engine objects).
 
-Used by the writer (studies/store.py) when it creates a file and by the schema 1
-upgrade (studies/store_upgrade.py).  Every variable gets CF ``units`` (numeric ones)
+Used by the writer (fptmpc/store/writer.py) when it creates a file and by the schema 1
+upgrade (fptmpc/store/upgrade.py).  Every variable gets CF ``units`` (numeric ones)
 and ``long_name``, and its dimensions as HDF5 dimension scales, which netCDF-4 reads as
 named dimensions with coordinate variables.
 
@@ -21,7 +21,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from fptmpc.studies.store_format import (
+from fptmpc.store.format import (
     DIM_META,
     METRIC_META,
     REASON_BYTES,

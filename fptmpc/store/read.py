@@ -2,7 +2,7 @@
 
 Nothing here imports numba or the engine: ``fptmpc status`` and the analysis reader
 stay fast.  Every open goes through :func:`open_reader`, which validates the file
-before the HDF5 library sees it (studies/store_health.py) and picks the read mode:
+before the HDF5 library sees it (fptmpc/store/health.py) and picks the read mode:
 
 * a live writer holds the file's lock: SWMR reader (sees the rows written so far);
 * the file is marked open for write but its writer is gone (a killed run): SWMR
@@ -27,13 +27,13 @@ from typing import Any
 import h5py
 import numpy as np
 
-from fptmpc.studies.store_format import (
+from fptmpc.store.format import (
     FINISHED,
     METRIC_META,
     READABLE_VERSIONS,
     SCHEMA,
 )
-from fptmpc.studies.store_health import (
+from fptmpc.store.health import (
     DamagedFile,
     StoreError,
     inspect_file,
@@ -43,7 +43,7 @@ from fptmpc.studies.store_health import (
 
 __all__ = ["open_reader", "read_status", "StatusSummary", "check_study",
            "check_study_isolated", "CheckReport",
-           "RowProblem", "file_level", "per_row_datasets", "StoreError", "DamagedFile"]
+           "RowProblem", "file_level", "per_row_datasets"]
 
 
 def open_reader(path: str | Path, *, study_only: bool = True) -> h5py.File:
@@ -428,7 +428,7 @@ def _read_objects(f: h5py.File, rep: CheckReport) -> None:
 
 def _check_ids(sc: h5py.Group, names: np.ndarray, rep: CheckReport) -> None:
     """Each row's id must be the hash of its stored config and repeat (the resume key)."""
-    from fptmpc.studies.spec import scenario_id
+    from fptmpc.store.inputs import scenario_id
 
     try:
         ids = _strings(sc["id"])
@@ -457,7 +457,8 @@ def check_study_isolated(path: str | Path, *, thorough: bool = True) -> CheckRep
         raise StoreError(f"{path}: no such file; give the .h5 file `fptmpc run` wrote")
     timeout = 30.0 + path.stat().st_size / 20e6
     script = ("import dataclasses, json, sys\n"
-              "from fptmpc.studies.store_read import StoreError, DamagedFile, check_study\n"
+              "from fptmpc.store.health import DamagedFile, StoreError\n"
+              "from fptmpc.store.read import check_study\n"
               "try:\n"
               "    rep = check_study(sys.argv[1], thorough=sys.argv[2] == '1')\n"
               "except StoreError as exc:\n"

@@ -4,7 +4,7 @@ Prints the scenario count and how it comes about, the axes with their values, th
 scenarios, the store options, the first few expanded configurations (the fields that
 differ from the engine defaults) and estimates of the run time (the runner's cost model,
 :func:`fptmpc.studies.runner.cost_units`) and of the file size
-(:func:`fptmpc.studies.store.estimate_scenario_bytes`).  Studies of more than
+(:func:`fptmpc.store.writer.estimate_scenario_bytes`).  Studies of more than
 ``EXACT_LIMIT`` configurations are estimated from an even sample of them.
 """
 
@@ -14,6 +14,8 @@ import argparse
 import json
 import math
 from typing import Any
+
+from fptmpc.cli.errors import BadInput
 
 __all__ = ["add_show_parser", "study_overview", "cmd_show", "EXACT_LIMIT"]
 
@@ -68,8 +70,8 @@ def study_overview(study: Any, *, configs: int = 3, workers: int = 2,
                    seconds_per_unit: float | None = None) -> dict[str, Any]:
     """Everything ``fptmpc show`` prints, as a JSON-able dict (raises StudyError)."""
     from fptmpc.engine.config import ScenarioConfig, config_to_flat
+    from fptmpc.store.writer import estimate_scenario_bytes
     from fptmpc.studies.runner import SECONDS_PER_UNIT, cost_units
-    from fptmpc.studies.store import estimate_scenario_bytes
 
     n = study.n_scenarios()
     n_configs = study.n_configs()
@@ -177,12 +179,11 @@ def _render(o: dict[str, Any]) -> str:
 
 def cmd_show(args: argparse.Namespace) -> int:
     """Handler of ``fptmpc show``; prints the overview, returns the exit code."""
-    from fptmpc.studies.cli import _BadInput
     from fptmpc.studies.spec import StudyError, load_study
 
     for flag, value, lo in (("--configs", args.configs, 0), ("--workers", args.workers, 1)):
         if value < lo:
-            raise _BadInput(f"{flag}: must be >= {lo}, got {value}")
+            raise BadInput(f"{flag}: must be >= {lo}, got {value}")
     try:
         study = load_study(args.study)
         spu = None
@@ -191,10 +192,10 @@ def cmd_show(args: argparse.Namespace) -> int:
 
             spu = calibrate(study.scenario(0).config)
             if not math.isfinite(spu) or spu <= 0:
-                raise _BadInput("--calibrate: the measurement failed; run without it")
+                raise BadInput("--calibrate: the measurement failed; run without it")
         overview = study_overview(study, configs=args.configs, workers=args.workers,
                                   seconds_per_unit=spu)
     except StudyError as exc:
-        raise _BadInput(str(exc)) from None
+        raise BadInput(str(exc)) from None
     print(json.dumps(overview) if args.json else _render(overview))
     return 0

@@ -1,9 +1,9 @@
 """The ``figures`` and ``summary`` commands, and the paper-output writer.
 
-``add_analysis_parsers(subparsers)`` registers both sub-commands on the
-``fptmpc`` parser (studies/cli.py); each parser gets ``func=handler`` where
-``handler(args) -> int`` is the exit code.  ``python -m fptmpc.analysis.cli`` runs
-them stand-alone.  Plotting modules (matplotlib) load only when a handler runs.
+``add_figures_parser`` and ``add_summary_parser`` register the sub-commands on the
+``fptmpc`` parser (fptmpc/cli/__init__.py); ``add_analysis_parsers`` registers both on
+a parser of one's own.  Each parser gets ``func=handler`` where ``handler(args) -> int``
+is the exit code.  Plotting modules (matplotlib) load only when a handler runs.
 
 ``fptmpc figures`` draws the paper's Figs. 2–25 for the paper study; for any other
 study the study-level figure (every metric across the grid axes) unless
@@ -21,8 +21,8 @@ from pathlib import Path
 
 from fptmpc.analysis.reader import Study, open_study
 
-__all__ = ["add_analysis_parsers", "write_paper_outputs", "write_figures", "main",
-           "skipped_notes"]
+__all__ = ["add_figures_parser", "add_summary_parser", "add_analysis_parsers",
+           "write_paper_outputs", "write_figures", "skipped_notes"]
 
 #: the 8 paper scenarios (= fptmpc.analysis.figures.PAPER_SCENARIOS), here so that the
 #: parser does not load matplotlib
@@ -190,8 +190,8 @@ def _summary_handler(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_analysis_parsers(subparsers: argparse._SubParsersAction) -> None:
-    """Register ``figures FILE.h5 -o DIR`` and ``summary FILE.h5 [-o DIR]``."""
+def add_figures_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register ``figures FILE.h5 -o DIR`` on an argparse ``add_subparsers()`` object."""
     fig = subparsers.add_parser(
         "figures", help="draw figures from a study file",
         description="Draw figures from a study file: the paper's Figs. 2-25 for the paper "
@@ -208,7 +208,11 @@ def add_analysis_parsers(subparsers: argparse._SubParsersAction) -> None:
                      help="comma-separated: png,pdf,svg (default png,pdf)")
     fig.add_argument("--dpi", type=int, default=110, help="PNG resolution (default 110)")
     fig.set_defaults(func=_figures_handler)
+    return fig
 
+
+def add_summary_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register ``summary FILE.h5 [-o DIR]`` on an argparse ``add_subparsers()`` object."""
     summ = subparsers.add_parser(
         "summary", help="summarize a study file (table + metric plots)",
         description="Table of every scenario's parameters and metrics. Without -o the "
@@ -220,16 +224,10 @@ def add_analysis_parsers(subparsers: argparse._SubParsersAction) -> None:
                       help="comma-separated: png,pdf,svg (default png,pdf)")
     summ.add_argument("--dpi", type=int, default=110, help="PNG resolution (default 110)")
     summ.set_defaults(func=_summary_handler)
+    return summ
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Stand-alone entry: ``python -m fptmpc.analysis.cli figures|summary …``."""
-    parser = argparse.ArgumentParser(prog="python -m fptmpc.analysis.cli")
-    sub = parser.add_subparsers(dest="command", required=True)
-    add_analysis_parsers(sub)
-    args = parser.parse_args(argv)
-    return args.func(args)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+def add_analysis_parsers(subparsers: argparse._SubParsersAction) -> None:
+    """Register both ``figures`` and ``summary`` (as ``fptmpc`` does)."""
+    add_figures_parser(subparsers)
+    add_summary_parser(subparsers)

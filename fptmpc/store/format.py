@@ -1,6 +1,6 @@
 """What a study file holds, level by level (schema version 2; docs/hdf5-schema.md).
 
-This module is the single description of the layout: the writer (studies/store.py),
+This module is the single description of the layout: the writer (fptmpc/store/writer.py),
 the size estimate (:func:`row_variables`), the reader (analysis/reader.py) and the
 upgrade from schema 1 all take names, dimensions, units and dtypes from here.  It
 imports neither numba nor the engine, so reading code that needs only the layout

@@ -1,63 +1,35 @@
-"""The ``fptmpc`` command.
+"""``fptmpc run STUDY.toml``: run (or resume) a study file into one HDF5 file.
 
-    fptmpc --version
     fptmpc run STUDY.toml [-o data/NAME.h5] [--workers N | --scheduler ADDR |
                           --scheduler-file FILE | --serial] [--tls-ca-file F --tls-cert F
                           --tls-key F] [--wait-workers S] [--overwrite] [--figures DIR]
-    fptmpc show STUDY.toml [--configs K] [--workers N] [--calibrate]   (studies.cli_show)
-    fptmpc status FILE.h5 [--json]
-    fptmpc scenario NAME [--json]          (studies.cli_scenario)
-    fptmpc fields [PATTERN ...] [--markdown | --json]   (studies.cli_fields)
-    fptmpc figures FILE.h5 -o DIR          (analysis.cli)
-    fptmpc summary FILE.h5                 (analysis.cli)
 
-Exit codes: 0 success, 2 bad input or an unusable cluster (a one-line message on
-stderr, no traceback), 130 interrupted by Ctrl-C (SIGINT), 143 stopped by SIGTERM
-(in both cases finished scenarios are kept; run again to resume).
+The study is validated and its limits checked before any cluster starts or any file is
+created; user errors raise :class:`fptmpc.cli.errors.BadInput` (exit code 2).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import math
 import os
-import signal
 import sys
-import threading
 from pathlib import Path
 
-__all__ = ["main", "build_parser", "Terminated"]
+from fptmpc.cli.errors import BadInput
+from fptmpc.studies.limits import add_run_limit_arguments
+
+__all__ = ["add_run_parser"]
 
 
-class _BadInput(Exception):
-    """Raised for user errors; main() prints it and returns 2."""
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, raised in the main thread so a run stops exactly as on Ctrl-C."""
-
-
-def _version() -> str:
-    import fptmpc
-
-    return f"fptmpc {fptmpc.__version__}"
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every subcommand whose module is importable."""
-    parser = argparse.ArgumentParser(
-        prog="fptmpc",
-        description="Receding-horizon control by fixed-point iteration: run study grids "
-                    "and inspect their HDF5 results.")
-    parser.add_argument("--version", action="version", version=_version())
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-
-    run = sub.add_parser("run", help="run (or resume) a study file into one HDF5 file",
-                         description="Run every pending scenario of STUDY.toml on a Dask "
-                                     "cluster and store the results in one HDF5 file. "
-                                     "Re-running the same study on the same file resumes.")
+def add_run_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register the ``run`` subcommand on an argparse ``add_subparsers()`` object."""
+    run = subparsers.add_parser(
+        "run", help="run (or resume) a study file into one HDF5 file",
+        description="Run every pending scenario of STUDY.toml on a Dask cluster and store the "
+                    "results in one HDF5 file. Re-running the same study on the same file "
+                    "resumes.")
     run.add_argument("study", metavar="STUDY.toml", help="study file (see studies/paper.toml)")
     run.add_argument("-o", "--output", metavar="FILE.h5",
                      help="output file (default: data/<study name>.h5)")
@@ -96,99 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
                           "figures (those of `fptmpc figures FILE.h5 -o DIR`)")
     run.add_argument("--batch-size", type=int, metavar="K",
                      help="scenarios per Dask task (default: sized from measured run times)")
-    try:
-        from fptmpc.studies.limits import add_run_limit_arguments
-    except ImportError:
-        pass
-    else:
-        add_run_limit_arguments(run)
+    add_run_limit_arguments(run)
     run.set_defaults(func=_cmd_run)
-
-    status = sub.add_parser("status", help="counts by status of a study file (also while "
-                                           "it is being written)",
-                            description="Print how many scenarios of FILE.h5 are ok, "
-                                        "diverged, failed and pending, and the reason of "
-                                        "each failed one. Safe while a run writes the file.")
-    status.add_argument("file", metavar="FILE.h5")
-    status.add_argument("--json", action="store_true",
-                        help="print one JSON object: total, ok, diverged, failed, pending")
-    status.set_defaults(func=_cmd_status)
-
-    try:
-        from fptmpc.studies.cli_show import add_show_parser
-    except ImportError:
-        pass
-    else:
-        add_show_parser(sub)
-    try:
-        from fptmpc.studies.cli_scenario import add_scenario_parser
-    except ImportError:
-        pass
-    else:
-        add_scenario_parser(sub)
-    try:
-        from fptmpc.studies.cli_fields import add_fields_parser
-    except ImportError:
-        pass
-    else:
-        add_fields_parser(sub)
-    try:
-        from fptmpc.studies.cli_store import add_store_parsers
-    except ImportError:
-        pass
-    else:
-        add_store_parsers(sub)
-    try:
-        from fptmpc.analysis.cli import add_analysis_parsers
-    except ImportError:
-        pass
-    else:
-        add_analysis_parsers(sub)
-    return parser
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``fptmpc`` console script; returns the exit code."""
-    parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as exc:  # argparse: --help (0) or a usage error (2)
-        return int(exc.code or 0)
-    with _sigterm_as_interrupt():
-        try:
-            return int(args.func(args) or 0)
-        except _BadInput as exc:
-            print(f"fptmpc {args.command}: error: {exc}", file=sys.stderr)
-            return 2
-        except BrokenPipeError:  # `fptmpc show ... | head`: the reader left; say nothing
-            devnull = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(devnull, sys.stdout.fileno())  # (Python's exit flush would raise again)
-            return 1
-        except KeyboardInterrupt as exc:
-            what, rc = ("stopped by SIGTERM", 143) if isinstance(exc, Terminated) else \
-                ("interrupted", 130)
-            resume = "; finished scenarios are kept, run the same command again to " \
-                "resume" if args.command == "run" else ""
-            print(f"fptmpc: {what}{resume}", file=sys.stderr)
-            return rc
-
-
-@contextlib.contextmanager
-def _sigterm_as_interrupt():
-    """SIGTERM raises :class:`Terminated` in the main thread while a command runs, so the
-    run flushes its finished results and shuts its cluster down as on Ctrl-C."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum, frame):
-        raise Terminated()
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    return run
 
 
 def _say(text: str) -> None:
@@ -196,17 +78,17 @@ def _say(text: str) -> None:
 
 
 def _cluster_options(args: argparse.Namespace) -> dict:
-    """open_client keyword arguments from the run options (bad input -> _BadInput)."""
+    """open_client keyword arguments from the run options (bad input -> BadInput)."""
     from fptmpc.studies.cluster import SYNCHRONOUS, TLSFiles
 
     scheduler = SYNCHRONOUS if args.serial else args.scheduler
     if args.serial and args.scheduler not in (None, SYNCHRONOUS):
-        raise _BadInput("--serial and --scheduler: give one of them")
+        raise BadInput("--serial and --scheduler: give one of them")
     if scheduler is not None and args.scheduler_file is not None:
-        raise _BadInput("--scheduler and --scheduler-file: give one of them")
+        raise BadInput("--scheduler and --scheduler-file: give one of them")
     external = scheduler not in (None, SYNCHRONOUS) or args.scheduler_file is not None
     if args.workers is not None and args.workers < 1:
-        raise _BadInput(f"--workers: must be >= 1, got {args.workers}")
+        raise BadInput(f"--workers: must be >= 1, got {args.workers}")
     if args.workers is not None and (scheduler is not None or external):
         why = "--serial runs in this process" if scheduler == SYNCHRONOUS else \
             "an external cluster has the workers its own `dask worker` processes give it"
@@ -214,12 +96,12 @@ def _cluster_options(args: argparse.Namespace) -> dict:
              f"only, and {why}")
     tls = TLSFiles(args.tls_ca_file, args.tls_cert, args.tls_key)
     if tls.given() and not external:
-        raise _BadInput("--tls-*: only for an external tls:// scheduler (--serial needs "
+        raise BadInput("--tls-*: only for an external tls:// scheduler (--serial needs "
                         "none, the embedded cluster makes its own credentials)")
     for flag, value in (("--connect-timeout", args.connect_timeout),
                         ("--wait-workers", args.wait_workers)):
         if value is not None and not 0 < value < math.inf:
-            raise _BadInput(f"{flag}: must be a finite number of seconds > 0, got {value:g}")
+            raise BadInput(f"{flag}: must be a finite number of seconds > 0, got {value:g}")
     options = dict(external=external, scheduler=scheduler, workers=args.workers or 2,
                    scheduler_file=args.scheduler_file, tls=tls, wait_workers=args.wait_workers,
                    notify=_say)
@@ -242,21 +124,22 @@ def _where(options: dict) -> str:
 def _cmd_run(args: argparse.Namespace) -> int:
     import dataclasses
 
+    from fptmpc.store.health import StoreError
+    from fptmpc.store.writer import StoreDiskFull, StudyStore
     from fptmpc.studies.cluster import ClusterError, open_client
     from fptmpc.studies.limits import LimitError, check_limits, limits_from_args
     from fptmpc.studies.runner import WARMUP_SHOWN_S, run_study
     from fptmpc.studies.spec import StudyError, load_study
-    from fptmpc.studies.store import StoreDiskFull, StoreError, StudyStore
 
     try:
         study = load_study(args.study)
     except StudyError as exc:
-        raise _BadInput(str(exc)) from None
+        raise BadInput(str(exc)) from None
     if args.batch_size is not None and args.batch_size < 1:
-        raise _BadInput(f"--batch-size: must be >= 1, got {args.batch_size}")
+        raise BadInput(f"--batch-size: must be >= 1, got {args.batch_size}")
     out = Path(args.output) if args.output else Path("data") / f"{study.name}.h5"
     if out.suffix not in (".h5", ".hdf5"):
-        raise _BadInput(f"-o: the output file should end in .h5, got {str(out)!r}")
+        raise BadInput(f"-o: the output file should end in .h5, got {str(out)!r}")
     options = study.store if getattr(args, "store", None) is None else \
         dataclasses.replace(study.store, level=args.store)
     limits = limits_from_args(args)
@@ -264,7 +147,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         check_limits(study, out, options, limits)
         scenarios = study.expand()
     except (StudyError, LimitError) as exc:
-        raise _BadInput(str(exc)) from None
+        raise BadInput(str(exc)) from None
     cluster = _cluster_options(args)
     external = cluster.pop("external")
     report = None
@@ -282,7 +165,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                     out, study, scenarios, overwrite=args.overwrite, options=options,
                     max_scenario_bytes=limits.max_scenario_bytes))
             except StoreError as exc:
-                raise _BadInput(str(exc)) from None
+                raise BadInput(str(exc)) from None
             # ----
             n_pending = len(store.pending())
             print(f"fptmpc run: study {study.name!r}: {len(scenarios)} scenarios, "
@@ -298,7 +181,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 except StoreDiskFull as exc:  # finished rows are kept; a rerun resumes
                     disk_full = exc
         except ClusterError as exc:
-            raise _BadInput(str(exc)) from None
+            raise BadInput(str(exc)) from None
     if disk_full is not None:
         print(f"fptmpc run: error: {disk_full}", file=sys.stderr, flush=True)
         sys.stdout.flush()  # after a failed flush HDF5 can crash in its exit clean-up:
@@ -319,19 +202,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
               f"fptmpc: {', '.join(sorted(report.excluded_workers))}; install the client's "
               f"fptmpc there and restart them", file=sys.stderr)
     if args.figures:
-        try:
-            from fptmpc.analysis.cli import write_paper_outputs
-        except ImportError as exc:
-            raise _BadInput(f"--figures: the analysis package is not available ({exc})") \
-                from None
-        from fptmpc.analysis.cli import write_figures
+        from fptmpc.cli.analysis import write_figures, write_paper_outputs
         from fptmpc.engine.presets import PAPER_SCENARIOS
 
         paper = set(PAPER_SCENARIOS) <= {s.name for s in scenarios}
         try:  # the paper's set for the paper study, else the study's default figures
             paths = (write_paper_outputs if paper else write_figures)(out, Path(args.figures))
         except ValueError as exc:
-            raise _BadInput(f"--figures: {exc}") from None
+            raise BadInput(f"--figures: {exc}") from None
         print(f"fptmpc run: wrote {len(paths)} figure/table files into {args.figures}:")
         for p in paths:
             print(f"  {p}")
@@ -349,32 +227,9 @@ def _compile_phase(configs: list) -> None:
         rep = compile_kernels(configs)
     except ValueError as exc:  # a plant whose kernel cannot be generated (its f's message)
         print(flush=True)
-        raise _BadInput(str(exc)) from None
+        raise BadInput(str(exc)) from None
     if rep.compiled:
         print(f"compiled in {rep.seconds:.1f} s (cached on disk: later runs load them)",
               flush=True)
     else:
         print(f"loaded from the on-disk cache in {rep.seconds:.1f} s", flush=True)
-
-
-def _cmd_status(args: argparse.Namespace) -> int:
-    from fptmpc.studies.store_read import StoreError, read_status
-
-    try:
-        summary = read_status(args.file)
-    except StoreError as exc:
-        raise _BadInput(str(exc)) from None
-    if args.json:
-        print(json.dumps(summary.to_json()))
-        return 0
-    c = summary.counts
-    print(f"{args.file}: study {summary.study_name!r}: {c['total']} scenarios: ok {c['ok']}, "
-          f"diverged {c['diverged']}, failed {c['failed']}, pending {c['pending']} "
-          f"(store level {summary.level})")
-    for name, status, reason in summary.problems:
-        print(f"  {name}: {status}: {reason}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

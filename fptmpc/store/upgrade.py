@@ -26,22 +26,22 @@ import h5py
 import numpy as np
 
 from fptmpc.engine.config import field_info
-from fptmpc.studies.store_format import (
+from fptmpc.store.format import (
     SCHEMA,
     SCHEMA_VERSION,
     decimation,
     group_dims,
     row_variables,
 )
-from fptmpc.studies.store_health import StoreError, WriterLock
-from fptmpc.studies.store_layout import (
+from fptmpc.store.health import StoreError, WriterLock
+from fptmpc.store.layout import (
     LIBVER,
     ParamColumn,
     create_group,
     create_runs,
     create_table,
 )
-from fptmpc.studies.store_read import open_reader
+from fptmpc.store.read import open_reader
 
 __all__ = ["upgrade_file", "UpgradeReport"]
 

@@ -1,0 +1,5 @@
+"""``python -m fptmpc.cli ...``: the ``fptmpc`` command."""
+
+from fptmpc.cli import main
+
+raise SystemExit(main())
