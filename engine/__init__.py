@@ -23,7 +23,7 @@ _WHERE = {
     "ExactConfig": "config",
     "FieldInfo": "config",
     "FrozenMap": "config",
-    "ModelConfig": "config",
+    "ConfigError": "config",
     "NominalConfig": "config",
     "PlantConfig": "config",
     "ScenarioConfig": "config",
