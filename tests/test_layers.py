@@ -71,8 +71,10 @@ def imported_modules(source: str, module: str, is_package: bool) -> list[tuple[i
                 target = ".".join(head + ([node.module] if node.module else []))
             else:
                 target = node.module or ""
-            if target == "fptmpc":  # from fptmpc import studies: the subpackage counts
-                found += [(node.lineno, f"{target}.{a.name}") for a in node.names]
+            if target == "fptmpc":  # from fptmpc import studies: the subpackage counts;
+                # from fptmpc import _helper: the root package's own name
+                found += [(node.lineno, f"{target}.{a.name}" if a.name in ALLOWED else
+                           target) for a in node.names]
             else:
                 found.append((node.lineno, target))
         elif (isinstance(node, ast.Call) and node.args
