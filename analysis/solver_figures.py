@@ -31,6 +31,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from fptmpc.analysis.reader import Study, open_study
+from fptmpc.engine.config import FIXED_POINT_METHODS
 
 __all__ = ["SolverRow", "solver_rows", "method_order", "plot_tracking_vs_gradient",
            "plot_time_per_horizon", "plot_contraction", "summary_table", "save_solver_figures",
@@ -46,7 +47,6 @@ _STYLE = {  # method label -> (colour, marker)
     "newton": ("tab:red", "v"),
     "ipopt": ("black", "x"),
 }
-_FIXED_POINT = ("fpt", "anderson", "fpt-scaled", "fpt-newton")
 
 
 @dataclass
@@ -221,7 +221,7 @@ def plot_contraction(study: Study, rows: Sequence[SolverRow], *, cap: int = 4000
     factor (the certificate at the final iterate) against 1 − observed factor (‖∇Φ‖ over
     the last ≤ 10 iterations), log axes, with the diagonal; factors ≥ 1 are drawn at the
     bottom/left edge (1e-16).  At most ``cap`` horizons per method (an even subsample)."""
-    cert = [r for r in rows if r.certificate and r.solver_method in _FIXED_POINT]
+    cert = [r for r in rows if r.certificate and r.solver_method in FIXED_POINT_METHODS]
     methods = method_order(cert)
     ncol = min(3, max(1, len(methods)))
     nrow = max(1, -(-len(methods) // ncol))
