@@ -31,6 +31,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from fptmpc.analysis.reader import Study, open_study
+from fptmpc.engine.status import SolverStatus
+from fptmpc.engine.status import solved as horizons_solved
 
 __all__ = ["SolverRow", "solver_rows", "method_order", "plot_tracking_vs_gradient",
            "plot_time_per_horizon", "plot_contraction", "summary_table", "save_solver_figures",
@@ -88,7 +90,7 @@ def solver_rows(study: Study) -> list[SolverRow]:
             continue
         params = scn.params
         status_h = np.asarray(scn["solver_status"])
-        solved = status_h >= 0
+        solved = horizons_solved(status_h)
         n_solved = int(np.sum(solved))
         m = scn.metrics
         wall = float(m.get("wall_time_s", math.nan))
@@ -100,7 +102,8 @@ def solver_rows(study: Study) -> list[SolverRow]:
             status=scn.status, rms_realized_nominal=float(m["rms_realized_nominal"]),
             final_grad_norm_median=float(m["final_grad_norm_median"]), wall_time_s=wall,
             horizons=n_solved, time_per_horizon=wall / n_solved if n_solved else math.nan,
-            converged=float(np.mean(status_h[solved] == 0)) if n_solved else math.nan,
+            converged=float(np.mean(status_h[solved] == SolverStatus.CONVERGED)) if n_solved
+            else math.nan,
             median_iterations=float(np.median(its)) if its.size else math.nan,
             certificate=bool(params.get("solver.certificate", False))))
     return out

@@ -36,6 +36,7 @@ from fptmpc.engine.closed_loop import (  # noqa: E402
 )
 from fptmpc.engine.config import ScenarioConfig, config_replace  # noqa: E402
 from fptmpc.engine.presets import paper_scenario  # noqa: E402
+from fptmpc.engine.status import solved  # noqa: E402
 
 
 # --------------------------------------------------------------------------- reference solver
@@ -274,7 +275,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"Python loop, same kernels (v0.1 architecture): {t_py * 1e3:8.2f} ms  -> "
           f"{t_py / t_eng:.2f}x the one-kernel time; identical arrays: {same}")
     print(f"NumPy reference loop    : {t_ref * 1e3:8.1f} ms  -> {t_ref / t_eng:.0f}x")
-    H_lit = int(np.sum(res_lit.arrays["solver_status"] >= 0))
+    H_lit = int(np.sum(solved(res_lit.arrays["solver_status"])))
     print(f"one-Δt reading          : {t_lit * 1e3:8.2f} ms  status {res_lit.status} at step "
           f"{res_lit.diverged_step} of {literal.n_steps} ({t_lit / H_lit * 1e6:.1f} µs per "
           f"horizon over {H_lit} horizons)")

@@ -59,6 +59,7 @@ from fptmpc.engine.horizon import BANDWIDTH, HorizonProblem  # noqa: E402
 from fptmpc.engine.ipopt import ipopt_for  # noqa: E402
 from fptmpc.engine.random_horizons import random_horizons  # noqa: E402
 from fptmpc.engine.reference import DuffingReference  # noqa: E402
+from fptmpc.engine.status import SolverStatus  # noqa: E402
 
 U_INI = 10.0
 
@@ -128,7 +129,7 @@ def bench_fpt_numpy(repeat: int) -> str:
     run_safe = FptRun(prob, iters, "safe")
     st = run_fixed()
     z_nb, h_nb = run_fixed.z.copy(), run_fixed.hist.copy()
-    if st[0] != 1 or st[1] != iters:
+    if st[0] != SolverStatus.MAX_ITER or st[1] != iters:
         raise RuntimeError(f"fpt fixed A_opt stopped early: {st}")
     c = COST
     ref = DuffingReference(MODEL.params["m"], MODEL.params["k"], MODEL.params["l"],
@@ -234,7 +235,7 @@ def bench_newton_vs(sizes: list[int], repeat: int, slsqp_cap: dict[int, int]) ->
         prob = paper_problem(N)
         nr = NewtonRun(prob)
         st, its = nr()
-        if st != 0 or not nr.is_minimum():
+        if st != SolverStatus.CONVERGED or not nr.is_minimum():
             notes.append(f"N = {N}: engine newton status {st} after {its} iterations")
         zn = nr.z.copy()
         t_nw = best_time(nr, repeat)
@@ -359,7 +360,7 @@ def bench_scaling(fpt_sizes: list[int], newton_sizes: list[int], repeat: int,
         iters = max(5, min(100, int(2e6 // N)))
         run = FptRun(prob, iters, A_fixed)
         st = run()
-        if st[0] != 1 or st[1] != iters:
+        if st[0] != SolverStatus.MAX_ITER or st[1] != iters:
             raise RuntimeError(f"fpt at N = {N} stopped early: {st}")
         t = best_time(run, repeat if N < 10**6 else max(2, repeat - 2)) / (iters + 1)
         t_fpt.append(t)

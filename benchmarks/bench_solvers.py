@@ -52,6 +52,7 @@ from fptmpc.engine.closed_loop import run_scenario  # noqa: E402
 from fptmpc.engine.config import config_replace  # noqa: E402
 from fptmpc.engine.presets import paper_scenario  # noqa: E402
 from fptmpc.engine.random_horizons import random_horizons  # noqa: E402
+from fptmpc.engine.status import SolverStatus, solved  # noqa: E402
 
 TOL = 1e-8
 #: (label, method, options) of the per-horizon table
@@ -132,11 +133,11 @@ def bench_loop(repeat: int, T: float) -> str:
             best = min(best, time.perf_counter() - t0)
         ref_t = best if ref_t is None else ref_t
         st = res.arrays["solver_status"]
-        its = res.arrays["solver_iterations"][st >= 0]
-        conv = int(np.sum(st == 0))
+        its = res.arrays["solver_iterations"][solved(st)]
+        conv = int(np.sum(st == SolverStatus.CONVERGED))
         rows.append([label, res.status, fmt_t(best), f"{best / ref_t:.1f}",
                      fmt_t(best / st.shape[0]), f"{np.median(its):.0f}",
-                     f"{conv} / {int(np.sum(st >= 0))}",
+                     f"{conv} / {int(np.sum(solved(st)))}",
                      f"{res.metrics['final_grad_norm_median']:.2e}",
                      f"{res.metrics['rms_realized_nominal']:.4g}"])
     hdr = ["method", "status", "scenario time", "÷ fpt (100)", "per horizon",

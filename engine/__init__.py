@@ -45,6 +45,8 @@ _WHERE = {
     "ScenarioResult": "result",
     "result_shapes": "result",
     "STATUS_NAMES": "solvers",
+    "SolverStatus": "status",
+    "LoopStatus": "status",
     "HorizonSolution": "solvers",
     "HorizonSolver": "solvers",
     "phi_fixed_point": "solvers",
@@ -66,6 +68,8 @@ __all__ = [
     "Plant",
     "PowerCost",
     "STATUS_NAMES",
+    "SolverStatus",
+    "LoopStatus",
     "TamedPowerCost",
     "VanDerPol",
     "check_derivatives",
@@ -104,7 +108,7 @@ __all__ = [
 _SUBMODULES = ("adaptive", "closed_loop", "codegen", "config", "costs", "expression",
                "horizon", "horizon_kernels", "kernels", "linalg", "loop_common", "loop_kernels",
                "models", "phi", "presets", "reference", "registry", "result", "solver_kernels",
-               "solvers", "spectrum")
+               "solvers", "spectrum", "status")
 
 
 def __getattr__(name: str):

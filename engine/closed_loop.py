@@ -35,25 +35,32 @@ from typing import Protocol
 
 import numpy as np
 
-from fptmpc.engine import loop_kernels as lk
 from fptmpc.engine.adaptive import ACCEL_MODEL, ACCEL_SECOND_DIFFERENCE, controller_params
 from fptmpc.engine.config import NominalConfig, ScenarioConfig, config_replace
 from fptmpc.engine.costs import cost_from_config
 from fptmpc.engine.kernels import loop_kernels
 from fptmpc.engine.linalg import norm2
-from fptmpc.engine.loop_common import N_METRICS
+from fptmpc.engine.loop_common import N_METRICS, LoopScalars
 from fptmpc.engine.models import model_from_config
-from fptmpc.engine.result import METRIC_NAMES, ScenarioResult, result_shapes
-from fptmpc.engine.solver_kernels import ST_FAILED
+from fptmpc.engine.result import (
+    METRIC_NAMES,
+    ResultArrays,
+    ScenarioResult,
+    result_arrays,
+    result_shapes,
+)
+from fptmpc.engine.status import (
+    STATUS_FAILED,
+    STATUS_NONFINITE,
+    STATUS_NOT_SOLVED,
+    LoopStatus,
+)
 
 __all__ = ["run_scenario", "run_scenario_timed", "simulate", "nominal_trajectory",
            "PlanOutput", "Planner", "EnginePlanner", "STATUS_NOT_SOLVED", "shift_iterate",
            "scenario_metrics", "LoopInputs", "loop_inputs", "compile_kernels", "KernelReport",
            "kernel_key"]
 
-#: solver_status of a horizon that was never solved (after a divergence)
-STATUS_NOT_SOLVED = lk.STATUS_NOT_SOLVED
-STATUS_SOLVER_FAILED = ST_FAILED  # ipopt: another IPOPT return status
 _EIG_DENSE_MAX = 240  # unknowns up to which the kernel records eig(JᵀJ) itself
 
 
@@ -74,7 +81,8 @@ def nominal_trajectory(nc: NominalConfig, t: np.ndarray) -> np.ndarray:
 @dataclass
 class LoopInputs:
     """Everything the loop needs, built once from a config: the plants, the packed
-    solver/cost/controller vectors, the time grids and the NaN-initialised arrays."""
+    solver/cost/controller vectors, the kernel's scalar set-up, the time grids and the
+    NaN-initialised result arrays (``out``; ``arrays`` is the same arrays as a dict)."""
 
     cfg: ScenarioConfig
     gen: object
@@ -87,6 +95,8 @@ class LoopInputs:
     accel_mode: int
     n_int: int
     xn_h: np.ndarray
+    scalars: LoopScalars
+    out: ResultArrays
     arrays: dict[str, np.ndarray]
 
 
@@ -94,13 +104,12 @@ def loop_inputs(cfg: ScenarioConfig) -> LoopInputs:
     """The :class:`LoopInputs` of ``cfg`` (plants through the registry)."""
     from fptmpc.engine.solvers import METHODS, config_options, solver_options
 
-    shapes = result_shapes(cfg)
-    arrays = {name: np.full(shape, np.nan) for name, shape in shapes.items()}
-    arrays["solver_status"][:] = STATUS_NOT_SOLVED
+    out = result_arrays(cfg)
+    arrays = out._asdict()
     S, N, dt, dt_h = cfg.n_steps, cfg.N, cfg.dt, cfg.dt_h
     n_int = 1 if cfg.chaining == "first-interval" else N - 2
     span = cfg.steps_per_interval * n_int
-    H = shapes["t_horizon"][0]
+    H = out.t_horizon.shape[0]
     t = np.arange(S + 1) * dt
     arrays["t"][:] = t
     arrays["x_nominal"][:] = nominal_trajectory(cfg.nominal, t)
@@ -113,12 +122,20 @@ def loop_inputs(cfg: ScenarioConfig) -> LoopInputs:
     params = controller_params(dt, c.Lambda, c.A, c.phi, c.phi_gain, c.deform_from_step,
                                c.adaptive, e.integrator, e.u_min, e.u_max)
     accel = ACCEL_MODEL if c.accel_source == "model" else ACCEL_SECOND_DIFFERENCE
+    eig_inside = cfg.eigenvalues and 3 * (N - 2) <= _EIG_DENSE_MAX
+    # exact types: numba compiles one kernel per combination of the fields' types
+    scalars = LoopScalars(method=int(METHODS[s.method]), dt_h=float(dt_h), n_steps=int(S),
+                          N=int(N), spi=int(cfg.steps_per_interval), n_int=int(n_int),
+                          warm=bool(s.warm_start), want_eig=bool(eig_inside),
+                          bound=float(cfg.bound_x), accel_mode=int(accel), q0=float(cfg.q0),
+                          v0=float(cfg.v0))
     return LoopInputs(cfg=cfg, gen=model_from_config(cfg.generator),
                       approx=model_from_config(cfg.approximate),
                       exact=model_from_config(cfg.exact),
                       cost_params=cost_from_config(cfg.cost).params, solver_opts=opts,
                       method=METHODS[s.method], params=params, accel_mode=accel, n_int=n_int,
-                      xn_h=np.ascontiguousarray(xn_h), arrays=arrays)
+                      xn_h=np.ascontiguousarray(xn_h), scalars=scalars, out=out,
+                      arrays=arrays)
 
 
 # ----------------------------------------------------------------------------- outcome
@@ -130,28 +147,29 @@ def _outcome(inp: LoopInputs, code: int, where: int, metrics: dict[str, float]
     cfg = inp.cfg
     bound = cfg.bound_x
     span = cfg.steps_per_interval * inp.n_int
-    if code == lk.LOOP_PLAN_DIVERGED:
+    if code == LoopStatus.PLAN_DIVERGED:
         n0 = where * span
         return ("diverged", f"plan of horizon {where} (t = {n0 * cfg.dt:.4g} s) is non-finite "
                 f"or leaves the region |x| <= bound_x = {bound:g}", n0)
-    if code == lk.LOOP_STATE_DIVERGED:
+    if code == LoopStatus.STATE_DIVERGED:
         return ("diverged", f"plant state at step {where} (t = {(where + 1) * cfg.dt:.4g} s) "
                 f"is non-finite or leaves the region |q| <= bound_x = {bound:g}", where)
-    if code == lk.LOOP_SOLVER_NONFINITE:
+    if code == LoopStatus.SOLVER_NONFINITE:
         t0 = where * span * cfg.dt
         return ("failed", f"horizon {where} (t = {t0:.4g} s): the {cfg.solver.method} solver's "
                 f"iterate or gradient norm became non-finite (solver status nonfinite); the "
                 f"generator plant or the cost cannot be evaluated there (check "
                 f"generator.params and cost)", -1)
     g_res = inp.arrays["constraint_residual"]
-    solved = inp.arrays["solver_status"] != STATUS_NOT_SOLVED
-    broken = np.flatnonzero(inp.arrays["solver_status"] == STATUS_SOLVER_FAILED)
+    done = inp.arrays["solver_status"] != STATUS_NOT_SOLVED
+    # ipopt: another IPOPT return status; newton, fpt-newton: no usable KKT factor
+    broken = np.flatnonzero(inp.arrays["solver_status"] == STATUS_FAILED)
     if broken.size:  # ipopt gave up on a horizon: its plan is not a solution of anything
         h = int(broken[0])
         return ("failed", f"horizon {h} (t = {h * span * cfg.dt:.4g} s): the "
                 f"{cfg.solver.method} solver failed (solver status solver_failed) on "
-                f"{broken.size} of {int(solved.sum())} horizons", -1)
-    bad = np.flatnonzero(solved & ~np.isfinite(g_res))
+                f"{broken.size} of {int(done.sum())} horizons", -1)
+    bad = np.flatnonzero(done & ~np.isfinite(g_res))
     if bad.size:
         return ("failed", f"constraint residual of horizon {int(bad[0])} is not finite", -1)
     nan = [m for m, v in metrics.items() if not math.isfinite(v)]
@@ -193,23 +211,14 @@ def run_scenario(cfg: ScenarioConfig) -> ScenarioResult:
         kern = loop_kernels(inp.gen.derivs, inp.approx.derivs, inp.exact.derivs)
         a = inp.arrays
         n3 = 3 * (cfg.N - 2)
-        eig_inside = cfg.eigenvalues and n3 <= _EIG_DENSE_MAX
         z_hist = np.full((inp.xn_h.shape[0], n3), np.nan) if (cfg.eigenvalues and
-                                                               not eig_inside) \
+                                                               not inp.scalars.want_eig) \
             else np.empty((0, n3))
         info = np.empty(2)
         mvec = np.empty(N_METRICS)
-        code = kern.run_loop(
-            inp.method, inp.solver_opts, inp.cost_params, inp.gen.theta, inp.approx.theta,
-            inp.exact.theta, inp.params, cfg.dt_h, cfg.n_steps, cfg.N,
-            cfg.steps_per_interval, inp.n_int, cfg.solver.warm_start, eig_inside,
-            cfg.bound_x, inp.accel_mode, cfg.q0, cfg.v0, inp.xn_h, a["x_optimized"],
-            a["x_realized"], a["v_realized"], a["acc_desired"], a["acc_deformed"],
-            a["force_requested"], a["acc_realized"], a["force"], a["x_plan"], a["u_plan"],
-            a["grad_norm"], a["jtj_eigenvalues"], a["constraint_residual"],
-            a["solver_status"], a["solver_iterations"], a["contraction_predicted"],
-            a["iterations_to_tol"], a["contraction_observed"], z_hist, a["x_nominal"], mvec,
-            info)
+        code = kern.run_loop(inp.scalars, inp.solver_opts, inp.cost_params, inp.gen.theta,
+                             inp.approx.theta, inp.exact.theta, inp.params, inp.xn_h, inp.out,
+                             z_hist, mvec, info)
         if z_hist.shape[0]:
             _eigs_after(inp, z_hist, int(np.sum(a["solver_status"] != STATUS_NOT_SOLVED)))
         wall = time.perf_counter() - t0
@@ -411,7 +420,7 @@ def simulate(cfg: ScenarioConfig, planner: Planner | None = None,
     plan_x = np.empty(N)
     bound = cfg.bound_x
     warm = cfg.solver.warm_start
-    code, where = lk.LOOP_OK, -1
+    code, where = LoopStatus.OK, -1
     z_prev: np.ndarray | None = None
     for h in range(H):
         n0 = h * span
@@ -433,11 +442,11 @@ def simulate(cfg: ScenarioConfig, planner: Planner | None = None,
         a["contraction_predicted"][h] = getattr(out, "contraction", math.nan)
         a["iterations_to_tol"][h] = getattr(out, "iterations_to_tol", math.nan)
         a["contraction_observed"][h] = getattr(out, "contraction_observed", math.nan)
-        if out.status == lk.STATUS_NONFINITE:
-            code, where = lk.LOOP_SOLVER_NONFINITE, h
+        if out.status == STATUS_NONFINITE:
+            code, where = LoopStatus.SOLVER_NONFINITE, h
             break
         if not (_within(plan_x, bound) and np.all(np.isfinite(out.u))):
-            code, where = lk.LOOP_PLAN_DIVERGED, h
+            code, where = LoopStatus.PLAN_DIVERGED, h
             break
         tc = time.perf_counter()
         nxt = kern.track_plan(plan_x, np.ascontiguousarray(out.u), n_int, spi, dt_h,
@@ -448,7 +457,7 @@ def simulate(cfg: ScenarioConfig, planner: Planner | None = None,
                               a["force"])
         timings["controller"] += time.perf_counter() - tc
         if nxt < 0:
-            code, where = lk.LOOP_STATE_DIVERGED, -nxt - 1
+            code, where = LoopStatus.STATE_DIVERGED, -nxt - 1
             break
         z_prev = out.z
     metrics = scenario_metrics(arrays, time.perf_counter() - t_start)

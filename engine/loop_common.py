@@ -7,11 +7,31 @@ machine, not once per triple of plants.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
-__all__ = ["shift_iterate_into", "finite_all", "loop_metrics", "N_METRICS"]
+__all__ = ["shift_iterate_into", "finite_all", "loop_metrics", "N_METRICS", "LoopScalars"]
+
+
+class LoopScalars(NamedTuple):
+    """The scalar set-up of one closed-loop scenario, one argument of the scenario kernel
+    (fptmpc.engine.loop_kernels.run_loop), read there by field name.  Build it with exact
+    types (int, float, bool): numba compiles one kernel per combination of field types."""
+
+    method: int  #: solver code (fptmpc.engine.solver_kernels FPT, ANDERSON, ...)
+    dt_h: float  #: horizon grid step [s]
+    n_steps: int  #: controller steps in all
+    N: int  #: grid points per horizon
+    spi: int  #: controller steps per grid interval, dt_h / dt
+    n_int: int  #: intervals tracked per plan (1: first-interval chaining, N−2: block)
+    warm: bool  #: warm start from the previous horizon's shifted iterate
+    want_eig: bool  #: record eig(JᵀJ) inside the kernel
+    bound: float  #: divergence bound on |x| and |q| [x]
+    accel_mode: int  #: reference acceleration: ACCEL_SECOND_DIFFERENCE or ACCEL_MODEL
+    q0: float  #: initial position [x]
+    v0: float  #: initial velocity [x/s]
 
 #: metric order (fptmpc.engine.result.METRIC_NAMES, without wall_time_s)
 N_METRICS = 12

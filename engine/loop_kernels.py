@@ -44,6 +44,14 @@ from fptmpc.engine.solver_kernels import (
     O_MEMORY,
     O_U_INI,
 )
+from fptmpc.engine.status import (
+    LOOP_OK,
+    LOOP_PLAN_DIVERGED,
+    LOOP_SOLVER_NONFINITE,
+    LOOP_STATE_DIVERGED,
+    STATUS_NONFINITE,
+    STATUS_NOT_SOLVED,
+)
 
 # isort: split
 # >>> plant binding: generated modules replace this block
@@ -65,11 +73,8 @@ ACCEL_SECOND_DIFFERENCE, ACCEL_MODEL = 0, 1
 STATE_SIZE = 4
 #: per-step outputs of controller_step: q̈Des, q̈Def, requested u, q̈, applied u
 OUT_SIZE = 5
-#: run_loop outcome codes
-LOOP_OK, LOOP_PLAN_DIVERGED, LOOP_STATE_DIVERGED, LOOP_SOLVER_NONFINITE = 0, 1, 2, 3
-#: solver status of a horizon that was never solved (after a divergence)
-STATUS_NOT_SOLVED = -1
-STATUS_NONFINITE = 4
+#: run_loop's outcome codes (LOOP_*) and the solver status codes it reads (STATUS_*) are
+#: fptmpc.engine.status's, imported above
 
 
 @njit(cache=CACHE, nogil=True)
@@ -228,42 +233,47 @@ def jtj_spectrum_into(z, x1, x2, xn, cp, g_th, dt_h, grad, band, dense, out):
 
 
 @njit(cache=CACHE, nogil=True)
-def run_loop(method, sopts, cp, g_th, a_th, e_th, params, dt_h, n_steps, N, spi, n_int,
-             warm, want_eig, bound, accel_mode, q0, v0, xn_h, x_opt, xq, vq, acc_des,
-             acc_def, force_req, acc, force, x_plan, u_plan, grad_norm, eigs, g_res,
-             status_h, iters_h, rho_h, k_tol_h, obs_h, z_hist, x_nominal, metrics, info):
+def run_loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, metrics, info):
     """One closed-loop scenario and its metrics, in place on the (NaN-initialised) result
-    arrays; see :func:`_loop` for the arguments.  ``x_nominal`` (n_steps+1,) is x^N on the
-    controller grid, ``metrics`` (N_METRICS,) receives loop_metrics.  Returns _loop's code.
+    arrays ``res``; see :func:`_loop` for the arguments.  ``res.x_nominal`` (n_steps+1,) is
+    x^N on the controller grid, ``metrics`` (N_METRICS,) receives loop_metrics.  Returns
+    _loop's code.
     """
-    code = _loop(method, sopts, cp, g_th, a_th, e_th, params, dt_h, n_steps, N, spi, n_int,
-                 warm, want_eig, bound, accel_mode, q0, v0, xn_h, x_opt, xq, vq, acc_des,
-                 acc_def, force_req, acc, force, x_plan, u_plan, grad_norm, eigs, g_res,
-                 status_h, iters_h, rho_h, k_tol_h, obs_h, z_hist, info)
-    loop_metrics(xq, x_opt, x_nominal, force, force_req, grad_norm, g_res, metrics)
+    code = _loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, info)
+    loop_metrics(res.x_realized, res.x_optimized, res.x_nominal, res.force,
+                 res.force_requested, res.grad_norm, res.constraint_residual, metrics)
     return code
 
 
 @njit(cache=CACHE, nogil=True)
-def _loop(method, sopts, cp, g_th, a_th, e_th, params, dt_h, n_steps, N, spi, n_int, warm,
-          want_eig, bound, accel_mode, q0, v0, xn_h, x_opt, xq, vq, acc_des, acc_def,
-          force_req, acc, force, x_plan, u_plan, grad_norm, eigs, g_res, status_h, iters_h,
-          rho_h, k_tol_h, obs_h, z_hist, info):
-    """One closed-loop scenario, in place on the (NaN-initialised) result arrays.
+def _loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, info):
+    """One closed-loop scenario, in place on the (NaN-initialised) result arrays ``res``.
 
-    method, sopts : solver code and options (fptmpc.engine.solver_kernels);
-    cp : cost vector; g_th, a_th, e_th : theta of the generator, approximate and exact
-    plant; params : controller parameters (layout P_*); dt_h [s] horizon grid step;
-    n_steps controller steps in all; N grid points; spi = dt_h/dt; n_int intervals tracked
-    per plan (1: first-interval chaining, N−2: block); warm : warm start; want_eig :
-    record eig(JᵀJ); bound [x]; accel_mode; q0, v0 initial state; xn_h (H, N−2) nominal
-    at each horizon's grid points 3..N.  Outputs: the ScenarioResult arrays
-    (fptmpc.engine.result; rho_h, k_tol_h, obs_h (H,) are contraction_predicted,
-    iterations_to_tol and contraction_observed), ``z_hist`` (H, 3n) the final iterate of
-    every horizon (or a (0, 3n) array: not kept) and ``info`` (2,): (index of the horizon
-    or step where the run stopped, −1).  Returns LOOP_OK, LOOP_PLAN_DIVERGED, LOOP_STATE_DIVERGED or
-    LOOP_SOLVER_NONFINITE.
+    sc : the scalar set-up (fptmpc.engine.loop_common.LoopScalars: solver code ``method``,
+    horizon grid step ``dt_h`` [s], ``n_steps`` controller steps in all, ``N`` grid points,
+    ``spi`` = dt_h/dt, ``n_int`` intervals tracked per plan (1: first-interval chaining,
+    N−2: block), ``warm`` start, ``want_eig`` record eig(JᵀJ), ``bound`` [x],
+    ``accel_mode``, initial state ``q0``, ``v0``); sopts : solver options
+    (fptmpc.engine.solver_kernels); cp : cost vector; g_th, a_th, e_th : theta of the
+    generator, approximate and exact plant; params : controller parameters (layout P_*);
+    xn_h (H, N−2) nominal at each horizon's grid points 3..N.  Outputs: ``res``, the
+    ScenarioResult arrays by name (fptmpc.engine.result.ResultArrays; t, t_horizon and
+    x_nominal are read only by the caller and loop_metrics), ``z_hist`` (H, 3n) the final
+    iterate of every horizon (or a (0, 3n) array: not kept) and ``info`` (2,): (index of
+    the horizon or step where the run stopped, −1).  Returns LOOP_OK, LOOP_PLAN_DIVERGED,
+    LOOP_STATE_DIVERGED or LOOP_SOLVER_NONFINITE (fptmpc.engine.status).
     """
+    method, dt_h, n_steps, N = sc.method, sc.dt_h, sc.n_steps, sc.N
+    spi, n_int, warm, want_eig = sc.spi, sc.n_int, sc.warm, sc.want_eig
+    bound, accel_mode, q0, v0 = sc.bound, sc.accel_mode, sc.q0, sc.v0
+    x_opt, xq, vq = res.x_optimized, res.x_realized, res.v_realized
+    acc_des, acc_def, force_req = res.acc_desired, res.acc_deformed, res.force_requested
+    acc, force = res.acc_realized, res.force
+    x_plan, u_plan, grad_norm = res.x_plan, res.u_plan, res.grad_norm
+    eigs, g_res = res.jtj_eigenvalues, res.constraint_residual
+    status_h, iters_h = res.solver_status, res.solver_iterations
+    rho_h, k_tol_h = res.contraction_predicted, res.iterations_to_tol
+    obs_h = res.contraction_observed
     H = xn_h.shape[0]
     n = N - 2
     n3 = 3 * n

@@ -42,11 +42,15 @@ study stack along a scenario axis.
 
 from __future__ import annotations
 
+from collections import namedtuple
 from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["ScenarioResult", "STEP_ARRAYS", "HORIZON_ARRAYS", "METRIC_NAMES"]
+from fptmpc.engine.status import STATUS_NOT_SOLVED
+
+__all__ = ["ScenarioResult", "STEP_ARRAYS", "HORIZON_ARRAYS", "METRIC_NAMES", "ResultArrays",
+           "result_arrays", "result_shapes"]
 
 #: arrays on the controller time grid
 STEP_ARRAYS = (
@@ -75,6 +79,11 @@ HORIZON_ARRAYS = (
     "iterations_to_tol",
     "contraction_observed",
 )
+#: every result array of one scenario by name, in the order above: what the scenario kernel
+#: (fptmpc.engine.loop_kernels.run_loop) receives as one argument and writes in place
+#: (numba passes a namedtuple of arrays as one struct and reads its fields by name)
+ResultArrays = namedtuple("ResultArrays", STEP_ARRAYS + HORIZON_ARRAYS)
+
 #: summary metrics, all floats (NaN where undefined)
 METRIC_NAMES = (
     "rms_realized_nominal",
@@ -149,3 +158,13 @@ def result_shapes(cfg) -> dict[str, tuple[int, ...]]:
         contraction_observed=(H,),
     )
     return shapes
+
+
+def result_arrays(cfg) -> ResultArrays:
+    """The result arrays of ``cfg`` before a run: float64 of :func:`result_shapes`, NaN, and
+    ``solver_status`` STATUS_NOT_SOLVED (−1) until a horizon is solved.  ``t``,
+    ``x_nominal`` and ``t_horizon`` are filled by the caller (fptmpc.engine.closed_loop)."""
+    shapes = result_shapes(cfg)
+    arrays = ResultArrays(**{name: np.full(shape, np.nan) for name, shape in shapes.items()})
+    arrays.solver_status[:] = STATUS_NOT_SOLVED
+    return arrays

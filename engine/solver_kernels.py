@@ -60,6 +60,15 @@ from fptmpc.engine.linalg import (
     solve_small,
 )
 from fptmpc.engine.phi import phi_value
+from fptmpc.engine.status import (
+    STATUS_CONVERGED,
+    STATUS_FAILED,
+    STATUS_LINESEARCH,
+    STATUS_MAX_ITER,
+    STATUS_NONFINITE,
+    STATUS_NOT_MINIMUM,
+    STATUS_STATIONARY,
+)
 
 # isort: split
 # >>> plant binding: generated modules replace this block
@@ -97,9 +106,6 @@ N_BANDS = 4
 I_A_OPT, I_NPOS, I_NNEG, I_NSMALL, I_DELTA = range(5)
 I_RHO, I_ITERS_TO_TOL, I_OBSERVED = 5, 6, 7
 N_INFO = 8
-#: status codes (fptmpc.engine.solvers.STATUS_*)
-ST_CONVERGED, ST_MAX_ITER, ST_LINESEARCH, ST_NOT_MINIMUM, ST_NONFINITE = 0, 1, 2, 3, 4
-ST_STATIONARY, ST_FAILED = 5, 6
 
 
 @njit(cache=CACHE, nogil=True)
@@ -143,9 +149,9 @@ def fpt(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, dp
         gn = norm2(grad)
         hist[it] = gn
         if not math.isfinite(gn):
-            return 4, it, A
+            return STATUS_NONFINITE, it, A
         if gn < tol:
-            return 0, it, A
+            return STATUS_CONVERGED, it, A
         if it == iters:
             break
         if A_opt > 0.0 and it > 0:
@@ -157,7 +163,7 @@ def fpt(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, dp
             band_matvec2(band, grad, hv, pv, work)
             hn = norm2(hv)
             if hn == 0.0:
-                return 5, it, A
+                return STATUS_STATIONARY, it, A
             nw = norm2(work)
             lam = 0.0  # power_lambda_max's value: 0 if any step's J v vanishes
             if nw != 0.0:
@@ -170,7 +176,7 @@ def fpt(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, dp
             band_matvec(band, grad, hv)
             hn = norm2(hv)
             if hn == 0.0:
-                return 5, it, A
+                return STATUS_STATIONARY, it, A
             if A_opt > 0.0:
                 lam_seen = safe_lambda(z, x1, x2, xn, cp, th, dt, band, gn, hv, hn, pkind,
                                        gain, xi, kappa, dphi, it, lam_seen, pv, work, zt, gt,
@@ -179,7 +185,7 @@ def fpt(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, dp
         step = (phi_value(pkind, gain, A * hn + xi) - xi) / hn
         for i in range(z.shape[0]):
             z[i] += step * hv[i]
-    return 1, iters, A
+    return STATUS_MAX_ITER, iters, A
 
 @njit(cache=CACHE, nogil=True)
 def anderson(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, dphi,
@@ -212,16 +218,16 @@ def anderson(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kapp
             gn = norm2(grad)
         hist[it] = gn
         if not math.isfinite(gn):
-            return 4, it, A
+            return STATUS_NONFINITE, it, A
         if gn < tol:
-            return 0, it, A
+            return STATUS_CONVERGED, it, A
         if it == iters:
             break
         last_gn = gn
         band_matvec(band, grad, hv)
         hn = norm2(hv)
         if hn == 0.0:
-            return 5, it, A
+            return STATUS_STATIONARY, it, A
         if A_opt > 0.0:
             lam_seen = safe_lambda(z, x1, x2, xn, cp, th, dt, band, gn, hv, hn, pkind, gain,
                                    xi, kappa, dphi, it, lam_seen, pv, work, zt, gt, bt)
@@ -267,7 +273,7 @@ def anderson(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kapp
         else:
             for i in range(n):
                 z[i] = gz[i]
-    return 1, iters, A
+    return STATUS_MAX_ITER, iters, A
 
 # --------------------------------------------------------------------------- KKT matrix
 @njit(cache=CACHE, nogil=True)
@@ -417,19 +423,19 @@ def newton(z, x1, x2, xn, cp, th, dt, max_iter, tol, hist, grad, band, W, K, p, 
         gn = norm2(grad)
         hist[it] = gn
         if not math.isfinite(gn):
-            return ST_NONFINITE, it, delta
+            return STATUS_NONFINITE, it, delta
         piv_tol = 1e-13 * max(band_scale(band), 1.0)
         if gn < tol:
             a, b, c0 = band_ldlt(band, 0.0, 0.0, W, piv_tol)
             inertia[0], inertia[1], inertia[2] = a, b, c0
             if b == nc and c0 == 0:
-                return ST_CONVERGED, it, delta
-            return ST_NOT_MINIMUM, it, delta
+                return STATUS_CONVERGED, it, delta
+            return STATUS_NOT_MINIMUM, it, delta
         if it == max_iter:
             break
         delta, code = kkt_factor(band, z, xn, cp, K, W, delta_last, piv_tol)
         if code < 0:  # no usable KKT factor (δ > 1e40): the solver gives up
-            return ST_FAILED, it, delta
+            return STATUS_FAILED, it, delta
         if code == 2:
             delta_last = delta
         for i in range(n3):
@@ -470,11 +476,11 @@ def newton(z, x1, x2, xn, cp, th, dt, max_iter, tol, hist, grad, band, W, K, p, 
                 fresh = True
             else:
                 final_inertia(z, x1, x2, xn, cp, th, dt, grad, band, W, inertia)
-                return ST_LINESEARCH, it, delta
+                return STATUS_LINESEARCH, it, delta
         for i in range(n3):
             z[i] = zt[i]
     final_inertia(z, x1, x2, xn, cp, th, dt, grad, band, W, inertia)
-    return ST_MAX_ITER, max_iter, delta
+    return STATUS_MAX_ITER, max_iter, delta
 
 
 # --------------------------------------------------------------------------- fpt-newton
@@ -534,15 +540,15 @@ def fpt_newton(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, ka
         gn = norm2(grad)
         hist[it] = gn
         if not math.isfinite(gn):
-            return ST_NONFINITE, it, A0, delta
+            return STATUS_NONFINITE, it, A0, delta
         if gn < tol or gn == 0.0:
-            return ST_CONVERGED, it, A0, delta
+            return STATUS_CONVERGED, it, A0, delta
         if it == iters:
             break
         piv_tol = 1e-13 * max(band_scale(band), 1.0)
         delta, code = kkt_factor(band, z, xn, cp, K, W, delta_last, piv_tol)
         if code < 0:  # no usable KKT factor (δ > 1e40): the solver gives up
-            return ST_FAILED, it, A0, delta
+            return STATUS_FAILED, it, A0, delta
         if code == 2:
             delta_last = delta
         for i in range(n3):
@@ -550,7 +556,7 @@ def fpt_newton(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, ka
         band_ldlt_solve(W, h)
         hn = plan_norm(h, all_norm)
         if hn == 0.0:
-            return ST_STATIONARY, it, A0, delta
+            return STATUS_STATIONARY, it, A0, delta
         for i in range(n3):
             zt[i] = -h[i]  # the Newton step p, for the merit's parts
         nu, m0, dd = merit_parts(z, zt, x1, x2, xn, cp, th, dt, nu, cg)
@@ -578,10 +584,10 @@ def fpt_newton(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, ka
                 break
             A *= 0.5
         if not accepted:
-            return ST_LINESEARCH, it, A0, delta
+            return STATUS_LINESEARCH, it, A0, delta
         for i in range(n3):
             z[i] = zt[i]
-    return ST_MAX_ITER, iters, A0, delta
+    return STATUS_MAX_ITER, iters, A0, delta
 
 
 # --------------------------------------------------------------------------- fpt-scaled
@@ -641,9 +647,9 @@ def fpt_scaled(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, ka
         gn = norm2(grad)
         hist[it] = gn
         if not math.isfinite(gn):
-            return ST_NONFINITE, it, A
+            return STATUS_NONFINITE, it, A
         if gn < tol or gn == 0.0:
-            return ST_CONVERGED, it, A
+            return STATUS_CONVERGED, it, A
         if it == iters:
             break
         scale_band(band, S, bs)
@@ -652,7 +658,7 @@ def fpt_scaled(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, ka
         band_matvec(bs, sg, hv)
         hn = norm2(hv)
         if hn == 0.0:
-            return ST_STATIONARY, it, A
+            return STATUS_STATIONARY, it, A
         if A_opt > 0.0:
             lam_seen = max(lam_seen, power_lambda_max(bs, pv, work, 60 if it == 0 else 3,
                                                       it > 0), 1e-300)
@@ -673,12 +679,12 @@ def fpt_scaled(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, ka
             else:
                 A *= 0.5
         if not accepted:
-            return ST_STATIONARY, it, A
+            return STATUS_STATIONARY, it, A
         for i in range(n3):
             z[i] = zt[i]
         grad, gt = gt, grad
         band, bt = bt, band
-    return ST_MAX_ITER, iters, A
+    return STATUS_MAX_ITER, iters, A
 
 
 # --------------------------------------------------------------------------- certificate
@@ -769,7 +775,7 @@ def certificate(method, z, x1, x2, xn, cp, th, dt, opts, A, ws, wb):
 @njit(cache=CACHE, nogil=True)
 def solve(method, z, x1, x2, xn, cp, th, dt, opts, hist, ws, wb, wm, info):
     """Solve one horizon in place on z with ``method`` (FPT, ANDERSON, NEWTON, FPT_SCALED,
-    FPT_NEWTON; IPOPT's code gives status ST_FAILED: it has no kernel).
+    FPT_NEWTON; IPOPT's code gives status STATUS_FAILED: it has no kernel).
 
     opts (N_OPTS,) : options (layout O_*); hist (budget+1,) : receives ‖∇Φ‖ per iterate
     (NaN after the last); ws (N_WORK + 2·memory, 3n) work vectors; wb (N_BANDS, 9, 3n)
@@ -826,17 +832,17 @@ def solve(method, z, x1, x2, xn, cp, th, dt, opts, hist, ws, wb, wm, info):
     else:
         for i in range(hist.shape[0]):
             hist[i] = np.nan
-        return ST_FAILED, 0
+        return STATUS_FAILED, 0
     if method != NEWTON:
         info[I_A_OPT] = A
-        if status == ST_CONVERGED:
+        if status == STATUS_CONVERGED:
             final_inertia(z, x1, x2, xn, cp, th, dt, ws[W_GT], wb[B_TRIAL], wb[B_FACTOR],
                           inertia)
             info[I_NPOS] = inertia[0]
             info[I_NNEG] = inertia[1]
             info[I_NSMALL] = inertia[2]
     info[I_OBSERVED] = observed_contraction(hist, its)
-    if opts[O_CERTIFICATE] != 0.0 and method != NEWTON and status != ST_NONFINITE:
+    if opts[O_CERTIFICATE] != 0.0 and method != NEWTON and status != STATUS_NONFINITE:
         rho, k = certificate(method, z, x1, x2, xn, cp, th, dt, opts, A, ws, wb)
         info[I_RHO] = rho
         info[I_ITERS_TO_TOL] = k

@@ -35,6 +35,17 @@ from fptmpc.engine import solver_kernels as sk
 from fptmpc.engine.horizon import BANDWIDTH, HorizonProblem
 from fptmpc.engine.linalg import band_ldlt
 from fptmpc.engine.phi import PHI_KINDS, phi_fixed_point
+from fptmpc.engine.status import (  # the codes' one home; re-exported here
+    STATUS_CONVERGED,
+    STATUS_FAILED,
+    STATUS_INACCURATE,
+    STATUS_LINESEARCH,
+    STATUS_MAX_ITER,
+    STATUS_NAMES,
+    STATUS_NONFINITE,
+    STATUS_NOT_MINIMUM,
+    STATUS_STATIONARY,
+)
 
 __all__ = [
     "HorizonSolver",
@@ -58,27 +69,6 @@ __all__ = [
     "STATUS_NAMES",
 ]
 
-STATUS_CONVERGED = sk.ST_CONVERGED  #: ‖∇Φ‖ < tol (newton, ipopt: and at a minimum)
-STATUS_MAX_ITER = sk.ST_MAX_ITER  #: budget used (the paper's fixed 100 iterations end here)
-STATUS_LINESEARCH = sk.ST_LINESEARCH  #: newton, fpt-newton: no acceptable step on the merit
-STATUS_NOT_MINIMUM = sk.ST_NOT_MINIMUM  #: newton, ipopt: a KKT point that is not a minimum
-STATUS_NONFINITE = sk.ST_NONFINITE  #: an iterate became non-finite
-STATUS_STATIONARY = sk.ST_STATIONARY  #: the fpt family: no step lowers its residual
-#: the solver gave up: ipopt's other return statuses (see ``detail``); newton and fpt-newton
-#: when no inertia correction δ ≤ 1e40 gives a usable KKT factor
-STATUS_FAILED = sk.ST_FAILED
-#: ipopt: IPOPT reported success by its own (scaled) criteria, but ‖∇Φ‖ >= tol
-STATUS_INACCURATE = 7
-STATUS_NAMES = {
-    STATUS_CONVERGED: "converged",
-    STATUS_MAX_ITER: "max_iter",
-    STATUS_LINESEARCH: "linesearch_failed",
-    STATUS_NOT_MINIMUM: "not_minimum",
-    STATUS_NONFINITE: "nonfinite",
-    STATUS_STATIONARY: "stationary",
-    STATUS_FAILED: "solver_failed",
-    STATUS_INACCURATE: "tolerance_not_met",
-}
 #: method name -> kernel code (ipopt's code is refused by the kernel: it runs in CasADi)
 METHODS = {"fpt": sk.FPT, "anderson": sk.ANDERSON, "newton": sk.NEWTON,
            "fpt-scaled": sk.FPT_SCALED, "fpt-newton": sk.FPT_NEWTON, "ipopt": sk.IPOPT}

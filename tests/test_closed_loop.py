@@ -15,6 +15,7 @@ from fptmpc.engine.config import ScenarioConfig, config_replace
 from fptmpc.engine.horizon import HorizonProblem
 from fptmpc.engine.presets import PAPER_SCENARIOS, paper_scenario
 from fptmpc.engine.result import METRIC_NAMES, result_shapes
+from fptmpc.engine.status import SolverStatus, solved
 from fptmpc.studies.cli_scenario import add_scenario_parser
 
 
@@ -183,10 +184,10 @@ def test_literal_one_dt_reading_diverges_and_is_reported():
     assert np.all(np.isfinite(res.x_realized[:n + 1]))
     assert np.all(np.isnan(res.x_realized[n + 2:])) and np.all(np.isnan(res.force[n + 1:]))
     assert not (abs(res.x_realized[n + 1]) <= cfg.bound_x)
-    solved = res.solver_status >= 0
-    assert solved.sum() < res.solver_status.shape[0]
-    assert np.all(res.solver_status[~solved] == closed_loop.STATUS_NOT_SOLVED)
-    assert np.all(np.isnan(res.x_plan[~solved]))
+    done = solved(res.solver_status)
+    assert done.sum() < res.solver_status.shape[0]
+    assert np.all(res.solver_status[~done] == closed_loop.STATUS_NOT_SOLVED)
+    assert np.all(np.isnan(res.x_plan[~done]))
     assert math.isfinite(res.metrics["rms_realized_nominal"])
 
 
@@ -236,12 +237,12 @@ def test_newton_in_the_loop_reports_its_kkt_points():
         if res.status == "diverged":
             assert res.diverged_step >= 0 and res.reason
         assert res.arrays["grad_norm"].shape[1] == cfg.solver.newton_max_iter + 1
-        for status, is_min, n_neg in planner.records:
-            if status == 0:  # STATUS_CONVERGED
+        for code, is_min, n_neg in planner.records:
+            if code == SolverStatus.CONVERGED:
                 assert is_min is True and n_neg == cfg.N - 2
             if is_min is False:
-                assert status != 0
-        stat = res.solver_status[res.solver_status >= 0]
+                assert code != SolverStatus.CONVERGED
+        stat = res.solver_status[solved(res.solver_status)]
         np.testing.assert_array_equal(stat, [r[0] for r in planner.records])
 
 

@@ -16,6 +16,7 @@ from fptmpc.engine.config import config_replace
 from fptmpc.engine.presets import paper_scenario
 from fptmpc.engine.random_horizons import random_horizons
 from fptmpc.engine.result import METRIC_NAMES
+from fptmpc.engine.status import solved as horizons_solved
 
 
 def dense_is_minimum(prob, z):
@@ -184,7 +185,7 @@ def _same(cfg):
 def test_scenario_kernel_equals_reference_loop_for_the_variants(changes):
     res = _same(config_replace(paper_scenario("fast-strict-soft"), {"T": 1.0, **changes}))
     rho = res.arrays["contraction_predicted"]
-    solved = res.arrays["solver_status"] >= 0
+    solved = horizons_solved(res.arrays["solver_status"])
     if changes.get("solver.certificate"):
         assert np.all(np.isfinite(rho[solved])) and np.all(rho[solved] > 0)
     else:

@@ -16,6 +16,7 @@ from fptmpc.engine.closed_loop import run_scenario
 from fptmpc.engine.config import config_replace
 from fptmpc.engine.presets import paper_scenario
 from fptmpc.engine.random_horizons import random_horizons
+from fptmpc.engine.status import SolverStatus
 
 HINT = "pip install 'fptmpc[ipopt]'"
 
@@ -62,7 +63,7 @@ def test_ipopt_in_the_loop_plans_like_newton():
     np.testing.assert_allclose(a.arrays["x_plan"], b.arrays["x_plan"], atol=1e-8, rtol=0)
     np.testing.assert_allclose(a.arrays["u_plan"], b.arrays["u_plan"], atol=1e-6, rtol=0)
     np.testing.assert_allclose(a.arrays["x_realized"], b.arrays["x_realized"], atol=1e-8)
-    assert np.all(a.arrays["solver_status"] == 0)
+    assert np.all(a.arrays["solver_status"] == SolverStatus.CONVERGED)
     its = a.arrays["solver_iterations"]
     assert np.all(its >= 1)
     gn = a.arrays["grad_norm"]  # (H, ipopt_max_iter + 1), NaN after each horizon's last

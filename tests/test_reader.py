@@ -19,6 +19,7 @@ import pytest
 from fptmpc.analysis.reader import open_study
 from fptmpc.engine.config import ScenarioConfig, config_replace, config_to_flat
 from fptmpc.engine.result import METRIC_NAMES, result_shapes
+from fptmpc.engine.status import SolverStatus
 
 PAPER = (
     "fast-loose-sharp", "fast-loose-soft", "fast-strict-sharp", "fast-strict-soft",
@@ -63,7 +64,8 @@ def synthetic_arrays(cfg: ScenarioConfig, k: int) -> dict[str, np.ndarray]:
         "x_plan": np.tile(xn[:shapes["x_plan"][1]], (H, 1)),
         "u_plan": np.full(shapes["u_plan"], 10.0 + k), "grad_norm": grad,
         "jtj_eigenvalues": ev, "constraint_residual": np.full(H, 1e-4 * (k + 1)),
-        "solver_status": np.zeros(H), "solver_iterations": np.full(H, K - 1.0),
+        "solver_status": np.full(H, float(SolverStatus.CONVERGED)),
+        "solver_iterations": np.full(H, K - 1.0),
         "contraction_predicted": np.full(H, 0.9), "iterations_to_tol": np.full(H, 50.0),
         "contraction_observed": np.full(H, 0.95),
     }

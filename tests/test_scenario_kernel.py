@@ -17,6 +17,7 @@ from fptmpc.engine.closed_loop import run_scenario, simulate
 from fptmpc.engine.config import config_replace
 from fptmpc.engine.presets import PAPER_SCENARIOS, paper_scenario
 from fptmpc.engine.result import METRIC_NAMES
+from fptmpc.engine.status import SolverStatus
 
 
 def _same(cfg):
@@ -72,4 +73,4 @@ def test_a_generator_that_cannot_be_evaluated_fails_the_scenario():
     for res in (run_scenario(cfg), simulate(cfg)):
         assert res.status == "failed"
         assert "horizon 0" in res.reason and "non-finite" in res.reason
-        assert res.arrays["solver_status"][0] == 4
+        assert res.arrays["solver_status"][0] == SolverStatus.NONFINITE

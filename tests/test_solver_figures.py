@@ -8,6 +8,7 @@ import pytest
 from fptmpc.analysis import solver_figures as sf
 from fptmpc.analysis.reader import open_study
 from fptmpc.engine.closed_loop import run_scenario
+from fptmpc.engine.status import solved as horizons_solved
 from fptmpc.studies.spec import parse_study
 from fptmpc.studies.store import StudyStore
 
@@ -72,7 +73,7 @@ def test_rows_are_the_stored_metrics(study_file):
         for r in rows:
             scn = study.at(r.index)
             assert r.rms_realized_nominal == scn.metrics["rms_realized_nominal"]
-            solved = int(np.sum(scn["solver_status"] >= 0))
+            solved = int(np.sum(horizons_solved(scn["solver_status"])))
             assert r.time_per_horizon == scn.metrics["wall_time_s"] / solved
             assert r.B_x == scn.params["cost.B_x"]
 
