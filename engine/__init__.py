@@ -68,6 +68,8 @@ _WHERE = {
     "STATUS_FAILED": "solvers",
     "STATUS_INACCURATE": "solvers",
     "STATUS_NAMES": "solvers",
+    "SolverStatus": "status",
+    "LoopStatus": "status",
     "HorizonSolution": "solvers",
     "HorizonSolver": "solvers",
     "phi_fixed_point": "solvers",
