@@ -15,11 +15,12 @@ import h5py
 import matplotlib.image as mpimg
 import numpy as np
 import pytest
-from test_reader import (
+from helpers import (
     PAPER,
     PAPER_AXES,
     paper_configs,
     synthetic_arrays,
+    write_real_paper_study,
     write_synthetic_paper_study,
     write_synthetic_study,
 )
@@ -28,7 +29,6 @@ from fptmpc.analysis import figures as F
 from fptmpc.analysis.cli import add_analysis_parsers, main, write_figures, write_paper_outputs
 from fptmpc.analysis.reader import open_study
 from fptmpc.analysis.tables import plot_metric_grid, summary_markdown, write_summary
-from fptmpc.engine.config import ScenarioConfig
 from fptmpc.engine.result import METRIC_NAMES
 
 
@@ -261,38 +261,6 @@ def test_cli_figures_and_summary(syn, tmp_path, capsys):
 
 
 # ---------------------------------------------------------------------------- real file
-def write_real_paper_study(path: Path, T: float = 0.5, level: str = "full") -> Path:
-    """Run the 8 paper scenarios (engine.presets.paper_scenario, T shortened) with
-    run_scenario and write them through the public studies API (spec + store) at store
-    ``level`` (the paper study's is "full")."""
-    from fptmpc.engine.closed_loop import run_scenario
-    from fptmpc.engine.config import config_replace, config_to_flat
-    from fptmpc.engine.presets import paper_scenario
-    from fptmpc.studies.spec import parse_study
-    from fptmpc.studies.store import StudyStore
-
-    configs = [config_replace(paper_scenario(n), {"T": T}) for n in PAPER]
-    default = config_to_flat(ScenarioConfig())
-    lines = ['[study]', 'name = "paper"', '', '[store]', f'level = "{level}"', '',
-             '[base]', f'T = {T!r}', '']
-    for cfg in configs:  # a study file naming exactly the preset configs
-        lines.append("[[scenario]]")
-        for key, value in config_to_flat(cfg).items():
-            if key == "T" or (key != "name" and value == default[key]):
-                continue
-            lines.append(f"{key} = {json.dumps(value)}")
-        lines.append("")
-    study = parse_study("\n".join(lines), source="paper-short.toml")
-    scenarios = study.expand()
-    assert [s.name for s in scenarios] == list(PAPER)
-    assert [s.config for s in scenarios] == configs
-    with StudyStore.open(path, study, scenarios) as store:
-        for s in scenarios:
-            res = run_scenario(s.config)
-            store.write([(s.index, res, res.metrics.get("wall_time_s", 0.0))])
-    return path
-
-
 @pytest.fixture(scope="module")
 def real(tmp_path_factory):
     return write_real_paper_study(tmp_path_factory.mktemp("real") / "paper.h5")
@@ -350,7 +318,7 @@ def test_figures_say_which_store_level_they_need(tmp_path, capsys):
     """A summary-level file draws the trajectories (sampled) and leaves out the
     gradient-norm and eigenvalue figures with the level they need; a metrics-level file
     has no per-scenario figures at all."""
-    from test_portable import write_real_study
+    from helpers import write_real_study
 
     summ = write_real_study(tmp_path / "s.h5", "summary", rows=[0, 2])
     rc = main(["figures", str(summ), "-o", str(tmp_path / "f"), "--formats", "png", "--all"])

@@ -7,9 +7,8 @@ from pathlib import Path
 
 import h5py
 import nbformat
+from helpers import PAPER, write_real_paper_study
 from nbclient import NotebookClient
-from test_figures import write_real_paper_study
-from test_reader import PAPER
 
 NOTEBOOK = Path(__file__).parents[1] / "analysis" / "notebooks" / "paper_figures.ipynb"
 

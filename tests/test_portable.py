@@ -17,6 +17,7 @@ import netCDF4
 import numpy as np
 import pytest
 import xarray as xr
+from helpers import PORT_TEXT
 
 from fptmpc.engine.closed_loop import run_scenario
 from fptmpc.engine.presets import PAPER_SCENARIOS, paper_scenario
@@ -25,36 +26,6 @@ from fptmpc.studies.store import StudyStore
 
 ROOT = Path(__file__).resolve().parents[1]
 LEVELS = ("metrics", "summary", "full")
-TEXT = """
-[study]
-name = "port"
-[base]
-T = 0.3
-[grid]
-N = [6, 8]
-"controller.A" = [-3.0, -0.3]
-[zip]
-bound_x = [100.0, 0.001]
-"""
-
-
-def write_real_study(path: Path, level: str, text: str = TEXT, rows=None) -> Path:
-    st = parse_study(text, source="port.toml")
-    sc = st.expand()
-    options = dataclasses.replace(st.store, level=level)
-    with StudyStore.open(path, st, sc, options=options) as store:
-        for s in sc if rows is None else [sc[i] for i in rows]:
-            store.write([(s.index, run_scenario(s.config), 0.1)])
-    return path
-
-
-@pytest.fixture(scope="module")
-def files(tmp_path_factory):
-    d = tmp_path_factory.mktemp("port")
-    return {level: write_real_study(d / f"{level}.h5", level, rows=range(6))
-            for level in LEVELS}
-
-
 def nc_groups(ds: netCDF4.Dataset, prefix: str = "") -> dict[str, netCDF4.Group]:
     out = {prefix or "/": ds}
     for name, g in ds.groups.items():
@@ -63,8 +34,8 @@ def nc_groups(ds: netCDF4.Dataset, prefix: str = "") -> dict[str, netCDF4.Group]
 
 
 @pytest.mark.parametrize("level", LEVELS)
-def test_hdf5_format_and_filters_every_build_has(files, level):
-    with h5py.File(files[level], "r") as f:
+def test_hdf5_format_and_filters_every_build_has(port_files, level):
+    with h5py.File(port_files[level], "r") as f:
 
         def visit(name, obj):
             if isinstance(obj, h5py.Dataset):
@@ -74,18 +45,18 @@ def test_hdf5_format_and_filters_every_build_has(files, level):
                 assert ids <= {h5py.h5z.FILTER_DEFLATE, h5py.h5z.FILTER_SHUFFLE}, name
 
         f.visititems(visit)
-    assert files[level].read_bytes()[8] == 3  # superblock 3: 1.10 format, SWMR-capable
+    assert port_files[level].read_bytes()[8] == 3  # superblock 3: 1.10 format, SWMR-capable
     for tool in ("h5dump", "h5ls", "h5stat"):  # the command-line tools, where installed
         if shutil.which(tool):
             args = {"h5dump": ["-H"], "h5ls": ["-r"], "h5stat": []}[tool]
-            res = subprocess.run([tool, *args, str(files[level])], capture_output=True,
+            res = subprocess.run([tool, *args, str(port_files[level])], capture_output=True,
                                  text=True, timeout=60)
             assert res.returncode == 0 and "ERROR" not in res.stdout + res.stderr, tool
 
 
 @pytest.mark.parametrize("level", LEVELS)
-def test_netcdf4_library_reads_every_variable_with_dimensions_and_units(files, level):
-    with netCDF4.Dataset(files[level]) as ds:
+def test_netcdf4_library_reads_every_variable_with_dimensions_and_units(port_files, level):
+    with netCDF4.Dataset(port_files[level]) as ds:
         groups = nc_groups(ds)
         expect = {"/", "/scenarios", "/scenarios/params", "/scenarios/metrics", "/runs"}
         if level != "metrics":
@@ -117,8 +88,8 @@ def test_netcdf4_library_reads_every_variable_with_dimensions_and_units(files, l
 
 @pytest.mark.parametrize("engine", ["netcdf4", "h5netcdf"])
 @pytest.mark.parametrize("level", LEVELS)
-def test_xarray_opens_every_group_with_named_dims_coords_units(files, level, engine):
-    path = files[level]
+def test_xarray_opens_every_group_with_named_dims_coords_units(port_files, level, engine):
+    path = port_files[level]
     groups = ["scenarios", "scenarios/params", "scenarios/metrics", "runs"]
     if level != "metrics":
         groups += ["arrays/g0", "arrays/g1"]
@@ -142,7 +113,7 @@ def test_xarray_opens_every_group_with_named_dims_coords_units(files, level, eng
         assert arr["time"].attrs["units"] == "s" and arr["x_realized"].attrs["units"] == "m"
         assert "t_horizon" in arr.coords  # CF auxiliary coordinate of horizon variables
         k = 1 if level == "full" else 50
-        want = run_scenario(parse_study(TEXT, "p").expand()[0].config).arrays["x_realized"]
+        want = run_scenario(parse_study(PORT_TEXT, "p").expand()[0].config).arrays["x_realized"]
         np.testing.assert_array_equal(arr.sel(scenario="port-00000")["x_realized"].values,
                                       want[::k])
         arr.close()

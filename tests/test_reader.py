@@ -1,157 +1,29 @@
 """analysis.reader: schema checks, lookup by name/id/params, lazy array reads.
 
 ``write_synthetic_study`` writes a schema-conformant file (docs/hdf5-schema.md)
-with values chosen here, so tests can check what the reader returns; the
-figure and notebook tests reuse it.
+with values chosen there, so tests can check what the reader returns; the
+figure and notebook tests use it too.
 """
 
 from __future__ import annotations
 
-import hashlib
 import io
-import json
-from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
+from helpers import (
+    PAPER,
+    PAPER_AXES,
+    paper_configs,
+    synthetic_arrays,
+    write_synthetic_paper_study,
+    write_synthetic_study,
+)
 
 from fptmpc.analysis.reader import open_study
-from fptmpc.engine.config import ScenarioConfig, config_replace, config_to_flat
+from fptmpc.engine.config import ScenarioConfig, config_replace
 from fptmpc.engine.result import METRIC_NAMES, result_shapes
-
-PAPER = (
-    "fast-loose-sharp", "fast-loose-soft", "fast-strict-sharp", "fast-strict-soft",
-    "slow-loose-sharp", "slow-loose-soft", "slow-strict-sharp", "slow-strict-soft",
-)
-PAPER_AXES = ["controller.A", "cost.A_x", "cost.alpha_x"]
-UNITS = {"t": "s", "x_nominal": "m", "x_optimized": "m", "x_realized": "m", "v_realized": "m/s",
-         "force": "N", "force_requested": "N", "acc_desired": "m/s^2", "acc_deformed": "m/s^2",
-         "acc_realized": "m/s^2",
-         "t_horizon": "s", "x_plan": "m", "u_plan": "N", "constraint_residual": "m"}
-
-
-def paper_changes(name: str) -> dict:
-    speed, tol, shape = name.split("-")
-    return {"controller.A": -3.0 if speed == "fast" else -0.3,
-            "cost.A_x": 0.1 if tol == "loose" else 0.05,
-            "cost.alpha_x": 6.0 if shape == "sharp" else 2.0}
-
-
-def synthetic_arrays(cfg: ScenarioConfig, k: int) -> dict[str, np.ndarray]:
-    """Deterministic arrays of the shapes of result_shapes(cfg); ``k`` varies them."""
-    shapes = result_shapes(cfg)
-    S = cfg.n_steps
-    t = np.arange(S + 1) * cfg.dt
-    xn = 0.4 * np.sin(5.0 * t)
-    xo = xn - (0.05 + 0.01 * k) * np.exp(-2.0 * t)
-    xr = xo + 0.002 * np.cos(7.0 * t) * np.exp(-t)
-    H, K = shapes["grad_norm"]
-    n = shapes["jtj_eigenvalues"][1]
-    th = np.arange(H) * cfg.dt_h
-    it = np.arange(K)
-    grad = (1.0 + 0.1 * k + th[:, None]) * 0.9 ** it[None, :] + 1e-3
-    if H > 1:
-        grad[1, K // 2:] = np.nan  # a horizon that stopped early (NaN padding)
-    ev = 10.0 ** (np.linspace(-4, 2, n)[None, :] + 0.1 * np.sin(th)[:, None] + 0.01 * k)
-    a = {
-        "t": t, "x_nominal": xn, "x_optimized": xo, "x_realized": xr,
-        "v_realized": np.gradient(xr, cfg.dt), "force": 50 * np.sin(5 * t[:-1]),
-        "force_requested": 55 * np.sin(5 * t[:-1]),
-        "acc_desired": np.cos(t[:-1]), "acc_deformed": np.cos(t[:-1]) + 0.1,
-        "acc_realized": np.cos(t[:-1]) - 0.1, "t_horizon": th,
-        "x_plan": np.tile(xn[:shapes["x_plan"][1]], (H, 1)),
-        "u_plan": np.full(shapes["u_plan"], 10.0 + k), "grad_norm": grad,
-        "jtj_eigenvalues": ev, "constraint_residual": np.full(H, 1e-4 * (k + 1)),
-        "solver_status": np.zeros(H), "solver_iterations": np.full(H, K - 1.0),
-        "contraction_predicted": np.full(H, 0.9), "iterations_to_tol": np.full(H, 50.0),
-        "contraction_observed": np.full(H, 0.95),
-    }
-    assert {n: v.shape for n, v in a.items()} == shapes
-    return a
-
-
-def _fixed(strings, dtype) -> np.ndarray:
-    """Fixed-length UTF-8 strings as the store writes them (SWMR-compatible)."""
-    return np.array([str(s).encode() for s in strings], dtype=dtype)
-
-
-def write_synthetic_study(path, configs: list[ScenarioConfig], names: list[str], *,
-                          axes: list[str], study_name: str = "synthetic",
-                          statuses: list[str] | None = None, compression: str = "lzf",
-                          results: list | None = None) -> Path:
-    """Write a study file following docs/hdf5-schema.md (one group: equal shapes).
-
-    Row ``k`` gets ``synthetic_arrays(cfg_k, k)`` and metric ``m`` = 1000·k + j
-    (j = index of m in METRIC_NAMES).  Arrays are chunked one row per chunk.
-    ``results`` (engine ScenarioResult per row) replaces the synthetic arrays,
-    metrics and statuses by real ones.
-    """
-    if results is not None:
-        statuses = [r.status for r in results]
-    S = len(configs)
-    statuses = statuses or ["ok"] * S
-    sdt = h5py.string_dtype("utf-8", 64)
-    with h5py.File(path, "w", libver="latest") as f:
-        f.attrs.update(schema="fptmpc-study", schema_version=1, fptmpc_version="0.1.0",
-                       numpy_version=np.__version__, numba_version="n/a",
-                       h5py_version=h5py.__version__, created="2026-12-13T06:00:00+00:00",
-                       study_name=study_name, study_text="[study]\nname = 'synthetic'\n",
-                       study_fingerprint="0" * 64, axes=json.dumps(axes))
-        sc = f.create_group("scenarios")
-        flats = [config_to_flat(c) for c in configs]
-        cj = [json.dumps(fl, sort_keys=True) for fl in flats]
-        ids = [hashlib.sha1(c.encode()).hexdigest()[:16] for c in cj]
-        sc.create_dataset("id", data=_fixed(ids, sdt), dtype=sdt)
-        sc.create_dataset("name", data=_fixed(names, sdt), dtype=sdt)
-        sc.create_dataset("config_json", data=_fixed(cj, h5py.string_dtype("utf-8", 4096)),
-                          dtype=h5py.string_dtype("utf-8", 4096))
-        sc.create_dataset("status", data=_fixed(statuses, sdt), dtype=sdt)
-        sc.create_dataset("reason", data=_fixed(
-            ["" if s == "ok" else f"{s} for a test" for s in statuses], sdt), dtype=sdt)
-        sc.create_dataset("repeat", data=np.zeros(S, dtype=np.int64))
-        sc.create_dataset("diverged_step", data=np.array(
-            [5 if s == "diverged" else -1 for s in statuses], dtype=np.int64))
-        sc.create_dataset("wall_time_s", data=np.arange(S) * 0.5)
-        sc.create_dataset("group", data=np.zeros(S, dtype=np.int64))
-        sc.create_dataset("row", data=np.arange(S, dtype=np.int64))
-        params = sc.create_group("params")
-        for key in flats[0]:
-            vals = [fl[key] for fl in flats]
-            if isinstance(vals[0], list):
-                params.create_dataset(key, data=_fixed([json.dumps(v) for v in vals], sdt),
-                                          dtype=sdt)
-            elif isinstance(vals[0], str):
-                params.create_dataset(key, data=_fixed(vals, sdt), dtype=sdt)
-            else:
-                params.create_dataset(key, data=np.array(vals))
-        met = sc.create_group("metrics")
-        for j, m in enumerate(METRIC_NAMES):
-            vals = (1000.0 * np.arange(S) + j if results is None else
-                    np.array([r.metrics.get(m, np.nan) for r in results]))
-            met.create_dataset(m, data=vals)
-        g = f.create_group("arrays/g0")
-        g.attrs["n_rows"] = S
-        g.create_dataset("scenario_index", data=np.arange(S, dtype=np.int64))
-        per_row = ([synthetic_arrays(c, k) for k, c in enumerate(configs)] if results is None
-                   else [r.arrays for r in results])
-        for name in per_row[0]:
-            stacked = np.stack([r[name] for r in per_row])
-            ds = g.create_dataset(name, data=stacked, chunks=(1, *stacked.shape[1:]),
-                                  compression=compression, shuffle=True, fillvalue=np.nan)
-            ds.attrs["units"] = UNITS.get(name, "1")
-            ds.attrs["long_name"] = name.replace("_", " ")
-    return Path(path)
-
-
-def paper_configs(T: float = 0.5) -> list[ScenarioConfig]:
-    base = ScenarioConfig(T=T)
-    return [config_replace(base, {"name": n, **paper_changes(n)}) for n in PAPER]
-
-
-def write_synthetic_paper_study(path, T: float = 0.5, **kw) -> Path:
-    return write_synthetic_study(path, paper_configs(T), list(PAPER), axes=PAPER_AXES,
-                                 study_name="paper", **kw)
 
 
 class CountingFile(io.RawIOBase):

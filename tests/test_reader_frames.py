@@ -12,21 +12,14 @@ import h5py
 import numpy as np
 import pandas as pd
 import pytest
-from test_portable import TEXT, write_real_study
+from helpers import PORT_TEXT
 
 from fptmpc.analysis.reader import LevelError, open_study
 from fptmpc.engine.result import METRIC_NAMES
 
 
-@pytest.fixture(scope="module")
-def files(tmp_path_factory):
-    d = tmp_path_factory.mktemp("frames")
-    return {level: write_real_study(d / f"{level}.h5", level, rows=range(6))
-            for level in ("summary", "full", "metrics")}
-
-
-def test_dataframe_equals_the_stored_columns(files):
-    path = files["summary"]
+def test_dataframe_equals_the_stored_columns(port_files):
+    path = port_files["summary"]
     with open_study(path) as st:
         df = st.to_dataframe()
     with h5py.File(path, "r") as f:
@@ -55,8 +48,8 @@ def test_dataframe_equals_the_stored_columns(files):
     assert df.groupby("N", observed=True)["rms_force"].count().to_dict() == {6: 2, 8: 1}
 
 
-def test_to_xarray_selects_one_scenario_by_name(files):
-    with open_study(files["full"]) as st:
+def test_to_xarray_selects_one_scenario_by_name(port_files):
+    with open_study(port_files["full"]) as st:
         tab = st.to_xarray()
         one = tab.sel(scenario="port-00003")
         assert str(one["status"].values) == "diverged"
@@ -81,14 +74,14 @@ def test_to_xarray_selects_one_scenario_by_name(files):
             st.to_xarray(group=5)
 
 
-def test_levels_say_what_they_lack(files):
-    with open_study(files["summary"]) as st:
+def test_levels_say_what_they_lack(port_files):
+    with open_study(port_files["summary"]) as st:
         scn = st.scenario("port-00000")
         assert st.level == "summary" and scn["x_realized"].shape == (7,)
         assert scn["final_grad_norm"].shape == (6,) and scn["t"][1] == pytest.approx(0.05)
         with pytest.raises(LevelError, match="store level 'full'.*--store full"):
             scn["grad_norm"]
-    with open_study(files["metrics"]) as st:
+    with open_study(port_files["metrics"]) as st:
         scn = st.scenario("port-00000")
         assert scn.keys() == []
         with pytest.raises(LevelError, match="the table only"):
@@ -96,17 +89,17 @@ def test_levels_say_what_they_lack(files):
         assert st.to_dataframe().shape[0] == 8
 
 
-def test_reading_the_table_and_status_import_no_numba(files):
+def test_reading_the_table_and_status_import_no_numba(port_files):
     """``open_study(...).to_dataframe()`` and ``fptmpc status`` never load numba or the
     engine (the reader and the status command stay fast)."""
     script = textwrap.dedent(f"""
         import json, sys, time
         t0 = time.perf_counter()
         from fptmpc.analysis import open_study
-        df = open_study({str(files['summary'])!r}).to_dataframe()
+        df = open_study({str(port_files['summary'])!r}).to_dataframe()
         engine_after_table = "fptmpc.engine" in sys.modules
         from fptmpc.studies.cli import main
-        rc = main(["status", {str(files['summary'])!r}])
+        rc = main(["status", {str(port_files['summary'])!r}])
         print(json.dumps({{"rows": len(df), "rc": rc, "numba": "numba" in sys.modules,
                           "engine": engine_after_table,
                           "kernels": "fptmpc.engine.models" in sys.modules}}))
@@ -118,14 +111,14 @@ def test_reading_the_table_and_status_import_no_numba(files):
     assert out == {"rows": 8, "rc": 0, "numba": False, "engine": False, "kernels": False}
 
 
-def test_run_history_and_record_are_readable(files):
-    with open_study(files["full"]) as st:
+def test_run_history_and_record_are_readable(port_files):
+    with open_study(port_files["full"]) as st:
         (run,) = st.runs
         assert run["mode"] == "fresh" and run["outcome"] == "finished"
         assert run["completed"] == 6 and run["pending_at_start"] == 8
         assert run["python_version"] == sys.version.split()[0]
         assert st.attrs["hdf5_version"] == h5py.version.hdf5_version
-        assert st.attrs["study_text"] == TEXT
+        assert st.attrs["study_text"] == PORT_TEXT
 
 
 def test_open_study_reads_a_file_while_a_run_writes_it(tmp_path):
@@ -133,7 +126,7 @@ def test_open_study_reads_a_file_while_a_run_writes_it(tmp_path):
     arrays) while the writer is still open, and status counts agree."""
     import pickle
 
-    from test_portable import TEXT as PORT
+    from helpers import PORT_TEXT as PORT
 
     from fptmpc.engine.closed_loop import run_scenario
     from fptmpc.studies.spec import parse_study
