@@ -68,6 +68,7 @@ def test_controller_params_reject_bad_values(kwargs, field):
 
 
 @pytest.mark.parametrize("plant", [EXACT, VanDerPol(m=0.8, k=4.0, mu=1.5)])
+@pytest.mark.slow
 def test_exact_model_without_adaptation_realizes_desired(plant):
     """Approximate = Exact, deformation off: q̈ = q̈Des and q follows the reference exactly."""
     dt, S = 1e-3, 3000

@@ -130,6 +130,8 @@ def crash_study(tmp_path: Path) -> Path:
     return path
 
 
+@pytest.mark.slow
+@pytest.mark.subprocess
 def test_killed_run_keeps_finished_rows_and_resumes(tmp_path):
     study_file = crash_study(tmp_path)
     out = tmp_path / "crash.h5"
@@ -212,6 +214,7 @@ def test_killed_run_keeps_finished_rows_and_resumes(tmp_path):
     assert "tiny-bound: diverged: " in st.stdout and "bound_x = 0.05" in st.stdout
 
 
+@pytest.mark.slow
 def test_run_figures_on_any_study_draws_its_default_figures(tmp_path, capsys):
     """--figures on a study that is not the paper's draws what `fptmpc figures FILE -o DIR`
     draws for it (the study-level metrics figure), instead of refusing after or before."""

@@ -30,6 +30,7 @@ def test_every_shipped_study_file_is_covered():
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+@pytest.mark.slow
 def test_show_on_each_shipped_study(path, capsys):
     study = load_study(path)
     sc = study.expand()

@@ -20,6 +20,8 @@ ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "fptmpc.studies.cli"]
 MESSAGE = "finished scenarios are kept, run the same command again to resume"
 
+pytestmark = [pytest.mark.slow, pytest.mark.subprocess]
+
 
 def long_study(tmp_path: Path) -> Path:
     """The paper's 8 scenarios at T = 1 s, 100 repeats each: far more than the test waits."""
@@ -137,6 +139,7 @@ def test_a_signal_flushes_and_stops_cleanly(signum, to_group, rc, what, tmp_path
     (signal.SIGINT, True, 130, "interrupted"),
     (signal.SIGTERM, False, 143, "stopped by SIGTERM"),
 ])
+@pytest.mark.cluster
 def test_a_signal_while_the_cluster_starts_stops_the_run(signum, to_group, rc, what,
                                                          tmp_path):
     """Sent as the first worker process appears, the signal lands while LocalCluster starts

@@ -224,6 +224,7 @@ class _RecordingPlanner(EnginePlanner):
         return out
 
 
+@pytest.mark.slow
 def test_newton_in_the_loop_reports_its_kkt_points():
     """Newton either keeps the loop bounded, or the run reports the divergence; every horizon
     it calls converged is a minimum (exactly N−2 negative eigenvalues of J, i.e. a positive
@@ -315,6 +316,7 @@ def _vanderpol(cfg, approx_equals_exact=False):
     return config_replace(cfg, {"nominal.omega": 2.0, **ch})
 
 
+@pytest.mark.slow
 def test_loop_is_generic_over_the_plant():
     """Van der Pol plant, controller model and generator: bounded, and with Approximate =
     Exact and adaptation off the realized acceleration is the desired one to round-off."""

@@ -145,6 +145,9 @@ for what, kw in attempts.items():
 """
 
 
+@pytest.mark.slow
+@pytest.mark.cluster
+@pytest.mark.subprocess
 def test_embedded_cluster_is_tls_and_refuses_another_process(client):
     addr = client.scheduler.address
     assert addr.startswith("tls://127.0.0.1:")
@@ -166,6 +169,8 @@ def _set_version(value: str) -> None:
     fptmpc.__version__ = value
 
 
+@pytest.mark.slow
+@pytest.mark.cluster
 def test_workers_with_another_fptmpc_are_refused(client, tmp_path):
     import fptmpc
 
@@ -196,6 +201,8 @@ def test_workers_with_another_fptmpc_are_refused(client, tmp_path):
     check_worker_versions(client)  # restored: no error
 
 
+@pytest.mark.slow
+@pytest.mark.cluster
 def test_a_worker_joining_mid_run_with_another_fptmpc_is_left_out(tmp_path):
     """A worker that joins during a run and runs another fptmpc gets no task: it is
     checked when first seen, named on the progress stream and in the report, and every
@@ -245,6 +252,8 @@ def test_a_worker_joining_mid_run_with_another_fptmpc_is_left_out(tmp_path):
 # ------------------------------------------------------------------ in-process mode
 
 
+@pytest.mark.slow
+@pytest.mark.cluster
 def test_serial_mode_gives_the_files_a_local_cluster_gives(client, tmp_path, capsys):
     study_file = tmp_path / "small.toml"
     study_file.write_text(SMALL)
@@ -270,6 +279,8 @@ def test_serial_mode_gives_the_files_a_local_cluster_gives(client, tmp_path, cap
     np.testing.assert_array_equal(stored(again)["status"], a["status"])
 
 
+@pytest.mark.slow
+@pytest.mark.cluster
 def test_run_study_file_on_your_own_client(client, tmp_path):
     """The Python route of docs/cluster.md for users who build their own Client."""
     from fptmpc.studies.runner import run_study_file
@@ -286,6 +297,8 @@ def test_run_study_file_on_your_own_client(client, tmp_path):
 # ---------------------------------------------------- registrations travel with tasks
 
 
+@pytest.mark.slow
+@pytest.mark.cluster
 def test_registered_plant_travels_with_the_task_and_does_not_outlive_it(client, tmp_path):
     registry.register_plant("test-pendulum", make_pendulum())
     try:
@@ -376,6 +389,7 @@ def test_bad_cluster_options_are_one_line_messages_before_any_file(extra, expect
     assert not list(tmp_path.glob("out.h5*"))  # no file, no lock
 
 
+@pytest.mark.slow
 def test_unreachable_scheduler_fails_fast_leaving_no_file(tmp_path, capsys):
     assert cluster.DEFAULT_CONNECT_TIMEOUT_S <= 30  # the issue's bound for the default
     (tmp_path / "small.toml").write_text(SMALL)
@@ -390,6 +404,7 @@ def test_unreachable_scheduler_fails_fast_leaving_no_file(tmp_path, capsys):
     assert "Traceback" not in err and not list(tmp_path.glob("u.h5*"))
 
 
+@pytest.mark.slow
 def test_a_port_that_is_no_scheduler_fails_within_the_timeout(tmp_path, capsys):
     """A port that accepts and then says nothing (or HTTP, like the dashboard's 8787) made
     the Dask client wait without end despite --connect-timeout."""
@@ -417,6 +432,8 @@ def test_version_option(capsys):
     assert capsys.readouterr().out.strip() == f"fptmpc {fptmpc.__version__}"
 
 
+@pytest.mark.slow
+@pytest.mark.cluster
 def test_waiting_for_workers_says_so_then_gives_up(tmp_path, capsys, monkeypatch):
     """A scheduler without workers: a notice after a few seconds, then --wait-workers
     fails the run before any file is created."""
@@ -488,6 +505,7 @@ def test_progress_bar_starts_at_the_first_result():
     assert "3/10" in text
 
 
+@pytest.mark.slow
 def test_the_dashboard_line_of_an_external_scheduler_is_probed():
     """The link is printed only if it serves a page from here (a scheduler started with
     --no-dashboard still lists its HTTP port, which answers 404)."""

@@ -28,6 +28,8 @@ T = 0.2
 "controller.A" = [-3.0, -0.3]
 """
 
+pytestmark = [pytest.mark.slow]
+
 
 def write_credentials(folder: Path, sec: Security) -> dict[str, str]:
     """PEM files of a self-signed certificate that is its own CA (what a site CA issues)."""
@@ -48,24 +50,30 @@ def tls_cluster(tmp_path_factory):
     creds = write_credentials(folder, Security.temporary())
     flags = ["--tls-ca-file", creds["ca"], "--tls-cert", creds["cert"], "--tls-key",
              creds["key"]]
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    addr = f"tls://127.0.0.1:{port}"
+    # the scheduler picks its own free port (--port 0) and writes its address to a file:
+    # no port is chosen here and then raced for by another process or pytest-xdist worker
+    import json
+
+    sched_file = folder / "scheduler.json"
     sched = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler",
-                              "--protocol", "tls", "--host", "127.0.0.1", "--port", str(port),
-                              "--no-dashboard", *flags],
+                              "--protocol", "tls", "--host", "127.0.0.1", "--port", "0",
+                              "--scheduler-file", str(sched_file), "--no-dashboard", *flags],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    addr = ""
+    deadline = time.time() + 60
+    while time.time() < deadline and not addr:
+        try:
+            addr = json.loads(sched_file.read_text())["address"]
+        except (OSError, ValueError, KeyError):
+            time.sleep(0.2)
+    if not addr:  # the file is written once the scheduler listens
+        sched.kill()
+        sched.wait()
+        pytest.fail(f"the TLS scheduler wrote no {sched_file.name} within 60 s")
     worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", addr,
                                "--nthreads", "1", "--nworkers", "1", "--host", "127.0.0.1",
                                "--no-dashboard", *flags],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 60
-    while time.time() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                break
-        time.sleep(0.2)
     try:
         yield addr, flags, folder
     finally:
@@ -79,6 +87,8 @@ def tls_cluster(tmp_path_factory):
                 p.wait()
 
 
+@pytest.mark.cluster
+@pytest.mark.subprocess
 def test_run_on_a_tls_cluster_with_certificate_options(tls_cluster, tmp_path, capsys):
     addr, flags, _ = tls_cluster
     study = tmp_path / "tls.toml"
@@ -91,6 +101,8 @@ def test_run_on_a_tls_cluster_with_certificate_options(tls_cluster, tmp_path, ca
     assert read_status(out).counts["ok"] == 2
 
 
+@pytest.mark.cluster
+@pytest.mark.subprocess
 def test_a_tls_cluster_refuses_clients_without_its_credentials(tls_cluster, tmp_path, capsys):
     addr, _, _ = tls_cluster
     study = tmp_path / "tls.toml"
@@ -111,6 +123,8 @@ def test_a_tls_cluster_refuses_clients_without_its_credentials(tls_cluster, tmp_
     assert not list(tmp_path.glob("*.h5*"))
 
 
+@pytest.mark.cluster
+@pytest.mark.subprocess
 def test_tls_credentials_from_the_dask_config(tls_cluster):
     addr, _, folder = tls_cluster
     with pytest.raises(ClusterError, match="a tls:// scheduler needs credentials"):
@@ -127,6 +141,8 @@ def test_tls_credentials_from_the_dask_config(tls_cluster):
         assert c.run(lambda: 7) == {w: 7 for w in c.nthreads()}
 
 
+@pytest.mark.cluster
+@pytest.mark.subprocess
 def test_tls_mistakes_name_the_flag_to_fix(tls_cluster, tmp_path):
     """Each common TLS mistake gets its own message: files that are not PEM or do not
     belong together are named before any connection; a failed handshake says which side

@@ -38,6 +38,7 @@ def _random_problem(model, cost, N, seed):
 @pytest.mark.parametrize("model", list(MODELS))
 @pytest.mark.parametrize("cost", list(COSTS))
 @pytest.mark.parametrize("N", [6, 40])
+@pytest.mark.slow
 def test_gradient_and_jacobian_match_central_differences(model, cost, N):
     prob, z = _random_problem(MODELS[model], COSTS[cost], N, seed=N)
     g = prob.gradient(z)
@@ -96,6 +97,7 @@ def test_softened_second_derivative_is_zero_at_zero_for_alpha_2():
     assert TamedPowerCost(A_x=0.1, alpha_x=2.0).tracking(1e-3)[2] == pytest.approx(2.0, rel=1e-3)
 
 
+@pytest.mark.slow
 def test_a_new_plant_is_one_small_class_and_the_horizon_kernels_are_generic():
     # the example of the engine.models docstring, run through the generic horizon code
     namespace: dict = {}
@@ -154,6 +156,7 @@ EXPRESSIONS = {
 
 
 @pytest.mark.parametrize("name", list(EXPRESSIONS))
+@pytest.mark.slow
 def test_generated_partials_match_central_differences(name):
     text, params, sample = EXPRESSIONS[name]
     plant = engine.ExpressionPlant(text, params=params)
@@ -208,6 +211,8 @@ print(json.dumps({{"module": p.derivs.py_func.__module__, "sympy": "sympy" in sy
 """
 
 
+@pytest.mark.slow
+@pytest.mark.subprocess
 def test_the_kernel_is_the_same_in_every_process_and_later_ones_skip_sympy(tmp_path):
     import json
     import os

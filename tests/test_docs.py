@@ -28,6 +28,8 @@ import tokenize
 from collections.abc import Iterator
 from pathlib import Path, PurePosixPath
 
+import pytest
+
 from fptmpc.studies.cli import main
 from fptmpc.studies.cli_fields import REGENERATE, field_rows, format_markdown, format_text
 
@@ -226,6 +228,7 @@ def test_scanner_finds_each_kind_of_bad_reference(tmp_path, monkeypatch):
     assert lines == [2, 3, 4, 4, 6, 7], found
 
 
+@pytest.mark.slow
 def test_no_tracked_file_refers_to_a_file_outside_the_repository():
     assert len(TRACKED) > 20 and "docs/method.md" in TRACKED_SET
     problems = find_bad_references()
@@ -250,6 +253,7 @@ def test_method_md_sections_are_numbered():
     assert {"1", "2", "3", "4", "5", "6", "7"} <= sections, sorted(sections)
 
 
+@pytest.mark.slow
 def test_every_cited_method_section_exists():
     sections = method_sections()
     problems = []
@@ -267,6 +271,7 @@ def test_every_cited_method_section_exists():
 # --------------------------------------------------------------------------- field reference
 
 
+@pytest.mark.subprocess
 def test_fields_md_is_current():
     """docs/fields.md must equal the output of `fptmpc fields --markdown`, run as a command
     in a fresh process (only the built-in plant kinds registered); regenerate it after a

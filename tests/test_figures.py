@@ -180,6 +180,7 @@ def test_missing_or_pending_paper_scenarios_are_named(tmp_path):
         write_paper_outputs(pend, tmp_path / "o2")
 
 
+@pytest.mark.slow
 def test_non_paper_study_gets_per_scenario_sets(tmp_path):
     cfgs = paper_configs()[:3]
     path = write_synthetic_study(tmp_path / "grid.h5", cfgs, ["grid-00000", "grid-00001",
@@ -199,6 +200,7 @@ def test_non_paper_study_gets_per_scenario_sets(tmp_path):
         write_figures(path, tmp_path / "f2", scenarios=["nope"])
 
 
+@pytest.mark.slow
 def test_summary_table_and_small_multiples(syn, tmp_path):
     paths = write_summary(open_study(syn), tmp_path)
     rows = list(csv.DictReader((tmp_path / "summary.csv").open()))
@@ -240,6 +242,7 @@ def test_summary_table_and_small_multiples(syn, tmp_path):
         assert summary_markdown(st).count("\n| ") == 9  # header + 8 rows
 
 
+@pytest.mark.slow
 def test_cli_figures_and_summary(syn, tmp_path, capsys):
     parser = argparse.ArgumentParser(prog="fptmpc")
     add_analysis_parsers(parser.add_subparsers(dest="command"))
@@ -266,6 +269,7 @@ def real(tmp_path_factory):
     return write_real_paper_study(tmp_path_factory.mktemp("real") / "paper.h5")
 
 
+@pytest.mark.slow
 def test_real_file_figures_and_summary(real, tmp_path):
     with open_study(real) as st:
         assert st.names == list(PAPER)
@@ -303,6 +307,7 @@ def test_real_file_figures_and_summary(real, tmp_path):
     np.testing.assert_array_equal([float(r["rms_realized_nominal"]) for r in rows], want)
 
 
+@pytest.mark.slow
 def test_non_paper_study_draws_the_study_figure_unless_asked(tmp_path, capsys):
     cfgs = paper_configs()[:3]
     path = write_synthetic_study(tmp_path / "grid.h5", cfgs, ["g-0", "g-1", "g-2"],
@@ -314,6 +319,7 @@ def test_non_paper_study_draws_the_study_figure_unless_asked(tmp_path, capsys):
     assert_not_blank(tmp_path / "f" / "summary_metrics.png")
 
 
+@pytest.mark.slow
 def test_figures_say_which_store_level_they_need(tmp_path, capsys):
     """A summary-level file draws the trajectories (sampled) and leaves out the
     gradient-norm and eigenvalue figures with the level they need; a metrics-level file
@@ -342,6 +348,7 @@ def test_figures_say_which_store_level_they_need(tmp_path, capsys):
     assert rc == 2 and "nothing to draw" in err and "fptmpc summary" in err
 
 
+@pytest.mark.slow
 def test_paper_study_without_arrays_gets_its_study_level_figure(tmp_path, capsys):
     """The paper study stored at the metrics level keeps none of Figs. 2-25's arrays:
     `fptmpc figures` draws its summary-metrics figure, says which figures it skipped and
@@ -362,6 +369,7 @@ def test_paper_study_without_arrays_gets_its_study_level_figure(tmp_path, capsys
     assert "--all" not in out  # per-scenario sets cannot be drawn from this file either
 
 
+@pytest.mark.slow
 def test_metric_grid_legend_has_only_the_combinations_that_exist(tmp_path):
     """Named scenarios need not span the product of their overrides: two named scenarios
     over controller.A x cost.A_x give two lines, not four; the x axis carries its unit."""

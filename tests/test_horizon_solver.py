@@ -79,6 +79,7 @@ def test_solve_validates_only_the_changing_inputs(monkeypatch):
 
 
 @pytest.mark.parametrize("method", KERNEL_METHODS + ("ipopt",))
+@pytest.mark.slow
 def test_history_has_exactly_iterations_plus_one_finite_entries(method):
     for h in random_horizons(6, seed=3, N=(6, 30), dt=(1e-3, 5e-2)):
         prob = h.problem
@@ -181,6 +182,8 @@ def test_newton_without_a_usable_kkt_factor_is_solver_failed_not_nonfinite(metho
     assert "no usable KKT factor" in sol.detail
 
 
+@pytest.mark.slow
+@pytest.mark.subprocess
 def test_the_solver_kernel_is_ready_when_the_solver_is_built():
     """time_s of the first solve is the solve's: building the solver compiles or loads the
     kernel (a zero-iteration call), so in a fresh process its signature exists before any

@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 _PROBE = """
@@ -20,6 +22,8 @@ out = {"file": fptmpc.__file__, "engine_file": fptmpc.engine.__file__,
                      if importlib.util.find_spec(t) is not None]}
 print(json.dumps(out))
 """
+
+pytestmark = [pytest.mark.slow, pytest.mark.subprocess]
 
 
 def test_pip_install_gives_one_namespace(tmp_path):

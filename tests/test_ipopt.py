@@ -105,6 +105,8 @@ def test_without_casadi_the_method_is_refused_with_the_install_command(monkeypat
     assert res.status == "failed" and HINT in res.reason
 
 
+@pytest.mark.slow
+@pytest.mark.subprocess
 def test_cli_without_casadi_prints_the_install_command_not_a_traceback(tmp_path):
     study = tmp_path / "s.toml"
     study.write_text('[study]\nname = "s"\n[base]\nT = 0.1\nsolver.method = "ipopt"\n')
@@ -149,6 +151,7 @@ def test_a_plant_casadi_cannot_trace_is_refused_by_name():
     ("u*exp(-0.1*x) - k*sqrt(1 + x**2) + tanh(v) - abs(v)*v + min(x, 0.5) - max(v, -1)"
      " + atan2(x, 2.0) - k*log(1 + x**2) - sign(v)*0.01 + pi*cosh(0.1*x)", {"k": 5.0}),
 ])
+@pytest.mark.slow
 def test_ipopt_solves_expression_plants_built_from_their_expression(text, params):
     """An expression plant's f reaches CasADi from its validated expression (its numba
     body cannot be traced); IPOPT's answer is checked by the engine's own ∇Φ and J."""
@@ -162,6 +165,7 @@ def test_ipopt_solves_expression_plants_built_from_their_expression(text, params
     assert (int(np.sum(ev > 0)), int(np.sum(ev < 0))) == (8, 4)
 
 
+@pytest.mark.slow
 def test_ipopt_converged_means_the_engines_tolerance_was_met():
     """IPOPT stops by its own scaled criteria; "converged" needs ‖∇Φ‖ < tol as well, else
     the status is tolerance_not_met with both in ``detail``; inertia is always given."""

@@ -36,6 +36,8 @@ def _probe() -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
+@pytest.mark.subprocess
 def test_a_second_process_loads_the_kernels_instead_of_compiling():
     first = _probe()           # compiles, or loads what an earlier test compiled
     second = _probe()
@@ -76,6 +78,7 @@ def test_a_plant_module_edit_changes_its_binding_key(tmp_path, monkeypatch):
     assert ref1[0] == ref2[0] == "my_spring_plant:derivs" and ref1[1] != ref2[1]
 
 
+@pytest.mark.slow
 def test_a_plant_defined_in_a_function_is_compiled_in_memory():
     from numba import njit
 

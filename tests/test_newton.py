@@ -18,6 +18,7 @@ def dense_is_minimum(prob, z):
     return int(np.sum(ev < 0)) == prob.n and not small.any()
 
 
+@pytest.mark.slow
 def test_newton_reaches_a_verified_minimum_on_99_percent_of_random_horizons():
     ok, failures = 0, []
     for h in SAMPLE:
@@ -37,6 +38,7 @@ def test_newton_reaches_a_verified_minimum_on_99_percent_of_random_horizons():
     assert ok >= 0.99 * len(SAMPLE), failures
 
 
+@pytest.mark.slow
 def test_newton_iteration_counts_against_ipopt():
     """Same NLP, same start (IPOPT through CasADi, multipliers started at 0): Newton needs
     no more iterations than IPOPT in the median, and fewer in the worst case."""

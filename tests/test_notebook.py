@@ -7,10 +7,13 @@ from pathlib import Path
 
 import h5py
 import nbformat
+import pytest
 from helpers import PAPER, write_real_paper_study
 from nbclient import NotebookClient
 
 NOTEBOOK = Path(__file__).parents[1] / "analysis" / "notebooks" / "paper_figures.ipynb"
+
+pytestmark = [pytest.mark.slow, pytest.mark.subprocess]
 
 
 def test_paper_notebook_executes(tmp_path, monkeypatch):

@@ -29,6 +29,7 @@ def _as_expression(cfg: engine.ScenarioConfig, role: str, text: str) -> dict:
     return changes
 
 
+@pytest.mark.slow
 def test_duffing_and_the_equivalent_expression_give_identical_results():
     base = engine.config_replace(engine.ScenarioConfig(), {"T": 1.0})
     changes = {}
@@ -45,6 +46,7 @@ def test_duffing_and_the_equivalent_expression_give_identical_results():
         np.testing.assert_allclose(b.arrays[name], a.arrays[name], rtol=1e-12, atol=1e-15)
 
 
+@pytest.mark.slow
 def test_the_three_roles_are_independent_plants():
     """An approximate Duffing controls an exact pendulum-like plant planned by van der Pol."""
     changes = {"T": 1.0, "generator.kind": "vanderpol", "generator.params.k": 25.0,
@@ -137,6 +139,8 @@ def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
                           env=dict(os.environ), timeout=600)
 
 
+@pytest.mark.slow
+@pytest.mark.subprocess
 def test_the_pendulum_study_runs_end_to_end_through_the_cli(tmp_path):
     out = tmp_path / "pendulum.h5"
     run = _cli("run", str(ROOT / "studies" / "pendulum.toml"), "-o", str(out),
@@ -175,6 +179,8 @@ def test_the_pendulum_study_runs_end_to_end_through_the_cli(tmp_path):
     assert "full" in figs.stdout + figs.stderr
 
 
+@pytest.mark.slow
+@pytest.mark.subprocess
 def test_the_example_script_runs(tmp_path):
     script = ROOT / "examples" / "expression_plant.py"
     done = subprocess.run([sys.executable, str(script), "--out", str(tmp_path)],
@@ -229,6 +235,8 @@ print(len(scenarios), "sympy" in sys.modules, "numba" in sys.modules and bool(ge
 """
 
 
+@pytest.mark.slow
+@pytest.mark.subprocess
 def test_validating_a_study_neither_runs_sympy_nor_compiles(tmp_path):
     env = dict(os.environ, FPTMPC_CACHE_DIR=str(tmp_path))
     out = subprocess.run([sys.executable, "-c", _LAZY, str(ROOT / "studies" / "pendulum.toml")],

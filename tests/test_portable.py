@@ -34,6 +34,8 @@ def nc_groups(ds: netCDF4.Dataset, prefix: str = "") -> dict[str, netCDF4.Group]
 
 
 @pytest.mark.parametrize("level", LEVELS)
+@pytest.mark.slow
+@pytest.mark.subprocess
 def test_hdf5_format_and_filters_every_build_has(port_files, level):
     with h5py.File(port_files[level], "r") as f:
 
@@ -88,6 +90,7 @@ def test_netcdf4_library_reads_every_variable_with_dimensions_and_units(port_fil
 
 @pytest.mark.parametrize("engine", ["netcdf4", "h5netcdf"])
 @pytest.mark.parametrize("level", LEVELS)
+@pytest.mark.slow
 def test_xarray_opens_every_group_with_named_dims_coords_units(port_files, level, engine):
     path = port_files[level]
     groups = ["scenarios", "scenarios/params", "scenarios/metrics", "runs"]

@@ -146,6 +146,7 @@ def test_pending_rows_read_as_nan(tmp_path):
         assert [s.name for s in st.select(status="ok")] == ["a"]
 
 
+@pytest.mark.slow
 def test_reading_one_scenario_touches_only_its_chunks(tmp_path):
     """10,000 scenarios, one row per chunk: fetching one scenario's arrays reads a
     tiny, bounded number of bytes, independent of where the row is."""

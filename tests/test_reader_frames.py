@@ -18,6 +18,7 @@ from fptmpc.analysis.reader import LevelError, open_study
 from fptmpc.engine.result import METRIC_NAMES
 
 
+@pytest.mark.slow
 def test_dataframe_equals_the_stored_columns(port_files):
     path = port_files["summary"]
     with open_study(path) as st:
@@ -89,6 +90,7 @@ def test_levels_say_what_they_lack(port_files):
         assert st.to_dataframe().shape[0] == 8
 
 
+@pytest.mark.subprocess
 def test_reading_the_table_and_status_import_no_numba(port_files):
     """``open_study(...).to_dataframe()`` and ``fptmpc status`` never load numba or the
     engine (the reader and the status command stay fast)."""
@@ -121,6 +123,8 @@ def test_run_history_and_record_are_readable(port_files):
         assert st.attrs["study_text"] == PORT_TEXT
 
 
+@pytest.mark.slow
+@pytest.mark.subprocess
 def test_open_study_reads_a_file_while_a_run_writes_it(tmp_path):
     """SWMR: a writer in another process adds rows; open_study sees them (table and
     arrays) while the writer is still open, and status counts agree."""

@@ -63,6 +63,8 @@ def stored_equals_direct(path: Path, scenarios) -> int:
     return len(scenarios)
 
 
+@pytest.mark.slow
+@pytest.mark.cluster
 def test_local_cluster_study_equals_direct_runs(client, tmp_path):
     study = parse_study(GRID, source="grid.toml")
     sc = study.expand()
@@ -119,6 +121,9 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
+@pytest.mark.cluster
+@pytest.mark.subprocess
 def test_scheduler_option_uses_an_external_dask_cluster(tmp_path, capsys):
     """A real `dask scheduler` + `dask worker` pair, reached as HOST:PORT (no scheme) and
     through the scheduler file the scheduler writes."""
@@ -178,6 +183,8 @@ def test_scheduler_option_uses_an_external_dask_cluster(tmp_path, capsys):
                 p.wait()
 
 
+@pytest.mark.slow
+@pytest.mark.cluster
 def test_study_completes_when_a_worker_is_killed(client, tmp_path):
     """SIGKILL one worker process after the first batch: its tasks are rescheduled on
     the restarted/remaining worker and every scenario still finishes."""

@@ -58,6 +58,7 @@ def study_file(tmp_path_factory):
     return path
 
 
+@pytest.mark.slow
 def test_rows_are_the_stored_metrics(study_file):
     with open_study(study_file) as study:
         rows = sf.solver_rows(study)
@@ -77,6 +78,7 @@ def test_rows_are_the_stored_metrics(study_file):
             assert r.B_x == scn.params["cost.B_x"]
 
 
+@pytest.mark.slow
 def test_tracking_figure_plots_the_stored_points(study_file):
     with open_study(study_file) as study:
         rows = sf.solver_rows(study)
@@ -96,6 +98,7 @@ def test_tracking_figure_plots_the_stored_points(study_file):
         assert drawn == sum(r.status == "ok" and not r.certificate for r in rows) > 0
 
 
+@pytest.mark.slow
 def test_time_figure_plots_time_per_horizon_and_medians(study_file):
     with open_study(study_file) as study:
         rows = sf.solver_rows(study)
@@ -133,6 +136,7 @@ def test_contraction_figure_plots_every_certified_horizon(study_file):
             np.testing.assert_array_equal(np.asarray(coll.get_offsets()), want)
 
 
+@pytest.mark.slow
 def test_summary_table_and_saved_files(study_file, tmp_path):
     with open_study(study_file) as study:
         rows = sf.solver_rows(study)

@@ -70,6 +70,7 @@ def test_newton_matches_an_independent_nlp_solve_on_small_horizons(alpha_x, A_x,
     np.testing.assert_allclose(sol.u, r.x[4:], atol=1e-4)
 
 
+@pytest.mark.slow
 def test_on_nonconvex_large_horizons_both_solutions_are_verified_minima():
     prob = paper_problem(12, 6.0, 0.05)
     sol = engine.solve_horizon(prob, method="newton")
@@ -204,6 +205,7 @@ def test_jtj_eigenvalues_equal_dense_eigvalsh_of_jtj():
         assert np.all(ev >= 0) and np.all(np.diff(ev) >= 0)
 
 
+@pytest.mark.slow
 def test_banded_and_extreme_eigenvalue_paths_agree_with_dense():
     prob = paper_problem(120, 2.0, 0.05)  # 354 unknowns: the banded LAPACK path
     z = engine.solve_horizon(prob, method="fpt").z

@@ -179,6 +179,7 @@ def test_rows_round_trip_exactly_and_status_is_written(tmp_path, study, results,
 
 @pytest.mark.parametrize("level, kw", [("summary", {}), ("summary", {"float32": True}),
                                        ("metrics", {})])
+@pytest.mark.slow
 def test_results_reduced_on_the_worker_give_the_same_file(tmp_path, study, results, level, kw):
     """run_batch reduces results to the stored form before they cross the network
     (reduce_result); the file equals one written from the full results."""
@@ -331,6 +332,7 @@ def test_run_report_counts_what_the_store_recorded(tmp_path):
     assert read_status(tmp_path / "c.h5").counts["failed"] == 1
 
 
+@pytest.mark.slow
 def test_resume_same_study_refuse_other_study_or_level_overwrite(tmp_path, study, results):
     st, sc = study
     path = tmp_path / "st.h5"
@@ -481,6 +483,8 @@ def test_lookup3_matches_hdf5_superblock_checksum(tmp_path, study):
     assert not clear_open_flags(path)  # cleanly closed: nothing to clear
 
 
+@pytest.mark.slow
+@pytest.mark.subprocess
 def test_killed_writer_leaves_a_readable_file_that_resumes(tmp_path, study, results):
     """SIGKILL a process holding the SWMR writer: every written row survives, and the
     next StudyStore.open verifies the writer is dead, clears its open-for-write flag and

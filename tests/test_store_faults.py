@@ -109,6 +109,7 @@ def test_header_checks_match_hdf5(tmp_path, result):
         inspect_file(bad_sum)
 
 
+@pytest.mark.slow
 def test_probe_bounds_an_swmr_open_that_would_hang(tmp_path, result):
     """An SWMR read of a truncated file retries for minutes inside HDF5; the probe
     gives up after its time limit and says so."""
@@ -124,6 +125,8 @@ def test_probe_bounds_an_swmr_open_that_would_hang(tmp_path, result):
     assert probe_open(good) is None
 
 
+@pytest.mark.slow
+@pytest.mark.subprocess
 def test_every_command_answers_a_damaged_file_in_one_line_within_5_s(tmp_path, result):
     files = damaged_files(tmp_path, result)
     study = tmp_path / "dmg.toml"
@@ -165,6 +168,8 @@ def test_every_command_answers_a_damaged_file_in_one_line_within_5_s(tmp_path, r
     assert sorted(p.name for p in tmp_path.glob("*.lock")) == []
 
 
+@pytest.mark.slow
+@pytest.mark.subprocess
 def test_ok_rows_with_unreadable_or_nan_arrays_are_found_and_resume_refuses(tmp_path,
                                                                             result):
     path = tmp_path / "s.h5"
@@ -192,6 +197,8 @@ def test_ok_rows_with_unreadable_or_nan_arrays_are_found_and_resume_refuses(tmp_
     (lambda f: f["scenarios/row"].__setitem__(2, 99), "1 rows point outside /arrays/g0"),
     ("header", "/scenarios/params/T cannot be read"),
 ])
+@pytest.mark.slow
+@pytest.mark.subprocess
 def test_check_finds_a_damaged_or_altered_table_and_resume_refuses(tmp_path, result, tamper,
                                                                    problem):
     """Damage outside the finished rows' arrays: an unknown status, an id that is not its
@@ -217,6 +224,8 @@ def test_check_finds_a_damaged_or_altered_table_and_resume_refuses(tmp_path, res
     assert "--overwrite" not in str(info.value) and "fptmpc check" in str(info.value)
 
 
+@pytest.mark.slow
+@pytest.mark.subprocess
 def test_file_held_by_a_reader_is_named_and_never_overwrite(tmp_path, result):
     path = tmp_path / "held.h5"
     st, sc = write_study(path, result)
@@ -238,6 +247,8 @@ def test_file_held_by_a_reader_is_named_and_never_overwrite(tmp_path, result):
         assert store.pending() == [4, 5]
 
 
+@pytest.mark.slow
+@pytest.mark.subprocess
 def test_read_only_file_and_directory_get_messages(tmp_path, result):
     path = tmp_path / "ro.h5"
     st, sc = write_study(path, result)
@@ -295,6 +306,8 @@ def small_disk(d: Path, size: str):
             subprocess.run(["umount", str(d)], check=True)
 
 
+@pytest.mark.slow
+@pytest.mark.subprocess
 def test_disk_full_keeps_finished_rows_and_resumes(tmp_path, result):
     """ENOSPC at a write: StoreDiskFull names the finished rows, the store keeps the file
     open until a close after space was freed succeeds, and the same study then resumes
@@ -381,6 +394,8 @@ def test_disk_full_keeps_finished_rows_and_resumes(tmp_path, result):
         assert not lock_path(out).exists()
 
 
+@pytest.mark.slow
+@pytest.mark.subprocess
 def test_cli_run_on_a_full_disk_exits_with_the_message_and_resumes(tmp_path):
     text = ('[study]\nname = "disk"\nrepeats = 80\n[store]\nlevel = "full"\n'
             '[base]\nT = 1.0\n')
@@ -431,6 +446,8 @@ def _cli_disk_full_injected(tmp_path: Path, study: Path) -> None:
 
 
 
+@pytest.mark.slow
+@pytest.mark.subprocess
 def test_a_study_file_given_for_results_is_named_as_such(tmp_path):
     study = tmp_path / "s.toml"
     study.write_text(TEXT)
@@ -441,6 +458,7 @@ def test_a_study_file_given_for_results_is_named_as_such(tmp_path):
     assert "damaged" not in res.stderr
 
 
+@pytest.mark.subprocess
 def test_holder_messages_stay_on_one_line(tmp_path):
     """A holder whose command line has a newline in an argument (python -c "...\n...")
     is named on one line, the newline escaped, in /proc listings and lock records."""

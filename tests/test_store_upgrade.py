@@ -55,6 +55,7 @@ def test_schema1_is_read_as_is(v1):
         assert st.runs == []
 
 
+@pytest.mark.slow
 def test_upgrade_converts_every_value(v1, capsys):
     before = {}
     with open_study(v1) as st:
