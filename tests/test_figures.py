@@ -15,11 +15,12 @@ import h5py
 import matplotlib.image as mpimg
 import numpy as np
 import pytest
-from test_reader import (
+from helpers import (
     PAPER,
     PAPER_AXES,
     paper_configs,
     synthetic_arrays,
+    write_real_paper_study,
     write_synthetic_paper_study,
     write_synthetic_study,
 )
@@ -29,7 +30,6 @@ from fptmpc.analysis.reader import open_study
 from fptmpc.analysis.tables import plot_metric_grid, summary_markdown, write_summary
 from fptmpc.cli import main
 from fptmpc.cli.analysis import add_analysis_parsers, write_figures, write_paper_outputs
-from fptmpc.engine.config import ScenarioConfig
 from fptmpc.engine.result import METRIC_NAMES
 
 
@@ -181,6 +181,7 @@ def test_missing_or_pending_paper_scenarios_are_named(tmp_path):
         write_paper_outputs(pend, tmp_path / "o2")
 
 
+@pytest.mark.slow
 def test_non_paper_study_gets_per_scenario_sets(tmp_path):
     cfgs = paper_configs()[:3]
     path = write_synthetic_study(tmp_path / "grid.h5", cfgs, ["grid-00000", "grid-00001",
@@ -200,6 +201,7 @@ def test_non_paper_study_gets_per_scenario_sets(tmp_path):
         write_figures(path, tmp_path / "f2", scenarios=["nope"])
 
 
+@pytest.mark.slow
 def test_summary_table_and_small_multiples(syn, tmp_path):
     paths = write_summary(open_study(syn), tmp_path)
     rows = list(csv.DictReader((tmp_path / "summary.csv").open()))
@@ -241,6 +243,7 @@ def test_summary_table_and_small_multiples(syn, tmp_path):
         assert summary_markdown(st).count("\n| ") == 9  # header + 8 rows
 
 
+@pytest.mark.slow
 def test_cli_figures_and_summary(syn, tmp_path, capsys):
     parser = argparse.ArgumentParser(prog="fptmpc")
     add_analysis_parsers(parser.add_subparsers(dest="command"))
@@ -262,43 +265,12 @@ def test_cli_figures_and_summary(syn, tmp_path, capsys):
 
 
 # ---------------------------------------------------------------------------- real file
-def write_real_paper_study(path: Path, T: float = 0.5, level: str = "full") -> Path:
-    """Run the 8 paper scenarios (engine.presets.paper_scenario, T shortened) with
-    run_scenario and write them through the public studies API (spec + store) at store
-    ``level`` (the paper study's is "full")."""
-    from fptmpc.engine.closed_loop import run_scenario
-    from fptmpc.engine.config import config_replace, config_to_flat
-    from fptmpc.engine.presets import paper_scenario
-    from fptmpc.store.writer import StudyStore
-    from fptmpc.studies.spec import parse_study
-
-    configs = [config_replace(paper_scenario(n), {"T": T}) for n in PAPER]
-    default = config_to_flat(ScenarioConfig())
-    lines = ['[study]', 'name = "paper"', '', '[store]', f'level = "{level}"', '',
-             '[base]', f'T = {T!r}', '']
-    for cfg in configs:  # a study file naming exactly the preset configs
-        lines.append("[[scenario]]")
-        for key, value in config_to_flat(cfg).items():
-            if key == "T" or (key != "name" and value == default[key]):
-                continue
-            lines.append(f"{key} = {json.dumps(value)}")
-        lines.append("")
-    study = parse_study("\n".join(lines), source="paper-short.toml")
-    scenarios = study.expand()
-    assert [s.name for s in scenarios] == list(PAPER)
-    assert [s.config for s in scenarios] == configs
-    with StudyStore.open(path, study, scenarios) as store:
-        for s in scenarios:
-            res = run_scenario(s.config)
-            store.write([(s.index, res, res.metrics.get("wall_time_s", 0.0))])
-    return path
-
-
 @pytest.fixture(scope="module")
 def real(tmp_path_factory):
     return write_real_paper_study(tmp_path_factory.mktemp("real") / "paper.h5")
 
 
+@pytest.mark.slow
 def test_real_file_figures_and_summary(real, tmp_path):
     with open_study(real) as st:
         assert st.names == list(PAPER)
@@ -336,6 +308,7 @@ def test_real_file_figures_and_summary(real, tmp_path):
     np.testing.assert_array_equal([float(r["rms_realized_nominal"]) for r in rows], want)
 
 
+@pytest.mark.slow
 def test_non_paper_study_draws_the_study_figure_unless_asked(tmp_path, capsys):
     cfgs = paper_configs()[:3]
     path = write_synthetic_study(tmp_path / "grid.h5", cfgs, ["g-0", "g-1", "g-2"],
@@ -347,11 +320,12 @@ def test_non_paper_study_draws_the_study_figure_unless_asked(tmp_path, capsys):
     assert_not_blank(tmp_path / "f" / "summary_metrics.png")
 
 
+@pytest.mark.slow
 def test_figures_say_which_store_level_they_need(tmp_path, capsys):
     """A summary-level file draws the trajectories (sampled) and leaves out the
     gradient-norm and eigenvalue figures with the level they need; a metrics-level file
     has no per-scenario figures at all."""
-    from test_portable import write_real_study
+    from helpers import write_real_study
 
     summ = write_real_study(tmp_path / "s.h5", "summary", rows=[0, 2])
     rc = main(["figures", str(summ), "-o", str(tmp_path / "f"), "--formats", "png", "--all"])
@@ -375,6 +349,7 @@ def test_figures_say_which_store_level_they_need(tmp_path, capsys):
     assert rc == 2 and "nothing to draw" in err and "fptmpc summary" in err
 
 
+@pytest.mark.slow
 def test_paper_study_without_arrays_gets_its_study_level_figure(tmp_path, capsys):
     """The paper study stored at the metrics level keeps none of Figs. 2-25's arrays:
     `fptmpc figures` draws its summary-metrics figure, says which figures it skipped and
@@ -395,6 +370,7 @@ def test_paper_study_without_arrays_gets_its_study_level_figure(tmp_path, capsys
     assert "--all" not in out  # per-scenario sets cannot be drawn from this file either
 
 
+@pytest.mark.slow
 def test_metric_grid_legend_has_only_the_combinations_that_exist(tmp_path):
     """Named scenarios need not span the product of their overrides: two named scenarios
     over controller.A x cost.A_x give two lines, not four; the x axis carries its unit."""

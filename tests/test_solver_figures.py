@@ -59,6 +59,7 @@ def study_file(tmp_path_factory):
     return path
 
 
+@pytest.mark.slow
 def test_rows_are_the_stored_metrics(study_file):
     with open_study(study_file) as study:
         rows = sf.solver_rows(study)
@@ -78,6 +79,7 @@ def test_rows_are_the_stored_metrics(study_file):
             assert r.B_x == scn.params["cost.B_x"]
 
 
+@pytest.mark.slow
 def test_tracking_figure_plots_the_stored_points(study_file):
     with open_study(study_file) as study:
         rows = sf.solver_rows(study)
@@ -97,6 +99,7 @@ def test_tracking_figure_plots_the_stored_points(study_file):
         assert drawn == sum(r.status == "ok" and not r.certificate for r in rows) > 0
 
 
+@pytest.mark.slow
 def test_time_figure_plots_time_per_horizon_and_medians(study_file):
     with open_study(study_file) as study:
         rows = sf.solver_rows(study)
@@ -134,6 +137,7 @@ def test_contraction_figure_plots_every_certified_horizon(study_file):
             np.testing.assert_array_equal(np.asarray(coll.get_offsets()), want)
 
 
+@pytest.mark.slow
 def test_summary_table_and_saved_files(study_file, tmp_path):
     with open_study(study_file) as study:
         rows = sf.solver_rows(study)
