@@ -63,7 +63,7 @@ def test_bad_arguments_exit_2(argv, expected, capsys, monkeypatch):
                                      "file as UTF-8"),
     (b'[study]\nname = "t"\n[base]\nN = 1' + b"0" * 30 + b"\n",
      "[base] N: must be in [4, 10000000]"),
-    (b'[study]\nname = "t"\n[base]\nT = 1e308\n', "[base] T: T/dt = inf controller steps"),
+    (b'[study]\nname = "t"\n[base]\nT = 1e308\n', "[base]: T: T/dt = inf controller steps"),
     (b'[study]\nname = "t"\n[base]\ndt = 1e-300\n', "([base] sets dt = 1e-300)"),
     (b'scenario = [1, 2]\n[study]\nname = "t"\n', "scenario: entry #1 is 1, not a table"),
     (b'[study]\nname = "t"\n[grid]\n"controller.A" = [-3.0, -0.3]\ncontroller.A = [-1.0]\n',
