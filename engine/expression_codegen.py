@@ -27,8 +27,6 @@ gives inf/NaN (caught by the loop's divergence checks) instead of raising.
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 import threading
 from functools import lru_cache
 from importlib import metadata
@@ -264,28 +262,21 @@ def _index_path(expr: ExpressionTree, param_names: tuple[str, ...]) -> Any:
         sympy_version = "?"
     key = codegen.source_hash(GENERATOR_VERSION, _generator_text(), sympy_version,
                               expr.canonical, ",".join(param_names))
-    folder = codegen.cache_dir() / "plant_index"
-    folder.mkdir(exist_ok=True)
-    return folder / f"{key}.txt"
+    return codegen.cache_subdir("plant_index") / f"{key}.txt"
 
 
 def _from_index(path: Any) -> tuple[str, str] | None:
-    """(module name, source) recorded for this key, if the file is there and intact."""
-    try:
-        name = path.read_text().strip()
-        source = (codegen.cache_dir() / f"{name}.py").read_text()
-    except OSError:
+    """(module name, source) recorded for this key, if both files are there, intact and
+    authenticated (codegen.read_authenticated)."""
+    name = codegen.read_authenticated(path)
+    source = None if name is None else codegen.read_module_source(name.decode())
+    if source is None or name.decode() != "fptmpc_plant_" + codegen.source_hash(source):
         return None
-    if name != "fptmpc_plant_" + codegen.source_hash(source):
-        return None
-    return name, source
+    return name.decode(), source
 
 
 def _write_index(path: Any, name: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".idx-", suffix=".txt")
-    with os.fdopen(fd, "w") as fh:
-        fh.write(name)
-    os.replace(tmp, path)
+    codegen.write_authenticated(path, name.encode())
 
 
 def module_for(expr: ExpressionTree, param_names: tuple[str, ...]) -> Any:
