@@ -252,9 +252,10 @@ def cache_key() -> bytes:
 # ----------------------------------------------------------------------------- files
 
 
-def _mac(path: Path, data: bytes) -> bytes:
-    """64 hex digits: HMAC-SHA256 of ``path`` (relative to :func:`cache_dir`) and ``data``."""
-    rel = Path(path).relative_to(cache_dir()).as_posix()
+def _mac(path: Path, data: bytes, base: Path | None) -> bytes:
+    """64 hex digits: HMAC-SHA256 of ``path`` (relative to ``base``, default
+    :func:`cache_dir`) and ``data``."""
+    rel = Path(path).relative_to(base or cache_dir()).as_posix()
     msg = b"fptmpc code cache v1\0" + rel.encode() + b"\0" + data
     return hmac.new(cache_key(), msg, hashlib.sha256).hexdigest().encode()
 
@@ -266,11 +267,11 @@ def _notice(path: Path, why: str) -> None:
               flush=True)
 
 
-def write_authenticated(path: Path, data: bytes) -> None:
-    """Write ``data`` and its MAC line to ``path`` (in :func:`cache_dir`), atomically
-    (a temporary file, mode 0600, renamed into place)."""
+def write_authenticated(path: Path, data: bytes, base: Path | None = None) -> None:
+    """Write ``data`` and its MAC line to ``path`` (in the cache folder ``base``, default
+    :func:`cache_dir`), atomically (a temporary file, mode 0600, renamed into place)."""
     path = Path(path)
-    blob = data + _MAC_TAG + _mac(path, data) + b"\n"
+    blob = data + _MAC_TAG + _mac(path, data, base) + b"\n"
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}-")
     try:
         with os.fdopen(fd, "wb") as fh:
@@ -282,7 +283,7 @@ def write_authenticated(path: Path, data: bytes) -> None:
         raise
 
 
-def read_authenticated(path: Path) -> bytes | None:
+def read_authenticated(path: Path, base: Path | None = None) -> bytes | None:
     """The data written by :func:`write_authenticated` at ``path``; None if there is no
     such file, and if its MAC is missing or wrong (the file is then deleted, with a
     one-line notice)."""
@@ -293,7 +294,7 @@ def read_authenticated(path: Path) -> bytes | None:
         return None
     data, tail = blob[:-_TRAILER], blob[-_TRAILER:]
     ok = len(blob) >= _TRAILER and tail.startswith(_MAC_TAG) and tail.endswith(b"\n") and \
-        hmac.compare_digest(tail[len(_MAC_TAG):-1], _mac(path, data))
+        hmac.compare_digest(tail[len(_MAC_TAG):-1], _mac(path, data, base))
     if ok:
         return data
     _notice(path, "has no valid MAC of this user's cache key (not written by fptmpc for you)")
@@ -378,12 +379,13 @@ def _numba_cache_class() -> type:
         def __init__(self, py_func: Any, py_file: str) -> None:
             self._py_file = py_file
             self._lineno = py_func.__code__.co_firstlineno
+            self.folder = cache_subdir("numba")  # of the cache the module was loaded from
 
         def ensure_cache_path(self) -> None:
-            cache_subdir("numba")
+            os.makedirs(self.folder, mode=0o700, exist_ok=True)
 
         def get_cache_path(self) -> str:
-            return str(cache_subdir("numba"))
+            return str(self.folder)
 
         @classmethod
         def from_function(cls, py_func: Any, py_file: str) -> Locator:
@@ -398,8 +400,10 @@ def _numba_cache_class() -> type:
             self._filename_base = self.get_filename_base(fullname, getattr(sys, "abiflags", ""))
 
     class File(caching.IndexDataCacheFile):
+        base: Path
+
         def _load_index(self) -> dict:
-            blob = read_authenticated(Path(self._index_path))
+            blob = read_authenticated(Path(self._index_path), self.base)
             if blob is None:
                 return {}
             f = io.BytesIO(blob)
@@ -411,16 +415,16 @@ def _numba_cache_class() -> type:
         def _save_index(self, overloads: dict) -> None:
             data = self._dump((self._source_stamp, overloads))
             write_authenticated(Path(self._index_path),
-                                pickle.dumps(self._version, protocol=-1) + data)
+                                pickle.dumps(self._version, protocol=-1) + data, self.base)
 
         def _load_data(self, name: str) -> Any:
-            blob = read_authenticated(Path(self._data_path(name)))
+            blob = read_authenticated(Path(self._data_path(name)), self.base)
             if blob is None:
                 raise FileNotFoundError(name)  # numba: no entry, compile
             return pickle.loads(blob)
 
         def _save_data(self, name: str, data: Any) -> None:
-            write_authenticated(Path(self._data_path(name)), self._dump(data))
+            write_authenticated(Path(self._data_path(name)), self._dump(data), self.base)
 
     class AuthenticatedCache(caching.FunctionCache):
         _impl_class = Impl
@@ -429,6 +433,7 @@ def _numba_cache_class() -> type:
             super().__init__(py_func)
             self._cache_file = File(self._cache_path, self._impl.filename_base,
                                     self._impl.locator.get_source_stamp())
+            self._cache_file.base = self._impl.locator.folder.parent
 
     _NUMBA.append(AuthenticatedCache)
     return AuthenticatedCache
