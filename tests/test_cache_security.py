@@ -240,3 +240,20 @@ def test_the_key_is_made_private_on_first_use(private):
     key = private / "config" / "fptmpc" / "cache.key"
     assert os.stat(key).st_mode & 0o777 == 0o600 and len(key.read_bytes()) == 32
     assert os.stat(key.parent).st_mode & 0o777 == 0o700
+
+
+def test_a_worker_says_why_its_cache_is_refused(private, monkeypatch, capsys):
+    import threading
+
+    from fptmpc.studies.worker_init import dask_setup
+
+    folder = private / "open"
+    folder.mkdir(mode=0o777)
+    os.chmod(folder, 0o777)
+    monkeypatch.setenv("FPTMPC_CACHE_DIR", str(folder))
+    t = threading.Thread(target=dask_setup, args=(None,))  # not the main thread: no signals
+    t.start()
+    t.join()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("fptmpc worker: FPTMPC_CACHE_DIR:")
+    assert f"chmod 700 {folder}" in err[0]
