@@ -535,14 +535,14 @@ def _probe_dashboard(link: str, timeout_s: float = 2.0) -> str:
 
 
 class _Deferred:
-    """The first SIGINT/SIGTERM that arrived while the signals were deferred (or None)."""
+    """The first SIGINT/SIGTERM/SIGHUP that arrived while the signals were deferred (or None)."""
 
     signum: int | None = None
 
 
 @contextlib.contextmanager
 def _signals_deferred() -> Iterator[_Deferred]:
-    """Hold Ctrl-C (SIGINT) and SIGTERM while the embedded cluster starts.
+    """Hold Ctrl-C (SIGINT), SIGTERM and SIGHUP while the embedded cluster starts.
 
     An exception raised inside LocalCluster's start leaves Dask half-started (its
     tracebacks follow the run's own message), so a signal in this window is only recorded
@@ -558,7 +558,9 @@ def _signals_deferred() -> Iterator[_Deferred]:
         if got.signum is None:
             got.signum = signum
 
-    previous = {s: signal.signal(s, record) for s in (signal.SIGINT, signal.SIGTERM)}
+    held = [signal.SIGINT, signal.SIGTERM] + ([signal.SIGHUP] if hasattr(signal, "SIGHUP")
+                                             else [])
+    previous = {s: signal.signal(s, record) for s in held}
     try:
         yield got
     finally:

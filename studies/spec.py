@@ -37,7 +37,9 @@ from __future__ import annotations
 
 import difflib
 import json
+import os
 import re
+import stat
 import tomllib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -57,7 +59,11 @@ from fptmpc.engine.config import (
 from fptmpc.engine.expression_tree import parse_expression
 from fptmpc.store.inputs import StoreOptions, scenario_id
 
-__all__ = ["StudySpec", "ScenarioSpec", "StudyError", "load_study", "parse_study"]
+__all__ = ["StudySpec", "ScenarioSpec", "StudyError", "load_study", "parse_study",
+           "MAX_STUDY_BYTES"]
+
+#: largest study file load_study reads [bytes] (1 MiB; the paper study is about 3 kB)
+MAX_STUDY_BYTES = 1 << 20
 
 _TABLES = ("study", "base", "grid", "zip", "scenario", "store")
 _STORE_KEYS = ("level", "trajectory_step", "float32")
@@ -196,12 +202,30 @@ class StudySpec:
 
 
 def load_study(path: str | Path) -> StudySpec:
-    """Read and validate a study file; raises :class:`StudyError`."""
+    """Read and validate a study file; raises :class:`StudyError`.
+
+    Only a regular file of at most :data:`MAX_STUDY_BYTES` (1 MiB) is read (a device such
+    as /dev/zero or a FIFO is refused before any byte is read)."""
     path = Path(path)
     try:
-        data = path.read_bytes()
+        # O_NONBLOCK: opening a FIFO must not wait for a writer; refused below anyway
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+        with os.fdopen(fd, "rb") as fh:
+            st = os.fstat(fh.fileno())
+            if not stat.S_ISREG(st.st_mode):
+                what = "a directory" if stat.S_ISDIR(st.st_mode) else "not a regular file"
+                raise StudyError(f"{path}: {what}; give a study file (TOML text, see "
+                                 f"studies/paper.toml)")
+            if st.st_size > MAX_STUDY_BYTES:
+                raise StudyError(f"{path}: {st.st_size} bytes; a study file is at most "
+                                 f"{MAX_STUDY_BYTES} bytes (1 MiB) of TOML text: give the "
+                                 f"study's .toml file, not its results or data")
+            data = fh.read(MAX_STUDY_BYTES + 1)  # bounded, also if the file grows meanwhile
     except OSError as exc:
         raise StudyError(f"{path}: cannot read the study file ({exc.strerror})") from None
+    if len(data) > MAX_STUDY_BYTES:
+        raise StudyError(f"{path}: more than {MAX_STUDY_BYTES} bytes; a study file is at most "
+                         f"1 MiB of TOML text")
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:

@@ -96,8 +96,8 @@ def test_upgrade_converts_every_value(v1, capsys):
             for k, v in arrays.items():
                 np.testing.assert_array_equal(s[k], v, err_msg=k)
     assert check_study(v1).ok
-    assert main(["upgrade", str(v1)]) == 2
-    assert "already schema version 2" in capsys.readouterr().err
+    assert main(["upgrade", str(v1)]) == 0  # a current file: said so, nothing to do
+    assert "already schema version 2" in capsys.readouterr().out
 
 
 def test_upgrade_into_another_file_leaves_the_original(v1, tmp_path):

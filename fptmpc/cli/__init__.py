@@ -20,8 +20,9 @@ handler, ``handler(args) -> int`` the exit code.  ``python -m fptmpc.cli`` runs 
 command as the ``fptmpc`` console script.
 
 Exit codes: 0 success, 2 bad input or an unusable cluster (a one-line message on
-stderr, no traceback), 130 interrupted by Ctrl-C (SIGINT), 143 stopped by SIGTERM
-(in both cases finished scenarios are kept; run again to resume).
+stderr, no traceback), 130 interrupted by Ctrl-C (SIGINT), 143 stopped by SIGTERM, 129
+stopped by SIGHUP (the terminal or ssh session closed); in these cases finished scenarios
+are kept and the lock released: run again to resume.
 """
 
 from __future__ import annotations
@@ -93,27 +94,35 @@ def main(argv: list[str] | None = None) -> int:
             os.dup2(devnull, sys.stdout.fileno())  # (Python's exit flush would raise again)
             return 1
         except KeyboardInterrupt as exc:
-            what, rc = ("stopped by SIGTERM", 143) if isinstance(exc, Terminated) else \
-                ("interrupted", 130)
+            if isinstance(exc, Terminated):
+                what, rc = f"stopped by {exc.signame}", 128 + exc.signum
+            else:
+                what, rc = "interrupted", 130
             resume = "; finished scenarios are kept, run the same command again to " \
                 "resume" if args.command == "run" else ""
-            print(f"fptmpc: {what}{resume}", file=sys.stderr)
+            try:
+                print(f"fptmpc: {what}{resume}", file=sys.stderr)
+            except OSError:  # SIGHUP: the terminal may be gone
+                pass
             return rc
 
 
 @contextlib.contextmanager
 def _sigterm_as_interrupt() -> Iterator[None]:
-    """SIGTERM raises :class:`Terminated` in the main thread while a command runs, so the
-    run flushes its finished results and shuts its cluster down as on Ctrl-C."""
+    """SIGTERM and SIGHUP raise :class:`Terminated` in the main thread while a command
+    runs, so the run flushes its finished results, shuts its cluster down and releases
+    its lock as on Ctrl-C (a closed terminal or ssh session sends SIGHUP)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def handler(signum, frame):
-        raise Terminated()
+        raise Terminated(signum)
 
-    previous = signal.signal(signal.SIGTERM, handler)
+    caught = [signal.SIGTERM] + ([signal.SIGHUP] if hasattr(signal, "SIGHUP") else [])
+    previous = {s: signal.signal(s, handler) for s in caught}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, old in previous.items():
+            signal.signal(s, old)

@@ -11,4 +11,18 @@ class BadInput(Exception):
 
 
 class Terminated(KeyboardInterrupt):
-    """SIGTERM, raised in the main thread so a run stops exactly as on Ctrl-C."""
+    """SIGTERM or SIGHUP, raised in the main thread so a run stops exactly as on Ctrl-C;
+    ``signum`` is the signal (exit code 128 + signum)."""
+
+    def __init__(self, signum: int = 15) -> None:
+        super().__init__(signum)
+        self.signum = int(signum)
+
+    @property
+    def signame(self) -> str:
+        import signal
+
+        try:
+            return signal.Signals(self.signum).name
+        except ValueError:
+            return f"signal {self.signum}"

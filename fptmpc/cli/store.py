@@ -103,7 +103,9 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 def cmd_upgrade(args: argparse.Namespace) -> int:
-    """Handler of ``fptmpc upgrade``; returns the exit code (2 if it cannot convert)."""
+    """Handler of ``fptmpc upgrade``; returns the exit code (0 also for a file that is
+    already current, 2 if it cannot convert)."""
+    from fptmpc.store.format import SCHEMA_VERSION
     from fptmpc.store.health import StoreError
     from fptmpc.store.upgrade import upgrade_file
 
@@ -112,6 +114,10 @@ def cmd_upgrade(args: argparse.Namespace) -> int:
     except StoreError as exc:
         print(f"fptmpc upgrade: error: {exc}", file=sys.stderr)
         return 2
+    if rep.get("current"):
+        print(f"fptmpc upgrade: {args.file}: already schema version {SCHEMA_VERSION} (the "
+              f"current one); nothing to do")
+        return 0
     kept = f"; the original is kept as {rep['backup']}" if rep["backup"] else ""
     print(f"fptmpc upgrade: {rep['path']}: {rep['rows']} scenarios converted to schema 2 "
           f"({rep['groups_before']} array groups -> {rep['groups_after']}){kept}")

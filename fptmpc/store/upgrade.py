@@ -68,8 +68,10 @@ def upgrade_file(path: str | Path, *, output: str | Path | None = None,
                  keep_backup: bool = True) -> UpgradeReport:
     """Convert schema 1 study file ``path`` to schema 2.
 
-    ``output`` None converts in place (the original is renamed ``<name>.schema1.h5``
-    unless ``keep_backup`` is False); otherwise the new file is written to ``output``
+    ``output`` None converts in place (the original is kept as ``<name>.schema1.h5``,
+    or ``<name>.schema1-2.h5``, ... if that exists: a backup is never replaced, unless
+    ``keep_backup`` is False); a file already at the current schema is left as it is
+    (the report's ``current`` is True); otherwise the new file is written to ``output``
     and ``path`` is left as it is.  Raises :class:`StoreError` for a file that is not a
     schema 1 study file, is being written, or is damaged.
     """
@@ -83,8 +85,8 @@ def upgrade_file(path: str | Path, *, output: str | Path | None = None,
         with open_reader(real) as src:
             version = int(src.attrs.get("schema_version", -1))
             if version == SCHEMA_VERSION:
-                raise StoreError(f"{path}: already schema version {SCHEMA_VERSION}; "
-                                 f"nothing to do")
+                return UpgradeReport(path=str(path), backup="", rows=0, groups_before=0,
+                                     groups_after=0, current=True)
             if version != 1:
                 raise StoreError(f"{path}: schema version {version}; only version 1 files "
                                  f"can be upgraded")
@@ -97,9 +99,15 @@ def upgrade_file(path: str | Path, *, output: str | Path | None = None,
                 raise
         backup = None
         if output is None:
-            if keep_backup:
-                backup = real.with_name(real.stem + ".schema1" + real.suffix)
-                os.replace(real, backup)
+            if keep_backup:  # never replaces an existing backup: the next free name
+                backup = _free_backup_name(real)
+                try:
+                    os.link(real, backup)  # fails (FileExistsError) rather than replace one
+                except FileExistsError:
+                    raise StoreError(f"{path}: its backup {backup} appeared meanwhile; "
+                                     f"nothing was changed, rerun the upgrade") from None
+                except OSError:  # no hard links here: rename, the name was free just now
+                    os.rename(real, backup)
             os.replace(tmp, real)
         else:
             os.replace(tmp, target)
@@ -107,6 +115,17 @@ def upgrade_file(path: str | Path, *, output: str | Path | None = None,
         return report
     finally:
         lock.release(remove=True)
+
+
+def _free_backup_name(real: Path) -> Path:
+    """``NAME.schema1.h5``, or ``NAME.schema1-2.h5``, ``-3``, ... if that exists."""
+    for k in range(1, 1000):
+        tag = ".schema1" if k == 1 else f".schema1-{k}"
+        cand = real.with_name(real.stem + tag + real.suffix)
+        if not os.path.lexists(cand):
+            return cand
+    raise StoreError(f"{real}: 999 backups {real.stem}.schema1*.h5 exist already; move them "
+                     f"away or upgrade with --no-backup")
 
 
 def _convert(src: h5py.File, out: Path) -> UpgradeReport:
