@@ -36,7 +36,8 @@ from fptmpc.store.format import (
     SCHEMA_VERSION,
     STATUSES,
 )
-from fptmpc.store.read import file_level, open_reader
+from fptmpc.store.health import DamagedFile
+from fptmpc.store.read import file_level, open_reader, schema_version, table_problem
 
 __all__ = ["Study", "Scenario", "open_study", "LevelError", "SCHEMA", "SCHEMA_VERSION",
            "v1_param_name"]
@@ -114,7 +115,7 @@ class Study:
         except BaseException:
             self._file.close()
             raise
-        self.version = int(self._file.attrs.get("schema_version", -1))
+        self.version = schema_version(self._file, self.path or "file object")
         self.level = file_level(self._file)
         self._columns: dict[str, np.ndarray] = {}
         self._name_index: dict[str, int] | None = None
@@ -139,13 +140,17 @@ class Study:
         if schema != SCHEMA:
             raise ValueError(f"{where}: not an fptmpc study file (root attribute "
                              f"schema={schema!r}, expected {SCHEMA!r})")
-        version = int(attrs.get("schema_version", -1))
+        version = schema_version(self._file, where)
         if version not in READABLE_VERSIONS:
             raise ValueError(f"{where}: schema_version={version}, this reader handles "
                              f"{', '.join(map(str, READABLE_VERSIONS))}; use the fptmpc "
                              f"version that wrote the file")
         if "scenarios" not in self._file:
             raise ValueError(f"{where}: missing group /scenarios")
+        problem = table_problem(self._file, where)
+        if problem:
+            raise DamagedFile(f"{where} is damaged: {problem}; `fptmpc check {where}` "
+                              f"reports what is readable")
 
     # ------------------------------------------------------------------ file-level info
     def close(self) -> None:

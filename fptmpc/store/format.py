@@ -28,7 +28,8 @@ from typing import Any
 import numpy as np
 
 __all__ = ["SCHEMA", "SCHEMA_VERSION", "READABLE_VERSIONS", "LEVELS", "FINISHED", "STATUSES",
-           "REASON_BYTES", "STATUS_BYTES", "METRIC_META", "ARRAY_META", "DIM_META",
+           "REASON_BYTES", "STATUS_BYTES", "OPTIONAL_ARRAYS", "METRIC_META", "ARRAY_META",
+           "DIM_META",
            "VarSpec", "GroupDims", "group_dims", "row_variables", "group_variables",
            "coordinate_values", "decimation", "TRAJECTORIES", "LEVEL_OF_ARRAY",
            "cf_units", "plant_units", "var_shape", "reduce_result", "var_bytes",
@@ -94,6 +95,10 @@ ARRAY_META: dict[str, tuple[str, str, tuple[str, ...]]] = {
 #: per-horizon arrays stored as they are at the summary and full levels
 HORIZON_SCALARS = ("constraint_residual", "solver_status", "solver_iterations",
                    "contraction_predicted", "iterations_to_tol", "contraction_observed")
+
+#: per-horizon arrays that a file may leave out when every value would be NaN (the
+#: certificate arrays of a study without ``solver.certificate``); readers return NaN
+OPTIONAL_ARRAYS = ("contraction_predicted", "iterations_to_tol")
 
 #: the trajectories (sampled at the summary level, optionally float32)
 TRAJECTORIES = ("x_nominal", "x_optimized", "x_realized", "v_realized", "force",

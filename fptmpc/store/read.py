@@ -18,6 +18,7 @@ would read stale metadata); the run's message names the holder.
 from __future__ import annotations
 
 import json
+import os
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -30,8 +31,11 @@ import numpy as np
 from fptmpc.store.format import (
     FINISHED,
     METRIC_META,
+    OPTIONAL_ARRAYS,
     READABLE_VERSIONS,
     SCHEMA,
+    group_variables,
+    row_variables,
 )
 from fptmpc.store.health import (
     DamagedFile,
@@ -42,8 +46,9 @@ from fptmpc.store.health import (
 )
 
 __all__ = ["open_reader", "read_status", "StatusSummary", "check_study",
-           "check_study_isolated", "CheckReport",
-           "RowProblem", "file_level", "per_row_datasets"]
+           "check_study_isolated", "CheckReport", "RowProblem", "file_level",
+           "per_row_datasets", "schema_version", "table_problem", "structure_problems",
+           "TABLE_COLUMNS"]
 
 
 def open_reader(path: str | Path, *, study_only: bool = True) -> h5py.File:
@@ -56,7 +61,10 @@ def open_reader(path: str | Path, *, study_only: bool = True) -> h5py.File:
     path = Path(path)
     if not path.exists():
         raise StoreError(f"{path}: no such file; give the .h5 file `fptmpc run` wrote")
-    live = lock_is_held(path) is not None
+    holder = lock_is_held(path)
+    # this process's own writer lock (a run checking the file it is about to resume) is
+    # no live writer: an SWMR open would retry a damaged file's metadata for minutes
+    live = holder is not None and holder.pid != os.getpid()
     try:
         header = inspect_file(path)
     except DamagedFile:
@@ -110,14 +118,37 @@ def _hdf5_message(exc: BaseException) -> str:
     return text[:200]
 
 
+def schema_version(f: h5py.File, path: str | Path, default: int = -1) -> int:
+    """The root attribute ``schema_version`` as an int; :class:`DamagedFile` if it is
+    there but not a whole number (a crafted or damaged file)."""
+    raw = f.attrs.get("schema_version", default)
+    try:
+        value = raw.item() if isinstance(raw, np.ndarray) and raw.size == 1 else raw
+        if isinstance(value, bytes):
+            value = value.decode()
+        number = float(value)
+        if not number.is_integer():
+            raise ValueError
+        return int(number)
+    except (TypeError, ValueError, UnicodeDecodeError, OverflowError):
+        raise DamagedFile(f"{path} is damaged: its schema_version attribute is "
+                          f"{str(raw)[:40]!r}, not a version number; `fptmpc check {path}` "
+                          f"reports what is readable") from None
+
+
 def _check_schema(path: Path, f: h5py.File) -> None:
-    schema = f.attrs.get("schema")
+    try:
+        schema = f.attrs.get("schema")
+    except OSError as exc:
+        raise DamagedFile(f"{path} is damaged: its root attributes cannot be read "
+                          f"({_hdf5_message(exc)}); `fptmpc check {path}` reports what is "
+                          f"readable") from None
     if isinstance(schema, bytes):
-        schema = schema.decode()
+        schema = schema.decode(errors="replace")
     if schema != SCHEMA:
         raise StoreError(f"{path}: not an fptmpc study file (no schema attribute "
                          f"{SCHEMA!r}); give the .h5 file `fptmpc run` wrote")
-    version = int(f.attrs.get("schema_version", -1))
+    version = schema_version(f, path)
     if version not in READABLE_VERSIONS:
         raise StoreError(f"{path}: schema version {version}; this fptmpc reads versions "
                          f"{', '.join(map(str, READABLE_VERSIONS))} (the file was written "
@@ -125,6 +156,60 @@ def _check_schema(path: Path, f: h5py.File) -> None:
     if "scenarios" not in f:
         raise DamagedFile(f"{path} is damaged: the /scenarios table is missing; "
                           f"`fptmpc check {path}` reports what is readable")
+    problem = table_problem(f, path)
+    if problem:
+        raise DamagedFile(f"{path} is damaged: {problem}; `fptmpc check {path}` reports "
+                          f"what is readable")
+
+
+#: columns of /scenarios every reader needs (one entry per scenario each)
+TABLE_COLUMNS = ("name", "id", "status", "reason", "repeat", "diverged_step", "wall_time_s",
+                 "group", "row")
+
+
+def _file_size(f: h5py.File) -> int:
+    try:
+        return int(os.fstat(f.id.get_vfd_handle()).st_size)
+    except (OSError, ValueError, TypeError):
+        try:
+            return int(os.path.getsize(f.filename))
+        except OSError:
+            return 0
+
+
+def table_problem(f: h5py.File, path: str | Path = "") -> str:
+    """What is wrong with the shape of the scenario table ("" if nothing): the columns
+    every reader needs must exist, be 1-D and have one entry per scenario; the number of
+    scenarios must fit the file (each needs at least its 16-hex id), so a table declared
+    with 2**40 rows is refused before anything allocates for it.  Reads only metadata."""
+    sc = f["scenarios"]
+    if not isinstance(sc, h5py.Group):
+        return "/scenarios is not a group"
+    S = None
+    for col in TABLE_COLUMNS:
+        ds = sc.get(col)
+        if not isinstance(ds, h5py.Dataset):
+            return f"the table column /scenarios/{col} is missing"
+        if ds.ndim != 1:
+            return f"/scenarios/{col} has shape {ds.shape}, expected one entry per scenario"
+        if S is None:
+            S = int(ds.shape[0])
+            size = _file_size(f)
+            if size and S * 16 > size:
+                return (f"/scenarios/{col} declares {S} scenarios, more than a file of "
+                        f"{size} bytes can hold")
+        elif int(ds.shape[0]) != S:
+            return (f"/scenarios/{col} has {ds.shape[0]} entries, /scenarios/name {S}; "
+                    f"every column has one per scenario")
+    for sub in ("metrics", "params"):
+        grp = sc.get(sub)
+        if not isinstance(grp, h5py.Group):
+            return f"the group /scenarios/{sub} is missing"
+        for name, ds in grp.items():
+            if isinstance(ds, h5py.Dataset) and ds.shape[:1] != (S,):
+                return (f"/scenarios/{sub}/{name} has shape {ds.shape}, expected ({S},) "
+                        f"(one entry per scenario)")
+    return ""
 
 
 def file_level(f: h5py.File) -> str:
@@ -280,113 +365,221 @@ def check_study(path: str | Path, *, thorough: bool = True) -> CheckReport:
     """
     path = Path(path)
     with open_reader(path) as f:
-        version = int(f.attrs.get("schema_version", 1))
+        version = schema_version(f, path, 1)
         level = file_level(f)
-        sc = f["scenarios"]
         rep = CheckReport(str(path), version, level, {})
         try:
-            status = _strings(sc["status"])
-            names = _strings(sc["name"])
-        except (OSError, KeyError) as exc:
-            rep.file_problems.append(f"the status/name columns cannot be read "
-                                     f"({_hdf5_message(exc)})")
+            return _check(f, rep, thorough)
+        except (OSError, KeyError, ValueError, TypeError, MemoryError) as exc:
+            rep.file_problems.append(f"reading it failed ({type(exc).__name__}: "
+                                     f"{_hdf5_message(exc)[:160]})")
             return rep
-        S = status.size
-        rep.counts = {"total": S, **{k: int((status == k).sum()) for k in
-                                      ("ok", "diverged", "failed", "pending")}}
-        if thorough:  # every object and the whole table, and the ids' hashes
-            _read_objects(f, rep)
-            if "upgraded_from_schema" not in f.attrs:  # ids of an older expansion otherwise
-                _check_ids(sc, names, rep)
-        unknown = np.flatnonzero(~np.isin(status, STATUS_VALUES))
-        if unknown.size:
-            i = int(unknown[0])
-            rep.file_problems.append(
-                f"{unknown.size} rows have a status that is none of "
-                f"{', '.join(STATUS_VALUES)} (e.g. {names[i]}: {str(status[i])!r})")
-        finished = np.isin(status, FINISHED)
-        ok = status == "ok"
-        rep.rows_checked = int(finished.sum())
 
-        def problem(i: int, what: str) -> None:
-            rep.rows.append(RowProblem(int(i), str(names[i]), str(status[i]), what))
 
-        for col in ("reason", "diverged_step", "wall_time_s", "group", "row"):
-            try:
-                sc[col][:]
-            except (OSError, KeyError) as exc:
-                rep.file_problems.append(f"column {col} cannot be read ({_hdf5_message(exc)})")
-        metrics = sc.get("metrics")
-        for m in (list(metrics) if metrics is not None else []):
-            try:
-                values = metrics[m][:]
-            except OSError as exc:
-                for i in np.flatnonzero(finished):
-                    problem(i, f"metric {m} unreadable ({_hdf5_message(exc)[:60]})")
-                continue
-            if m in _FINITE_METRICS:
-                for i in np.flatnonzero(ok & ~np.isfinite(values)):
-                    problem(i, f"metric {m} is {values[i]} in an ok row")
-        if level == "metrics" or "arrays" not in f:
-            return rep
+def _check(f: h5py.File, rep: CheckReport, thorough: bool) -> CheckReport:
+    version, level = rep.schema_version, rep.level
+    sc = f["scenarios"]
+    try:
+        status = _strings(sc["status"])
+        names = _strings(sc["name"])
+    except (OSError, KeyError) as exc:
+        rep.file_problems.append(f"the status/name columns cannot be read "
+                                 f"({_hdf5_message(exc)})")
+        return rep
+    S = status.size
+    rep.counts = {"total": S, **{k: int((status == k).sum()) for k in
+                                  ("ok", "diverged", "failed", "pending")}}
+    if thorough:  # every object and the whole table, and the ids' hashes
+        _read_objects(f, rep)
+        if "upgraded_from_schema" not in f.attrs:  # ids of an older expansion otherwise
+            _check_ids(sc, names, rep)
+    unknown = np.flatnonzero(~np.isin(status, STATUS_VALUES))
+    if unknown.size:
+        i = int(unknown[0])
+        rep.file_problems.append(
+            f"{unknown.size} rows have a status that is none of "
+            f"{', '.join(STATUS_VALUES)} (e.g. {names[i]}: {str(status[i])!r})")
+    finished = np.isin(status, FINISHED)
+    ok = status == "ok"
+    rep.rows_checked = int(finished.sum())
+
+    def problem(i: int, what: str) -> None:
+        rep.rows.append(RowProblem(int(i), str(names[i]), str(status[i]), what))
+
+    for col in ("reason", "diverged_step", "wall_time_s", "group", "row"):
         try:
-            groups = sc["group"][:]
-            rows = sc["row"][:]
-        except (OSError, KeyError):
-            return rep
-        for gname, grp in f["arrays"].items():
-            if not isinstance(grp, h5py.Group) or not gname.startswith("g"):
-                continue
-            g = int(gname[1:])
-            members = np.flatnonzero((groups == g) & finished)
-            if members.size == 0:
-                continue
-            n_rows = int(grp.attrs.get("n_rows", -1))
-            outside = members[(rows[members] < 0) | (rows[members] >= n_rows)]
-            if outside.size:
-                i = int(outside[0])
-                rep.file_problems.append(
-                    f"{outside.size} rows point outside /arrays/{gname} (e.g. {names[i]}: "
-                    f"row {int(rows[i])} of {n_rows}); the scenario table is damaged")
-                continue
-            order = np.argsort(rows[members])
-            members = members[order]
-            member_rows = rows[members]
-            if not thorough:
-                keep = np.unique([0, members.size - 1])
-                members, member_rows = members[keep], member_rows[keep]
-            for gv in ("t_horizon", "time") if version >= 2 else ():
-                if gv in grp and grp[gv].dims[0].label != "scenario":
-                    try:
-                        if not np.isfinite(grp[gv][:]).all() and ok[members].any():
-                            rep.file_problems.append(f"/arrays/{gname}/{gv} is not finite")
-                    except OSError as exc:
-                        rep.file_problems.append(f"/arrays/{gname}/{gv} unreadable "
-                                                 f"({_hdf5_message(exc)[:80]})")
-            for name in per_row_datasets(grp, version):
-                ds = grp[name]
-                chunk = ds.chunks[0] if ds.chunks else 1
-                row_bytes = ds.dtype.itemsize * int(np.prod(ds.shape[1:], dtype=np.int64))
-                max_rows = max(1, (64 << 20) // max(row_bytes, 1))
-                for lo, hi in _blocks(member_rows, chunk, max_rows):
-                    sel = (member_rows >= lo) & (member_rows < hi)
-                    try:
-                        block = ds[lo:hi]
-                    except OSError as exc:
-                        for i in members[sel]:
-                            problem(i, f"{name} unreadable ({_hdf5_message(exc)[:60]})")
+            sc[col][:]
+        except (OSError, KeyError) as exc:
+            rep.file_problems.append(f"column {col} cannot be read ({_hdf5_message(exc)})")
+    metrics = sc.get("metrics")
+    for m in (list(metrics) if metrics is not None else []):
+        try:
+            values = metrics[m][:]
+        except OSError as exc:
+            for i in np.flatnonzero(finished):
+                problem(i, f"metric {m} unreadable ({_hdf5_message(exc)[:60]})")
+            continue
+        if m in _FINITE_METRICS:
+            for i in np.flatnonzero(ok & ~np.isfinite(values)):
+                problem(i, f"metric {m} is {values[i]} in an ok row")
+    try:
+        groups = sc["group"][:]
+        rows = sc["row"][:]
+    except (OSError, KeyError):
+        return rep
+    used = {int(g) for g in np.unique(groups[finished]) if g >= 0}
+    structure = structure_problems(f, used)
+    rep.file_problems += structure
+    if level == "metrics" or "arrays" not in f:
+        return rep
+    damaged_groups = {p.split("/")[2].split(":")[0] for p in structure
+                      if p.startswith("/arrays/")}
+    for gname, grp in f["arrays"].items():
+        if not isinstance(grp, h5py.Group) or not gname.startswith("g") or \
+                not gname[1:].isdigit() or gname in damaged_groups:
+            continue
+        g = int(gname[1:])
+        members = np.flatnonzero((groups == g) & finished)
+        if members.size == 0:
+            continue
+        n_rows = int(grp.attrs.get("n_rows", -1))
+        outside = members[(rows[members] < 0) | (rows[members] >= n_rows)]
+        if outside.size:
+            i = int(outside[0])
+            rep.file_problems.append(
+                f"{outside.size} rows point outside /arrays/{gname} (e.g. {names[i]}: "
+                f"row {int(rows[i])} of {n_rows}); the scenario table is damaged")
+            continue
+        order = np.argsort(rows[members])
+        members = members[order]
+        member_rows = rows[members]
+        if not thorough:
+            keep = np.unique([0, members.size - 1])
+            members, member_rows = members[keep], member_rows[keep]
+        for gv in ("t_horizon", "time") if version >= 2 else ():
+            if gv in grp and grp[gv].dims[0].label != "scenario":
+                try:
+                    if not np.isfinite(grp[gv][:]).all() and ok[members].any():
+                        rep.file_problems.append(f"/arrays/{gname}/{gv} is not finite")
+                except OSError as exc:
+                    rep.file_problems.append(f"/arrays/{gname}/{gv} unreadable "
+                                             f"({_hdf5_message(exc)[:80]})")
+        for name in per_row_datasets(grp, version):
+            ds = grp[name]
+            chunk = ds.chunks[0] if ds.chunks else 1
+            row_bytes = ds.dtype.itemsize * int(np.prod(ds.shape[1:], dtype=np.int64))
+            max_rows = max(1, (64 << 20) // max(row_bytes, 1))
+            for lo, hi in _blocks(member_rows, chunk, max_rows):
+                sel = (member_rows >= lo) & (member_rows < hi)
+                try:
+                    block = ds[lo:hi]
+                except OSError as exc:
+                    for i in members[sel]:
+                        problem(i, f"{name} unreadable ({_hdf5_message(exc)[:60]})")
+                    continue
+                if name not in _FINITE_WHEN_OK and name != "grad_norm":
+                    continue
+                for i, r in zip(members[sel], member_rows[sel], strict=True):
+                    if not ok[i]:
                         continue
-                    if name not in _FINITE_WHEN_OK and name != "grad_norm":
-                        continue
-                    for i, r in zip(members[sel], member_rows[sel], strict=True):
-                        if not ok[i]:
-                            continue
-                        v = block[int(r) - lo]
-                        if name == "grad_norm":
-                            v = v[..., 0]
-                        if not np.isfinite(v).all():
-                            problem(i, f"{name} has non-finite values in an ok row")
+                    v = block[int(r) - lo]
+                    if name == "grad_norm":
+                        v = v[..., 0]
+                    if not np.isfinite(v).all():
+                        problem(i, f"{name} has non-finite values in an ok row")
     return rep
+
+
+def _coord_len(grp: h5py.Group, dim: str) -> int | None:
+    """Length of the group's coordinate ``dim``, None if it is missing or its declared
+    size is more than the file stores (a crafted or damaged coordinate)."""
+    ds = grp.get(dim)
+    if not isinstance(ds, h5py.Dataset) or ds.ndim != 1:
+        return None
+    n = int(ds.shape[0])
+    if ds.chunks is None and n and ds.id.get_storage_size() < n * ds.dtype.itemsize:
+        return None  # contiguous coordinates are written in full when the file is made
+    return n
+
+
+def structure_problems(f: h5py.File, groups_used: set[int] | None = None) -> list[str]:
+    """What is missing or misshapen in the arrays a finished row needs (empty: nothing).
+
+    For each /arrays group in ``groups_used`` (None: every group the table points to):
+    the group exists, its coordinates are there, and every variable its store level keeps
+    (fptmpc/store/format.py) exists with shape (n_rows, *coordinate lengths) and its
+    dimension names, ``scenario_index`` included.  Reads metadata only (one check per
+    dataset, not per row), so it is fast on large files.  Optional arrays
+    (:data:`~fptmpc.store.format.OPTIONAL_ARRAYS`) may be absent."""
+    version = schema_version(f, f.filename, 1)
+    level = file_level(f)
+    out: list[str] = []
+    if level == "metrics":
+        return out
+    sc = f["scenarios"]
+    if groups_used is None:
+        groups_used = {int(g) for g in np.unique(sc["group"][:]) if g >= 0}
+    if not groups_used:
+        return out
+    arrays = f.get("arrays")
+    if not isinstance(arrays, h5py.Group):
+        return [f"the /arrays group is missing, but the file's level {level!r} keeps the "
+                f"rows' arrays there"]
+    for g in sorted(groups_used):
+        name = f"g{g}"
+        grp = arrays.get(name)
+        if not isinstance(grp, h5py.Group):
+            out.append(f"/arrays/{name} is missing (the table places rows in it)")
+            continue
+        try:
+            n_rows = int(grp.attrs["n_rows"])
+        except (KeyError, TypeError, ValueError):
+            out.append(f"/arrays/{name} has no n_rows attribute")
+            continue
+        idx = grp.get("scenario_index")
+        if not isinstance(idx, h5py.Dataset) or idx.shape != (n_rows,):
+            out.append(f"/arrays/{name}/scenario_index is missing or not of shape ({n_rows},)")
+        if version < 2:  # schema 1: one row per scenario in every dataset
+            for dname in per_row_datasets(grp, 1):
+                if grp[dname].shape[:1] != (n_rows,):
+                    out.append(f"/arrays/{name}/{dname} has shape {grp[dname].shape}, "
+                               f"expected {n_rows} rows")
+            continue
+        try:
+            glevel = str(grp.attrs["level"])
+            float32 = bool(grp.attrs["float32"])
+            per_row_nominal = bool(grp.attrs["nominal_per_row"])
+        except (KeyError, TypeError, ValueError):
+            out.append(f"/arrays/{name} lacks its level/float32/nominal_per_row attributes")
+            continue
+        specs = [(v, True) for v in row_variables(glevel, float32, per_row_nominal)] + \
+            [(v, False) for v in group_variables(glevel, float32, per_row_nominal)]
+        lengths: dict[str, int | None] = {}
+        for spec, per_row in specs:
+            ds = grp.get(spec.name)
+            if ds is None and spec.name in OPTIONAL_ARRAYS:
+                continue
+            if not isinstance(ds, h5py.Dataset):
+                out.append(f"/arrays/{name}/{spec.name} is missing")
+                continue
+            want_dims = (("scenario",) if per_row else ()) + spec.dims
+            for d in want_dims:
+                if d not in lengths:
+                    lengths[d] = n_rows if d == "scenario" else _coord_len(grp, d)
+            if any(lengths[d] is None for d in want_dims):
+                bad = [d for d in want_dims if lengths[d] is None]
+                out.append(f"/arrays/{name}: the coordinate {bad[0]} is missing or damaged")
+                continue
+            want = tuple(lengths[d] for d in want_dims)
+            if ds.shape != want:
+                out.append(f"/arrays/{name}/{spec.name} has shape {ds.shape}, expected "
+                           f"{want} ({', '.join(want_dims)})")
+                continue
+            labels = tuple(ds.dims[i].label for i in range(ds.ndim))
+            if labels != want_dims:
+                out.append(f"/arrays/{name}/{spec.name} has dimensions {labels}, expected "
+                           f"{want_dims}")
+    return out
 
 
 #: every value /scenarios/status may hold

@@ -41,7 +41,7 @@ from fptmpc.store.layout import (
     create_runs,
     create_table,
 )
-from fptmpc.store.read import open_reader
+from fptmpc.store.read import open_reader, schema_version
 
 __all__ = ["upgrade_file", "UpgradeReport"]
 
@@ -83,7 +83,7 @@ def upgrade_file(path: str | Path, *, output: str | Path | None = None,
     lock = WriterLock(real, "fptmpc upgrade").acquire()
     try:
         with open_reader(real) as src:
-            version = int(src.attrs.get("schema_version", -1))
+            version = schema_version(src, path)
             if version == SCHEMA_VERSION:
                 return UpgradeReport(path=str(path), backup="", rows=0, groups_before=0,
                                      groups_after=0, current=True)

@@ -72,6 +72,7 @@ from fptmpc.store.read import (
     check_study,
     file_level,
     open_reader,
+    schema_version,
 )
 
 __all__ = ["StudyStore", "StoreDiskFull", "MAX_SCENARIO_BYTES", "estimate_scenario_bytes",
@@ -297,6 +298,12 @@ class StudyStore:
             if isinstance(exc, OSError) and _is_disk_full(exc):
                 raise StoreDiskFull(f"{path}: disk full while creating the file; free "
                                     f"space and rerun") from None
+            if isinstance(exc, (OSError, KeyError, RuntimeError)) and \
+                    not isinstance(exc, StoreError):  # the library met damage it reports
+                raise StoreError(f"{path}: the HDF5 library failed on it ({_one(exc)}); "
+                                 f"`fptmpc check {path}` reports what is readable. To run "
+                                 f"the study afresh, write to a new file with -o NEW.h5"
+                                 ) from None
             raise
 
     def _start_run(self, command: str) -> None:
@@ -591,6 +598,12 @@ def _runs(items: list[tuple[int, Any]]):
             start = k
 
 
+def _one(exc: BaseException, limit: int = 160) -> str:
+    """``exc`` as a short one-line text."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text[:limit]
+
+
 def _is_disk_full(exc: BaseException) -> bool:
     return getattr(exc, "errno", None) == errno.ENOSPC or "No space left" in str(exc) or \
         "errno = 28" in str(exc)
@@ -693,7 +706,7 @@ def _check_existing(path: Path, real: Path, study: StudyInput, fingerprint: str,
     try:
         with open_reader(real, study_only=False) as f:
             schema = f.attrs.get("schema")
-            version = int(f.attrs.get("schema_version", -1))
+            version = schema_version(f, path)
             old_name = f.attrs.get("study_name", "?")
             old_fp = f.attrs.get("study_fingerprint", "")
             upgraded = "upgraded_from_schema" in f.attrs
@@ -702,6 +715,11 @@ def _check_existing(path: Path, real: Path, study: StudyInput, fingerprint: str,
     except DamagedFile as exc:
         raise StoreError(f"{exc}. To run the study afresh, write to a new file with "
                          f"-o NEW.h5") from None
+    except (OSError, KeyError, RuntimeError) as exc:  # garbled metadata past the header
+        raise StoreError(f"{path} is damaged: the HDF5 library cannot read its attributes "
+                         f"({_one(exc)}); `fptmpc check {path}` reports what is readable. "
+                         f"To run the study afresh, write to a new file with -o NEW.h5"
+                         ) from None
     if schema != SCHEMA:
         raise StoreError(f"{path}: exists and is not an fptmpc study file; choose another "
                          f"output file with -o, or move that file away")
