@@ -140,6 +140,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.output) if args.output else Path("data") / f"{study.name}.h5"
     if out.suffix not in (".h5", ".hdf5"):
         raise BadInput(f"-o: the output file should end in .h5, got {str(out)!r}")
+    _check_output_path(out)
     options = study.store if getattr(args, "store", None) is None else \
         dataclasses.replace(study.store, level=args.store)
     limits = limits_from_args(args)
@@ -214,6 +215,52 @@ def _cmd_run(args: argparse.Namespace) -> int:
         for p in paths:
             print(f"  {p}")
     return 0
+
+
+#: bytes the store adds to the output's name for its lock and temporary files
+#: (".NAME.creating-PID", "NAME.lock")
+_NAME_SLACK = 24
+
+
+def _check_output_path(out: Path) -> None:
+    """Refuse (BadInput, one line) an output path whose name the file system cannot hold
+    (with room for the lock and temporary names), or whose directory cannot hold files
+    at all (a pseudo file system such as /proc): said as what fails, before any size
+    estimate blames the free space."""
+    import errno
+    import tempfile
+
+    here = out.absolute().parent
+    while not here.exists() and here != here.parent:
+        here = here.parent
+    try:
+        name_max = os.pathconf(here, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        name_max = 255
+    for part in out.absolute().parts:
+        n = len(os.fsencode(part))
+        if n > name_max:
+            raise BadInput(f"-o: the name {part[:40]!r}... is {n} bytes, longer than the "
+                           f"{name_max} bytes a file name can have on this file system; "
+                           f"choose a shorter name")
+    n = len(os.fsencode(out.name))
+    if n + _NAME_SLACK > name_max:
+        raise BadInput(f"-o: the file name is {n} bytes; at most {name_max - _NAME_SLACK} "
+                       f"bytes fit on this file system (the run adds up to {_NAME_SLACK} for "
+                       f"its lock and temporary files); choose a shorter name")
+    if not here.is_dir():
+        raise BadInput(f"-o: {here} is not a directory; choose a directory for the output")
+    try:
+        with tempfile.TemporaryFile(dir=here):
+            pass
+    except OSError as exc:
+        if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+            return  # read-only or not ours: the store names the place and the fix
+        if exc.errno == errno.ENOSPC:
+            return  # a full disk: the size check says how much is needed
+        raise BadInput(f"-o: cannot create a file in {here} ({exc.strerror}); it does not "
+                       f"hold ordinary files (e.g. /proc or /sys): choose a directory on a "
+                       f"disk") from None
 
 
 def _compile_phase(configs: list) -> None:

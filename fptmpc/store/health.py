@@ -322,18 +322,52 @@ def read_lock_record(lock: Path) -> LockRecord | None:
         return None
 
 
+def _start_epoch(pid: int) -> float | None:
+    """Start time of process ``pid`` [s since the epoch], from /proc (None if unknown)."""
+    ticks = _start_ticks(pid)
+    try:
+        btime = next(int(line.split()[1]) for line in Path("/proc/stat").read_text()
+                     .splitlines() if line.startswith("btime "))
+        hz = os.sysconf("SC_CLK_TCK")
+    except (OSError, StopIteration, ValueError, IndexError):
+        return None
+    return None if ticks is None else btime + ticks / hz
+
+
+def _same_process(record: LockRecord) -> bool:
+    """Whether the live process ``record.pid`` is the writer the record describes: its
+    start time (clock ticks, or else the wall-clock start against the record's
+    ``started``) and its command line must agree; an unrelated process that got the PID
+    later is not the writer."""
+    ticks = _start_ticks(record.pid)
+    if record.start_ticks is not None and ticks is not None:
+        return ticks == record.start_ticks
+    began = _start_epoch(record.pid)
+    try:
+        started = datetime.fromisoformat(record.started).timestamp()
+    except (TypeError, ValueError):
+        started = None
+    if began is not None and started is not None and began > started + 2.0:
+        return False  # the process began after the writer recorded itself: a reused PID
+    command = _cmdline(record.pid)
+    if command != "?" and record.command:
+        # the writer is an fptmpc process; a process whose command line names neither
+        # fptmpc nor the recorded command's first words is another program
+        head = " ".join(record.command.split()[:2])
+        if "fptmpc" not in command and head not in command:
+            return False
+    return True
+
+
 def writer_alive(record: LockRecord) -> bool | None:
     """True if the recorded writer runs, False if it verifiably does not (same host and
-    its PID is gone or belongs to a newer process), None if this host cannot tell (the
-    writer ran on another host)."""
+    its PID is gone or belongs to another process: a later start or another program), None
+    if this host cannot tell (the writer ran on another host)."""
     if record.host != socket.gethostname():
         return None
     if not _pid_alive(record.pid):
         return False
-    ticks = _start_ticks(record.pid)
-    if record.start_ticks is not None and ticks is not None and ticks != record.start_ticks:
-        return False  # the PID was reused by another process
-    return True
+    return _same_process(record)
 
 
 def lock_is_held(path: str | Path) -> LockRecord | None:
