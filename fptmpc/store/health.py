@@ -352,9 +352,10 @@ def _same_process(record: LockRecord) -> bool:
     command = _cmdline(record.pid)
     if command != "?" and record.command:
         # the writer is an fptmpc process; a process whose command line names neither
-        # fptmpc nor the recorded command's first words is another program
-        head = " ".join(record.command.split()[:2])
-        if "fptmpc" not in command and head not in command:
+        # fptmpc nor the recorded command's arguments (argv[0] of ``python -m`` differs
+        # from /proc's command line) is another program
+        args = " ".join(record.command.split()[1:3])
+        if "fptmpc" not in command and (not args or args not in command):
             return False
     return True
 
