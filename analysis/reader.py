@@ -118,6 +118,7 @@ class Study:
         self.version = schema_version(self._file, self.path or "file object")
         self.level = file_level(self._file)
         self._columns: dict[str, np.ndarray] = {}
+        self._table_checked = False
         self._name_index: dict[str, int] | None = None
         self._id_index: dict[str, int] | None = None
         self._param_paths: dict[str, str] | None = None
@@ -147,10 +148,6 @@ class Study:
                              f"version that wrote the file")
         if "scenarios" not in self._file:
             raise ValueError(f"{where}: missing group /scenarios")
-        problem = table_problem(self._file, where)
-        if problem:
-            raise DamagedFile(f"{where} is damaged: {problem}; `fptmpc check {where}` "
-                              f"reports what is readable")
 
     # ------------------------------------------------------------------ file-level info
     def close(self) -> None:
@@ -234,7 +231,21 @@ class Study:
         ``"params/"`` or ``"metrics/"`` to be explicit (``"metrics/wall_time_s"``).
         Read once and cached; strings come back as ``str`` objects."""
         if key not in self._columns:
-            self._columns[key] = np.asarray(_read_column(self._dataset(key)))
+            ds = self._dataset(key)
+            if not self._table_checked:  # once, at the first column read (the open stays
+                problem = table_problem(self._file, self.path or "file object",  # cheap)
+                                        columns_only=True)
+                if problem:
+                    where = self.path or "file object"
+                    raise DamagedFile(f"{where} is damaged: {problem}; `fptmpc check "
+                                      f"{where}` reports what is readable")
+                self._table_checked = True
+            if ds.shape != (len(self),):  # a crafted column: never allocate for it
+                where = self.path or "file object"
+                raise DamagedFile(f"{where} is damaged: {ds.name} has shape {ds.shape}, "
+                                  f"expected ({len(self)},); `fptmpc check {where}` "
+                                  f"reports what is readable")
+            self._columns[key] = np.asarray(_read_column(ds))
         return self._columns[key]
 
     def _dataset(self, key: str) -> h5py.Dataset:

@@ -141,12 +141,13 @@ def test_crafted_files_get_one_line_from_every_command(good, tmp_path, case, cap
         rc = main(argv)
         text = capsys.readouterr()
         assert "Traceback" not in text.err, (argv, text.err)
-        if case != "huge-array" or argv[0] == "check":  # the table is fine for huge-array
-            assert rc != 0 or argv[0] == "upgrade", (argv, rc, text)
+        if argv[0] == "check" or (argv[0] == "status" and case != "huge-array"):
+            assert rc != 0, (argv, rc, text)  # (a command that reads nothing damaged is 0)
         assert time.monotonic() - t0 < 30
     if case != "huge-array":
-        with pytest.raises(ValueError, match="damaged"):
-            open_study(path)
+        with pytest.raises((ValueError, KeyError)):
+            with open_study(path) as study:
+                study.to_dataframe()
     with pytest.raises(StoreError):
         _reopen(path)
     assert not lock_path(path).exists()

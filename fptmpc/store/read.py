@@ -169,24 +169,26 @@ TABLE_COLUMNS = ("name", "id", "status", "reason", "repeat", "diverged_step", "w
 
 def _file_size(f: h5py.File) -> int:
     try:
-        return int(os.fstat(f.id.get_vfd_handle()).st_size)
-    except (OSError, ValueError, TypeError):
+        return int(f.id.get_filesize())  # also for a file object (fileobj driver)
+    except (OSError, ValueError, TypeError, RuntimeError):
         try:
             return int(os.path.getsize(f.filename))
         except OSError:
             return 0
 
 
-def table_problem(f: h5py.File, path: str | Path = "") -> str:
+def table_problem(f: h5py.File, path: str | Path = "", *, columns_only: bool = False) -> str:
     """What is wrong with the shape of the scenario table ("" if nothing): the columns
     every reader needs must exist, be 1-D and have one entry per scenario; the number of
     scenarios must fit the file (each needs at least its 16-hex id), so a table declared
-    with 2**40 rows is refused before anything allocates for it.  Reads only metadata."""
+    with 2**40 rows is refused before anything allocates for it.  ``columns_only``: only
+    ``name`` is opened (a lazy reader checks each other column when it reads it).  Reads only
+    metadata."""
     sc = f["scenarios"]
     if not isinstance(sc, h5py.Group):
         return "/scenarios is not a group"
     S = None
-    for col in TABLE_COLUMNS:
+    for col in ("name",) if columns_only else TABLE_COLUMNS:
         ds = sc.get(col)
         if not isinstance(ds, h5py.Dataset):
             return f"the table column /scenarios/{col} is missing"
@@ -201,7 +203,7 @@ def table_problem(f: h5py.File, path: str | Path = "") -> str:
         elif int(ds.shape[0]) != S:
             return (f"/scenarios/{col} has {ds.shape[0]} entries, /scenarios/name {S}; "
                     f"every column has one per scenario")
-    for sub in ("metrics", "params"):
+    for sub in () if columns_only else ("metrics", "params"):
         grp = sc.get(sub)
         if not isinstance(grp, h5py.Group):
             return f"the group /scenarios/{sub} is missing"
