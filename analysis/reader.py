@@ -36,7 +36,8 @@ from fptmpc.store.format import (
     SCHEMA_VERSION,
     STATUSES,
 )
-from fptmpc.store.read import file_level, open_reader
+from fptmpc.store.health import DamagedFile
+from fptmpc.store.read import file_level, open_reader, schema_version, table_problem
 
 __all__ = ["Study", "Scenario", "open_study", "LevelError", "SCHEMA", "SCHEMA_VERSION",
            "v1_param_name"]
@@ -114,9 +115,10 @@ class Study:
         except BaseException:
             self._file.close()
             raise
-        self.version = int(self._file.attrs.get("schema_version", -1))
+        self.version = schema_version(self._file, self.path or "file object")
         self.level = file_level(self._file)
         self._columns: dict[str, np.ndarray] = {}
+        self._table_checked = False
         self._name_index: dict[str, int] | None = None
         self._id_index: dict[str, int] | None = None
         self._param_paths: dict[str, str] | None = None
@@ -139,7 +141,7 @@ class Study:
         if schema != SCHEMA:
             raise ValueError(f"{where}: not an fptmpc study file (root attribute "
                              f"schema={schema!r}, expected {SCHEMA!r})")
-        version = int(attrs.get("schema_version", -1))
+        version = schema_version(self._file, where)
         if version not in READABLE_VERSIONS:
             raise ValueError(f"{where}: schema_version={version}, this reader handles "
                              f"{', '.join(map(str, READABLE_VERSIONS))}; use the fptmpc "
@@ -229,7 +231,21 @@ class Study:
         ``"params/"`` or ``"metrics/"`` to be explicit (``"metrics/wall_time_s"``).
         Read once and cached; strings come back as ``str`` objects."""
         if key not in self._columns:
-            self._columns[key] = np.asarray(_read_column(self._dataset(key)))
+            ds = self._dataset(key)
+            if not self._table_checked:  # once, at the first column read (the open stays
+                problem = table_problem(self._file, self.path or "file object",  # cheap)
+                                        columns_only=True)
+                if problem:
+                    where = self.path or "file object"
+                    raise DamagedFile(f"{where} is damaged: {problem}; `fptmpc check "
+                                      f"{where}` reports what is readable")
+                self._table_checked = True
+            if ds.shape != (len(self),):  # a crafted column: never allocate for it
+                where = self.path or "file object"
+                raise DamagedFile(f"{where} is damaged: {ds.name} has shape {ds.shape}, "
+                                  f"expected ({len(self)},); `fptmpc check {where}` "
+                                  f"reports what is readable")
+            self._columns[key] = np.asarray(_read_column(ds))
         return self._columns[key]
 
     def _dataset(self, key: str) -> h5py.Dataset:
