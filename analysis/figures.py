@@ -8,7 +8,10 @@ leaks nothing and notebooks display them with ``display(fig)``.
 
 Per paper scenario (docs/method.md §8, numbering of the §1.3 scenario table):
 (a) trajectories and differences, (b) gradient norm over the iterations of
-every horizon, (c) the eigenvalues of JᵀJ over time.
+every horizon, (c) the eigenvalues of JᵀJ over time.  A file of store level summary keeps
+(b) and (c) only as per-horizon summaries (final ‖∇Φ‖, smallest and largest eigenvalue):
+those figures are then drawn from them and say so in their titles, and the sampled
+trajectories say what their samples are.
 """
 
 from __future__ import annotations
@@ -35,6 +38,11 @@ __all__ = [
     "plot_trajectories",
     "plot_gradient_norm",
     "plot_jtj_eigenvalues",
+    "plot_gradient_norm_summary",
+    "plot_jtj_eigenvalue_summary",
+    "sampling_note",
+    "uses_summaries",
+    "SUMMARY_KIND_ARRAYS",
     "figure_set",
     "figure_filename",
     "missing_kinds",
@@ -117,16 +125,37 @@ KIND_ARRAYS = {
 }
 
 
+#: the per-horizon summaries the summary store level keeps, from which the gradient-norm
+#: and eigenvalue figures are drawn when the full arrays are not stored
+SUMMARY_KIND_ARRAYS = {
+    "gradient-norm": ("final_grad_norm", "t_horizon"),
+    "jtj-eigenvalues": ("jtj_eigenvalue_min", "jtj_eigenvalue_max", "t_horizon"),
+}
+
+
+def _keys(scn: Any) -> set[str]:
+    return set(scn.keys()) if hasattr(scn, "keys") else set()
+
+
+def uses_summaries(scn: Any, kind: str) -> bool:
+    """True if ``kind`` is drawn from the stored per-horizon summaries of ``scn`` (its
+    file's level keeps those but not the full arrays)."""
+    have = _keys(scn)
+    return kind in SUMMARY_KIND_ARRAYS and not all(n in have for n in KIND_ARRAYS[kind]) \
+        and all(n in have for n in SUMMARY_KIND_ARRAYS[kind])
+
+
 def missing_kinds(scn: Any) -> dict[str, str]:
-    """Figure kinds that ``scn`` cannot be drawn for because its file's store level does
-    not keep their arrays, mapped to the reason (which level they need)."""
+    """Figure kinds that ``scn`` cannot be drawn for because its file's store level keeps
+    neither their arrays nor their per-horizon summaries, mapped to the reason (which
+    level they need)."""
     if isinstance(scn, Mapping):
         return {}
-    have = set(scn.keys()) if hasattr(scn, "keys") else set()
+    have = _keys(scn)
     out = {}
     for kind, names in KIND_ARRAYS.items():
         lacking = [n for n in names if n not in have]
-        if lacking:
+        if lacking and not uses_summaries(scn, kind):
             try:
                 scn[lacking[0]]
             except KeyError as exc:
@@ -145,18 +174,49 @@ def _unit(data: Any, name: str, default: str) -> str:
     return default
 
 
+def _replan_period(data: Any) -> float | None:
+    """Seconds between re-plans of a stored scenario (dt_h, or (N−2)·dt_h with block
+    chaining), None if its parameters do not say."""
+    try:
+        params = data.params
+        dt_h = float(params["dt_h"])
+    except (AttributeError, KeyError, TypeError, ValueError):
+        return None
+    if params.get("chaining", "first-interval") == "block":
+        return dt_h * (int(params.get("N", 6)) - 2)
+    return dt_h
+
+
+def sampling_note(data: Any) -> str:
+    """What the samples of summary-level trajectories are ("" at full resolution): the
+    step, and, when every sample falls on a re-plan instant, that realized − optimized is
+    ≈ 0 there by construction (the new plan starts at the measured state)."""
+    step = getattr(data, "trajectory_step", None) if not isinstance(data, Mapping) else None
+    if not step:
+        return ""
+    note = f"store level summary: trajectories sampled every {step:g} s"
+    period = _replan_period(data)
+    if period and abs(step / period - round(step / period)) < 1e-9 and round(step / period):
+        note += (f"; every sample is a re-plan instant (every {period:g} s), where the new "
+                 f"plan starts at the measured state, so realized − optimized ≈ 0 at each "
+                 f"sample by construction; the error between samples is not shown (the "
+                 f"metrics are exact; the full level or a step that is not a multiple of "
+                 f"dt_h shows it)")
+    else:
+        note += "; the error between samples is not shown (the metrics are exact)"
+    return note
+
+
 def _status_note(data: Any) -> str:
     meta = _meta(data)
     status = meta.get("status", "ok")
-    step = getattr(data, "trajectory_step", None) if not isinstance(data, Mapping) else None
-    sampled = (f"trajectories sampled every {step:g} s (store level summary)"
-               if step else "")
+    sampled = sampling_note(data)
     if status in ("ok", ""):
         return sampled
     note = f"status: {status}"
     if meta.get("reason"):
-        note += f" ({meta['reason'][:80]})"
-    return f"{note}; {sampled}" if sampled else note
+        note += f" ({meta['reason']})"
+    return f"{note}\n{sampled}" if sampled else note
 
 
 def _title(fig: Figure, title: str | None, data: Any) -> None:
@@ -165,10 +225,11 @@ def _title(fig: Figure, title: str | None, data: Any) -> None:
     if note:
         text = f"{text}\n{note}" if text else note
     if text:
-        # wrap a caption wider than the figure (~0.55 em per character at 11 pt)
-        width = max(20, int(fig.get_figwidth() * 72 / (11 * 0.55)))
+        # wrap (never cut) a caption wider than the figure (~0.55 em per character)
+        size = 11 if len(text) < 200 else 9
+        width = max(20, int(fig.get_figwidth() * 72 / (size * 0.55)))
         text = "\n".join(textwrap.fill(line, width) for line in text.split("\n"))
-        fig.suptitle(text, fontsize=11)
+        fig.suptitle(text, fontsize=size)
 
 
 def _no_data(ax, what: str) -> None:
@@ -383,6 +444,100 @@ def plot_jtj_eigenvalues(data: Any, *, title: str | None = None, cmap: str = "pl
     return fig, np.array([ax])
 
 
+# ----------------------------------------------------------- (b), (c) from summaries
+_SUMMARY_NOTE = ("store level summary: per-horizon summaries only; the {what} needs the "
+                 "full level")
+
+
+def plot_gradient_norm_summary(data: Any, *, title: str | None = None,
+                               figsize: tuple[float, float] = (11.0, 4.6)
+                               ) -> tuple[Figure, np.ndarray]:
+    """(b) from the summary level: ‖∇Φ‖ at each horizon's final iterate over time (left,
+    log y) and the solver iterations each horizon used (right, if stored).
+
+    Uses ``final_grad_norm`` (H,), ``t_horizon`` (H,) [s] and ``solver_iterations``
+    (H,).  Line 0 of ``axes[0]`` is ``final_grad_norm``; returns ``(fig, axes)``."""
+    g = _array(data, "final_grad_norm")
+    th = _array(data, "t_horizon")
+    if g.shape != th.shape:
+        raise ValueError(f"final_grad_norm and t_horizon must be (H,); got {g.shape}, "
+                         f"{th.shape}")
+    fig = Figure(figsize=figsize, layout="constrained")
+    left, right = fig.subplots(1, 2, width_ratios=(1.35, 1.0))
+    left.plot(th, g, color="tab:purple", lw=0.9, marker=".", ms=3,
+              label="‖∇Φ‖ at the final iterate (stored per horizon)")
+    lims = _log_limits(g)
+    _log_axis(left, lims)
+    if not lims:
+        _no_data(left, "final norms")
+    left.set_xlabel("horizon start time t [s]")
+    left.set_ylabel("final ‖∇Φ‖ [–]")
+    left.set_title("final norm per horizon (summary)", fontsize=9)
+    left.legend(loc="upper right", fontsize=8)
+    try:
+        its = _array(data, "solver_iterations")
+    except ValueError:
+        its = None
+    if its is not None and its.shape == th.shape:
+        right.plot(th, its, color="tab:green", lw=0.9, marker=".", ms=3,
+                   label="iterations used")
+        right.set_ylabel("solver iterations [–]")
+        right.set_title("iterations per horizon (summary)", fontsize=9)
+        right.legend(loc="upper right", fontsize=8)
+    else:
+        right.set_visible(False)
+    right.set_xlabel("horizon start time t [s]")
+    finite_t = th[np.isfinite(th)]
+    for ax in (left, right):
+        ax.grid(True, which="major", lw=0.4, alpha=0.5)
+        if finite_t.size and finite_t[-1] > finite_t[0]:
+            ax.set_xlim(finite_t[0], finite_t[-1])
+    _title(fig, _join(title, _SUMMARY_NOTE.format(
+        what="norm at every iteration (Figs. 3, 6, …)")), data)
+    return fig, np.array([left, right])
+
+
+def plot_jtj_eigenvalue_summary(data: Any, *, title: str | None = None,
+                                figsize: tuple[float, float] = (8.5, 4.8)
+                                ) -> tuple[Figure, np.ndarray]:
+    """(c) from the summary level: the smallest and largest eigenvalue of JᵀJ at each
+    horizon's final iterate over time (log y); every eigenvalue lies in the shaded band.
+
+    Uses ``jtj_eigenvalue_min``, ``jtj_eigenvalue_max`` and ``t_horizon`` (H,); lines 0
+    and 1 of ``axes[0]`` are the smallest and the largest.  Returns ``(fig, axes)``."""
+    lo = _array(data, "jtj_eigenvalue_min")
+    hi = _array(data, "jtj_eigenvalue_max")
+    th = _array(data, "t_horizon")
+    if lo.shape != th.shape or hi.shape != th.shape:
+        raise ValueError(f"jtj_eigenvalue_min/_max and t_horizon must be (H,); got "
+                         f"{lo.shape}, {hi.shape}, {th.shape}")
+    fig = Figure(figsize=figsize, layout="constrained")
+    ax = fig.subplots()
+    cm = _cmap("plasma")
+    ax.plot(th, lo, color=cm(0.0), lw=1.0, label="smallest λ(JᵀJ)")
+    ax.plot(th, hi, color=cm(0.9), lw=1.0, label="largest λ(JᵀJ)")
+    ax.fill_between(th, lo, hi, color="0.5", alpha=0.15, lw=0,
+                    label="the other eigenvalues lie in here")
+    lims = _log_limits(np.concatenate([lo, hi]))
+    _log_axis(ax, lims)
+    if not lims:
+        _no_data(ax, "eigenvalues (run with eigenvalues = true)")
+    finite_t = th[np.isfinite(th)]
+    if finite_t.size and finite_t[-1] > finite_t[0]:
+        ax.set_xlim(finite_t[0], finite_t[-1])
+    ax.set_xlabel("horizon start time t [s]")
+    ax.set_ylabel("Re λ(JᵀJ) [–]")
+    ax.grid(True, which="major", lw=0.4, alpha=0.5)
+    ax.legend(loc="best", fontsize=8)
+    _title(fig, _join(title, _SUMMARY_NOTE.format(what="whole spectrum (Figs. 4, 7, …)")),
+           data)
+    return fig, np.array([ax])
+
+
+def _join(title: str | None, note: str) -> str:
+    return f"{title}\n{note}" if title else note
+
+
 def _cmap(name: str):
     import matplotlib
 
@@ -399,6 +554,14 @@ _PLAIN_TITLES = {
     "trajectories": "Nominal, optimized and realized trajectory and differences",
     "gradient-norm": "Norm of the gradient over the iterations",
     "jtj-eigenvalues": "Real part of the JᵀJ eigenvalues",
+}
+_SUMMARY_PLOTTERS = {
+    "gradient-norm": plot_gradient_norm_summary,
+    "jtj-eigenvalues": plot_jtj_eigenvalue_summary,
+}
+_SUMMARY_TITLES = {
+    "gradient-norm": "Final norm of the gradient per horizon (summary)",
+    "jtj-eigenvalues": "Smallest and largest JᵀJ eigenvalue per horizon (summary)",
 }
 
 
@@ -423,6 +586,13 @@ def figure_set(scn: Any, *, paper: bool | None = None,
     out = {}
     for kind, plot in _PLOTTERS.items():
         if kind not in kinds:
+            continue
+        if not isinstance(scn, Mapping) and uses_summaries(scn, kind):
+            what = _SUMMARY_TITLES[kind]
+            if use_paper:
+                what += f", in place of Fig. {paper_figure_number(name, kind)}"
+            out[kind] = _SUMMARY_PLOTTERS[kind](scn, title=f"{what} — {name}" if name
+                                                else what)
             continue
         if use_paper:
             title = paper_caption(name, kind, _iterations(scn) if kind == "gradient-norm" else 100)

@@ -39,7 +39,7 @@ from fptmpc.store.format import (
 from fptmpc.store.read import file_level, open_reader
 
 __all__ = ["Study", "Scenario", "open_study", "LevelError", "SCHEMA", "SCHEMA_VERSION",
-           "v1_param_name"]
+           "v1_param_name", "read_parquet"]
 
 #: per-row columns of /scenarios besides params/ and metrics/
 _ROW_FIELDS = ("id", "name", "status", "reason", "repeat", "diverged_step", "wall_time_s",
@@ -301,6 +301,16 @@ class Study:
         df.attrs["study"] = self.name
         df.attrs["store_level"] = self.level
         return df
+
+    def to_parquet(self, path: str | os.PathLike) -> str:
+        """Write the scenario table (:meth:`to_dataframe`) as a Parquet file at ``path``
+        (needs pyarrow: ``pip install 'fptmpc[parquet]'``); returns the path.  The status
+        column is written as text, the units go into the file's metadata."""
+        _require_pyarrow("writing Parquet")
+        df = self.to_dataframe()
+        df["status"] = df["status"].astype(str)
+        df.to_parquet(path, engine="pyarrow")
+        return os.fspath(path)
 
     def to_xarray(self, group: int | None = None):
         """A labelled :class:`xarray.Dataset` with dimension ``scenario`` (coordinate:
@@ -666,6 +676,25 @@ class Scenario:
 
     def __repr__(self) -> str:
         return f"Scenario({self.name!r}, id={self.id}, status={self.status})"
+
+
+def _require_pyarrow(what: str) -> None:
+    """ImportError with the install command when pyarrow (the Parquet engine) is missing."""
+    try:
+        import pyarrow  # noqa: F401
+    except ImportError:
+        raise ImportError(f"{what} needs pyarrow, which is not installed; install it with "
+                          f"`pip install 'fptmpc[parquet]'` (or `pip install pyarrow`)"
+                          ) from None
+
+
+def read_parquet(path: str | os.PathLike):
+    """A scenario table written by :meth:`Study.to_parquet`, as a pandas DataFrame
+    (needs pyarrow: ``pip install 'fptmpc[parquet]'``)."""
+    import pandas as pd
+
+    _require_pyarrow("reading Parquet")
+    return pd.read_parquet(path, engine="pyarrow")
 
 
 def open_study(source: str | os.PathLike | BinaryIO) -> Study:

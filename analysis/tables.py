@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import itertools
 import math
+import textwrap
 import warnings
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,10 @@ __all__ = [
     "plot_metric_grid",
     "write_summary",
     "METRIC_UNITS",
+    "figure_metrics",
+    "metric_title",
+    "TIMING_METRICS",
+    "MAX_LEGEND_LINES",
 ]
 
 #: units of the metrics of engine/result.py METRIC_NAMES (docs/hdf5-schema.md)
@@ -181,18 +186,102 @@ def _axis_values(col: np.ndarray) -> list[Any]:
         return vals
 
 
+#: metrics the study figure leaves out by default: timings of the machine, not results
+TIMING_METRICS = ("wall_time_s",)
+#: more lines than this get a colour scale instead of legend entries
+MAX_LEGEND_LINES = 10
+_DIVERGED = dict(marker="X", color="tab:red", s=46, edgecolors="k", linewidths=0.5, zorder=5)
+_FAILED = dict(marker="v", color="k", s=34, zorder=5, clip_on=False)
+DIVERGED_LABEL = "diverged (metrics up to the divergence)"
+FAILED_LABEL = "failed (no metrics; drawn at the bottom)"
+
+
+def figure_metrics(study: Study) -> tuple[list[str], list[str]]:
+    """The metrics the study figure draws by default and notes on those it leaves out:
+    timings (``wall_time_s``, in summary.csv) and metrics with one value in every finished
+    scenario (e.g. a saturation share of 0 without actuator limits)."""
+    shown, timing, constant = [], [], []
+    for m in study.metric_names:
+        v = study.metric_column(m).astype(float)
+        v = v[np.isfinite(v)]
+        if m in TIMING_METRICS:
+            timing.append(m)
+        elif v.size > 1 and float(v.max()) == float(v.min()):
+            constant.append(f"{m} = {_fmt(float(v[0]))}")
+        else:
+            shown.append(m)
+    notes = []
+    if timing:
+        notes.append(f"not drawn: {', '.join(timing)} (timing; in summary.csv)")
+    if constant:
+        notes.append(f"the same in every finished scenario: {', '.join(constant)}")
+    return shown, notes
+
+
+def metric_title(study: Study | None, metric: str) -> str:
+    """Readable name of a metric with its unit ("RMS of the applied force [N]"): the
+    file's ``long_name`` attribute, else the metric's name."""
+    name = metric
+    if study is not None:
+        ds = study.file["scenarios/metrics"].get(metric)
+        if ds is not None and "long_name" in ds.attrs:
+            raw = ds.attrs["long_name"]
+            name = raw.decode() if isinstance(raw, bytes) else str(raw)
+    if name == metric:
+        from fptmpc.store.format import METRIC_META
+
+        name = METRIC_META.get(metric, ("", metric))[1]
+    unit = metric_unit(study, metric)
+    return f"{name} [{unit}]" if unit and unit != "–" else name
+
+
+def _status_masks(study: Study) -> dict[str, np.ndarray]:
+    status = np.array([str(s) for s in study.column("status")])
+    return {s: status == s for s in ("ok", "diverged", "failed")}
+
+
+def _mark_status(ax, xs: np.ndarray, y: np.ndarray, masks: dict[str, np.ndarray]) -> None:
+    """Diverged scenarios as red crosses at their metric (at the bottom edge if it is
+    NaN), failed ones as black triangles at the bottom edge; gids name the status."""
+    from matplotlib.transforms import blended_transform_factory
+
+    edge = blended_transform_factory(ax.transData, ax.transAxes)
+    div = masks["diverged"]
+    finite = np.isfinite(y)
+    if (div & finite).any():
+        ax.scatter(xs[div & finite], y[div & finite], gid="diverged", **_DIVERGED)
+    if (div & ~finite).any():
+        ax.scatter(xs[div & ~finite], np.full((div & ~finite).sum(), 0.03), transform=edge,
+                   gid="diverged", **{**_DIVERGED, "clip_on": False})
+    fail = masks["failed"]
+    if fail.any():
+        ax.scatter(xs[fail], np.full(fail.sum(), 0.03), transform=edge, gid="failed",
+                   **_FAILED)
+
+
 def plot_metric_grid(study: Study, metrics: list[str] | None = None, *,
                      x_axis: str | None = None, line_axis: str | None = None,
                      ncols: int = 4, max_lines: int = 12) -> tuple[Figure, np.ndarray]:
     """Small multiples: one panel per metric, x = one grid axis, one line per value
     combination of the other axes (or, with more than ``max_lines`` combinations,
     one line per value of ``line_axis`` showing the median over the remaining
-    axes with a min–max band).  Only scenarios with status ok or diverged carry
-    metrics; missing values leave gaps.  A study without axes plots the metrics
-    against the scenario index.  Returns ``(fig, axes)``; the panel of metric
-    ``m`` has title ``m``.
+    axes with a min–max band).  Lines and bands use the scenarios with status ok only;
+    diverged scenarios are red crosses at their metrics (computed up to the divergence),
+    failed ones black triangles at the panel's bottom edge, each with a legend entry.
+    More than MAX_LEGEND_LINES lines get a colour scale (colorbar) instead of legend
+    entries.  A study without axes plots the metrics against the scenario index.
+
+    ``metrics=None`` draws :func:`figure_metrics` (no timing, no constant metric; the
+    figure notes what it left out).  Panel titles are the metric's name with its unit
+    (:func:`metric_title`); each panel's ``get_gid()`` is its metric.  Returns
+    ``(fig, axes)``.
     """
-    metrics = metrics or study.metric_names
+    notes: list[str] = []
+    if metrics is None:
+        metrics, notes = figure_metrics(study)
+        if not metrics:  # every metric constant or timing: draw them anyway
+            metrics = [m for m in study.metric_names if m not in TIMING_METRICS] or \
+                study.metric_names
     for m in metrics:
         if m not in study.metric_names:
             raise ValueError(f"metric {m!r} not in the study; metrics: "
@@ -204,20 +293,25 @@ def plot_metric_grid(study: Study, metrics: list[str] | None = None, *,
     if line_axis is not None and (line_axis not in axes_names or line_axis == x_axis):
         raise ValueError(f"line_axis={line_axis!r}: must be a varying parameter other than "
                          f"the x axis; choose from {', '.join(axes_names)}")
+    masks = _status_masks(study)
+    ok = masks["ok"]
     n = len(metrics)
     ncols = max(1, min(ncols, n))
     nrows = math.ceil(n / ncols)
-    fig = Figure(figsize=(3.3 * ncols, 2.7 * nrows + 0.9), layout="constrained")
+    fig = Figure(figsize=(3.3 * ncols, 2.7 * nrows + 1.1), layout="constrained")
     panels = np.atleast_1d(fig.subplots(nrows, ncols, squeeze=False).ravel())
     for ax in panels[n:]:
         ax.set_visible(False)
 
     if not axes_names:
-        idx = np.arange(len(study))
+        idx = np.arange(len(study), dtype=float)
         for ax, m in zip(panels, metrics, strict=False):
-            ax.plot(idx, study.metric_column(m), marker="o", lw=1.0)
-            _style_panel(ax, m, study.metric_column(m), "scenario index", study)
-        fig.suptitle(f"Metrics of study {study.name!r} per scenario", fontsize=11)
+            y = study.metric_column(m).astype(float)
+            ax.plot(idx, np.where(ok, y, np.nan), marker="o", lw=1.0, label="ok")
+            _mark_status(ax, idx, y, masks)
+            _style_panel(ax, m, y, "scenario index", study)
+        _finish(fig, panels[:n], [], None, None, masks, notes,
+                f"Metrics of study {study.name!r} per scenario")
         return fig, panels[:n]
 
     x_axis = x_axis or max(axes_names, key=lambda a: len(_axis_values(study.column(a))))
@@ -227,6 +321,9 @@ def plot_metric_grid(study: Study, metrics: list[str] | None = None, *,
     # few values (a typical grid axis, often log-spaced): evenly spaced categories
     numeric_x = _is_numeric(xcol) and len(xvals) > 8
     xpos = {v: (v if numeric_x else i) for i, v in enumerate(xvals)}
+    x_of_row = np.full(len(study), np.nan)
+    for v in xvals:
+        x_of_row[_eq(xcol, v)] = xpos[v]
     short = _short_names(axes_names)
     # only the combinations some scenario has (named scenarios need not span a product)
     cols = [study.column(a) for a in others]
@@ -240,9 +337,10 @@ def plot_metric_grid(study: Study, metrics: list[str] | None = None, *,
         groups = _axis_values(study.column(line_axis)) if line_axis else [None]
     else:
         groups = combos
-    cmap = _cmap("tab10" if len(groups) <= 10 else "viridis")
+    scale = _line_colours(groups, study.column(line_axis) if aggregate and line_axis else None)
     for ax, m in zip(panels, metrics, strict=False):
         y = study.metric_column(m).astype(float)
+        y_ok = np.where(ok, y, np.nan)
         for gi, key in enumerate(groups):
             if aggregate:
                 mask = (np.ones(len(study), bool) if line_axis is None
@@ -257,7 +355,7 @@ def plot_metric_grid(study: Study, metrics: list[str] | None = None, *,
             xs, ys, lo, hi = [], [], [], []
             for xv in xvals:
                 sel = mask & _eq(xcol, xv)
-                vals = y[sel]
+                vals = y_ok[sel]
                 vals = vals[np.isfinite(vals)]
                 xs.append(xpos[xv])
                 if vals.size:
@@ -268,25 +366,94 @@ def plot_metric_grid(study: Study, metrics: list[str] | None = None, *,
                     ys.append(np.nan)
                     lo.append(np.nan)
                     hi.append(np.nan)
-            color = cmap(gi % cmap.N if len(groups) <= 10 else gi / max(len(groups) - 1, 1))
+            color = scale["colors"][gi]
             ax.plot(xs, ys, marker="o", ms=4, lw=1.2, color=color, label=label or "all")
             if aggregate:
                 ax.fill_between(xs, lo, hi, color=color, alpha=0.15, lw=0)
+        _mark_status(ax, x_of_row, y, masks)
         _style_panel(ax, m, y, _with_unit(x_axis, study), study)
         if not numeric_x:
             ax.set_xticks(range(len(xvals)), [_fmt(v) for v in xvals])
             ax.set_xlim(-0.3, len(xvals) - 0.7)
-    handles, labels = panels[0].get_legend_handles_labels()
+    title = (f"median (band: min–max) over {', '.join(a for a in others if a != line_axis)}"
+             if aggregate and len(others) > 1 else None)
+    what = (_with_unit(line_axis, study) if aggregate and line_axis else
+            ", ".join(short[a] for a in others))
+    _finish(fig, panels[:n], groups, scale, what, masks, notes,
+            f"Metrics of study {study.name!r} across its grid axes (x = {x_axis})",
+            legend_title=title)
+    return fig, panels[:n]
+
+
+def _line_colours(groups: list[Any], column: np.ndarray | None) -> dict[str, Any]:
+    """Colours of the lines: tab10 up to MAX_LEGEND_LINES lines, else viridis by value
+    (numeric line axis) or by position, with the norm and ticks of its colour scale."""
+    from matplotlib import colors
+
+    k = len(groups)
+    if k <= MAX_LEGEND_LINES:
+        cmap = _cmap("tab10")
+        return {"colors": [cmap(i % cmap.N) for i in range(k)], "legend": True}
+    cmap = _cmap("viridis")
+    numeric = column is not None and _is_numeric(column) and all(
+        isinstance(g, (int, float)) for g in groups)
+    if numeric:
+        vals = np.array(groups, dtype=float)
+        norm = colors.Normalize(float(vals.min()), float(vals.max()))
+        return {"colors": [cmap(norm(v)) for v in vals], "legend": False, "norm": norm,
+                "cmap": cmap, "ticks": None, "labels": None}
+    norm = colors.BoundaryNorm(np.arange(-0.5, k + 0.5), cmap.N)
+    step = max(1, math.ceil(k / 12))
+    ticks = list(range(0, k, step))
+    labels = [", ".join(_fmt(v) for v in g) if isinstance(g, tuple) else _fmt(g)
+              for g in (groups[t] for t in ticks)]
+    return {"colors": [cmap(norm(i)) for i in range(k)], "legend": False, "norm": norm,
+            "cmap": cmap, "ticks": ticks, "labels": labels}
+
+
+def _finish(fig: Figure, panels: np.ndarray, groups: list[Any], scale: dict | None,
+            what: str | None, masks: dict[str, np.ndarray], notes: list[str], title: str,
+            legend_title: str | None = None) -> None:
+    """Legend (at most MAX_LEGEND_LINES lines plus the status entries), the colour scale
+    of many lines, the title and the notes on what the figure leaves out."""
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.lines import Line2D
+
+    handles, labels = [], []
+    if groups and scale is not None and scale["legend"]:
+        handles, labels = panels[0].get_legend_handles_labels()
+        handles, labels = handles[:len(groups)], labels[:len(groups)]
+    elif scale is not None and not scale["legend"]:
+        sm = ScalarMappable(norm=scale["norm"], cmap=scale["cmap"])
+        cbar = fig.colorbar(sm, ax=list(panels), location="right", shrink=0.9, pad=0.01,
+                            ticks=scale["ticks"])
+        if scale["labels"] is not None:
+            cbar.ax.set_yticklabels(scale["labels"], fontsize=7)
+        cbar.set_label(f"line colour: {what}" + (" (median over the rest)" if legend_title
+                                                 else ""), fontsize=8)
+    n_div, n_fail = int(masks["diverged"].sum()), int(masks["failed"].sum())
+    if n_div:
+        handles.append(Line2D([], [], ls="none", marker=_DIVERGED["marker"],
+                              color=_DIVERGED["color"], markeredgecolor="k", ms=7))
+        labels.append(f"{n_div} {DIVERGED_LABEL}")
+    if n_fail:
+        handles.append(Line2D([], [], ls="none", marker=_FAILED["marker"], color="k", ms=6))
+        labels.append(f"{n_fail} {FAILED_LABEL}")
     if labels:
-        title = (f"median (band: min–max) over {', '.join(a for a in others if a != line_axis)}"
-                 if aggregate and len(others) > 1 else None)
         width = max(len(lb) for lb in labels)  # characters; ~6 px each at fontsize 8
         ncols = int(max(1, min(len(labels), (fig.get_figwidth() * 100) // (width * 6 + 40))))
         fig.legend(handles, labels, loc="outside lower center", ncols=ncols,
-                   fontsize=8, title=title, title_fontsize=8)
-    fig.suptitle(f"Metrics of study {study.name!r} across its grid axes "
-                 f"(x = {x_axis})", fontsize=11)
-    return fig, panels[:n]
+                   fontsize=8, title=legend_title if scale is None or scale["legend"] else None,
+                   title_fontsize=8)
+    lines = [title]
+    if n_div or n_fail:
+        counts = " and ".join(f"{k} {s}" for k, s in ((n_div, "diverged"), (n_fail, "failed"))
+                              if k)
+        lines.append(f"{counts} of {len(masks['ok'])} scenarios: lines and bands use the ok "
+                     f"scenarios only")
+    width = max(60, int(fig.get_figwidth() * 72 / (9 * 0.55)))
+    lines += [textwrap.fill(note, width) for note in notes]
+    fig.suptitle("\n".join(lines), fontsize=10)
 
 
 def _with_unit(path: str, study: Study) -> str:
@@ -318,8 +485,9 @@ def _style_panel(ax, metric: str, values: np.ndarray, xlabel: str,
         ax.set_yscale("log")
     unit = metric_unit(study, metric)
     unit = "" if unit == "–" else unit
-    ax.set_title(metric, fontsize=9)
-    ax.set_ylabel(f"[{unit}]" if unit else "", fontsize=8)
+    ax.set_gid(metric)
+    ax.set_title(textwrap.fill(metric_title(study, metric), 40), fontsize=8.5)
+    ax.set_ylabel(f"{metric} [{unit}]" if unit else metric, fontsize=7)
     ax.set_xlabel(xlabel, fontsize=8)
     ax.tick_params(labelsize=7)
     ax.grid(True, lw=0.4, alpha=0.5)

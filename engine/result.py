@@ -112,6 +112,25 @@ class ScenarioResult:
             return arrays[name]
         raise AttributeError(name)
 
+    def keys(self) -> list[str]:
+        """Names ``res[name]`` answers: the arrays (module docstring), then the metrics."""
+        return list(self.arrays) + [m for m in self.metrics if m not in self.arrays]
+
+    def __getitem__(self, name: str) -> np.ndarray | float:
+        """An array by name (``res["x_realized"]``, shape as in the module docstring), or
+        a metric (``res["rms_force"]``, a float); KeyError names the known keys."""
+        if not isinstance(name, str):
+            raise TypeError(f"ScenarioResult keys are names (str), got {name!r}")
+        if name in self.arrays:
+            return self.arrays[name]
+        if name in self.metrics:
+            return self.metrics[name]
+        raise KeyError(f"{name!r}: not an array or metric of this result; known keys: "
+                       f"{', '.join(self.keys()) or '(none: the run failed before any)'}")
+
+    def __contains__(self, name: object) -> bool:
+        return isinstance(name, str) and (name in self.arrays or name in self.metrics)
+
 
 def horizon_count(n_steps: int, steps_per_interval: int, N: int, chaining: str) -> int:
     """Number of horizons a run solves: one per grid interval ("first-interval")

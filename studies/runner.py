@@ -54,7 +54,7 @@ from fptmpc.studies.spec import ScenarioSpec, load_study
 
 __all__ = ["open_client", "run_study", "run_study_file", "run_batch", "warm_up", "RunReport",
            "Progress", "InProcess", "cost_units", "estimate_seconds", "study_plants",
-           "SECONDS_PER_UNIT", "calibrate"]
+           "SECONDS_PER_UNIT", "RUN_START_S", "SCENARIO_OVERHEAD_S", "COMPILE_S", "calibrate"]
 
 log = logging.getLogger("fptmpc")
 
@@ -170,6 +170,19 @@ def warm_up(client: Client, scenarios: list[ScenarioSpec],
 #: the 2-core development machine, from day to day; this is its typical speed.
 #: ``fptmpc show --calibrate`` measures the machine at hand.
 SECONDS_PER_UNIT = 6e-8
+#: fixed cost [s] of an `fptmpc run` command beyond the scenarios' compute: Python and the
+#: engine imports, the embedded cluster's start, every worker loading the cached kernels,
+#: the file's creation and closing (benchmarks/bench_show.py, a 200-scenario study on the
+#: 2-core development machine; see benchmarks/RESULTS.md "show estimates")
+RUN_START_S = 14.0
+#: cost [s] per scenario beyond its compute on a worker: the task's transfer, the client's
+#: write and progress bookkeeping (same measurement)
+SCENARIO_OVERHEAD_S = 0.03
+#: a cold compile [s] of one scenario kernel set (one per distinct triple of plants,
+#: :func:`fptmpc.engine.closed_loop.kernel_key`): what `fptmpc run` prints as "compiled in
+#: X s" on a machine with an empty kernel cache; later runs load the kernels in about a
+#: second (same measurement)
+COMPILE_S = 40.0
 #: cost of one Newton iteration per unknown, in units (a banded factorisation, an inertia
 #: count and a line search)
 NEWTON_ITERATION_UNITS = 8

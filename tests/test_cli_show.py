@@ -12,7 +12,13 @@ import pytest
 from fptmpc.cli import main
 from fptmpc.cli.show import EXACT_LIMIT
 from fptmpc.store.writer import estimate_scenario_bytes
-from fptmpc.studies.runner import SECONDS_PER_UNIT, cost_units
+from fptmpc.studies.runner import (
+    COMPILE_S,
+    RUN_START_S,
+    SCENARIO_OVERHEAD_S,
+    SECONDS_PER_UNIT,
+    cost_units,
+)
 from fptmpc.studies.spec import load_study
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -45,7 +51,10 @@ def test_show_on_each_shipped_study(path, capsys):
     assert not e["sampled"] and e["workers"] == 3
     compute = sum(cost_units(s.config) for s in sc) * SECONDS_PER_UNIT
     assert e["compute_s"] == pytest.approx(compute, rel=1e-9)
-    assert e["wall_s"] == pytest.approx(compute / 3, rel=1e-9)
+    overhead = RUN_START_S + len(sc) * SCENARIO_OVERHEAD_S
+    assert e["overhead_s"] == pytest.approx(overhead, rel=1e-9)
+    assert e["wall_s"] == pytest.approx(compute / 3 + overhead, rel=1e-9)
+    assert e["compile_s"] == COMPILE_S * e["kernel_sets"] > 0
     assert e["file_bytes"] == sum(estimate_scenario_bytes(s.config, study.store) for s in sc)
     # the text form says the same things
     rc, text, _ = show(capsys, str(path))

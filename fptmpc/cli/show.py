@@ -69,19 +69,28 @@ def _sample_indices(n: int) -> list[int]:
 def study_overview(study: Any, *, configs: int = 3, workers: int = 2,
                    seconds_per_unit: float | None = None) -> dict[str, Any]:
     """Everything ``fptmpc show`` prints, as a JSON-able dict (raises StudyError)."""
+    from fptmpc.engine.closed_loop import kernel_key
     from fptmpc.engine.config import ScenarioConfig, config_to_flat
     from fptmpc.store.writer import estimate_scenario_bytes
-    from fptmpc.studies.runner import SECONDS_PER_UNIT, cost_units
+    from fptmpc.studies.runner import (
+        COMPILE_S,
+        RUN_START_S,
+        SCENARIO_OVERHEAD_S,
+        SECONDS_PER_UNIT,
+        cost_units,
+    )
 
     n = study.n_scenarios()
     n_configs = study.n_configs()
     spu = SECONDS_PER_UNIT if seconds_per_unit is None else seconds_per_unit
     picked = _sample_indices(n_configs)
     units = size = 0.0
+    kernels = set()
     for c in picked:
         cfg = study.scenario(c * study.repeats).config
         units += cost_units(cfg)
         size += estimate_scenario_bytes(cfg, study.store)
+        kernels.add(kernel_key(cfg))
     scale = n_configs / len(picked) * study.repeats
     defaults = config_to_flat(ScenarioConfig())
     shown = []
@@ -92,6 +101,8 @@ def study_overview(study: Any, *, configs: int = 3, workers: int = 2,
     axes = [{"path": k, "table": "grid", "values": v} for k, v in study.grid.items()]
     axes += [{"path": k, "table": "zip", "values": v} for k, v in study.zip.items()]
     compute_s = units * scale * spu
+    workers = max(workers, 1)
+    overhead_s = RUN_START_S + n * SCENARIO_OVERHEAD_S
     return {
         "name": study.name, "description": study.description, "source": study.source,
         "scenarios": n, "configurations": n_configs, "repeats": study.repeats,
@@ -101,7 +112,9 @@ def study_overview(study: Any, *, configs: int = 3, workers: int = 2,
                   "float32": study.store.float32},
         "configs": shown,
         "estimate": {"compute_s": compute_s, "workers": workers,
-                     "wall_s": compute_s / max(workers, 1),
+                     "wall_s": compute_s / workers + overhead_s, "overhead_s": overhead_s,
+                     "compile_s": COMPILE_S * len(kernels), "kernel_sets": len(kernels),
+                     "compile_s_per_kernel_set": COMPILE_S,
                      "seconds_per_unit": spu, "calibrated": seconds_per_unit is not None,
                      "file_bytes": int(round(size * scale)),
                      "sampled": len(picked) < n_configs, "evaluated": len(picked)},
@@ -169,9 +182,15 @@ def _render(o: dict[str, Any]) -> str:
         "built-in speed; --calibrate measures this machine"
     sample = f"; from {e['evaluated']:,} evenly sampled configurations" if e["sampled"] else ""
     lines.append(f"estimate: run time ~{_fmt_seconds(e['wall_s'])} on {e['workers']} "
-                 f"worker(s) ({_fmt_seconds(e['compute_s'])} of compute at "
-                 f"{e['seconds_per_unit']:.2e} s per cost unit, {basis}; plus the kernel "
-                 f"compile at start){sample}")
+                 f"worker(s): {_fmt_seconds(e['compute_s'])} of compute at "
+                 f"{e['seconds_per_unit']:.2e} s per cost unit ({basis}) spread over the "
+                 f"workers, plus ~{_fmt_seconds(e['overhead_s'])} of start-up and "
+                 f"per-scenario overhead{sample}")
+    sets = f"{e['kernel_sets']} kernel set{'s' if e['kernel_sets'] != 1 else ''}"
+    lines.append(f"          kernel compile ~{_fmt_seconds(e['compile_s'])} more on a machine "
+                 f"whose kernel cache is empty ({sets} x {e['compile_s_per_kernel_set']:.0f} s, "
+                 f"a cold compile measured by benchmarks/bench_show.py on the development "
+                 f"machine); a warm cache loads them in under a second")
     lines.append(f"          file ~{_fmt_bytes(e['file_bytes'])} before compression "
                  f"(store level {st['level']})")
     return "\n".join(lines)
