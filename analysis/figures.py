@@ -207,10 +207,10 @@ def sampling_note(data: Any) -> str:
     return note
 
 
-def _status_note(data: Any) -> str:
+def _status_note(data: Any, sampled_arrays: bool = False) -> str:
     meta = _meta(data)
     status = meta.get("status", "ok")
-    sampled = sampling_note(data)
+    sampled = sampling_note(data) if sampled_arrays else ""
     if status in ("ok", ""):
         return sampled
     note = f"status: {status}"
@@ -219,8 +219,10 @@ def _status_note(data: Any) -> str:
     return f"{note}\n{sampled}" if sampled else note
 
 
-def _title(fig: Figure, title: str | None, data: Any) -> None:
-    note = _status_note(data)
+def _title(fig: Figure, title: str | None, data: Any, sampled_arrays: bool = False) -> None:
+    """Suptitle: ``title`` (or the scenario's name), its status and reason, and, for a
+    figure of sampled trajectories (``sampled_arrays``), what the samples are."""
+    note = _status_note(data, sampled_arrays)
     text = title or _meta(data).get("name", "")
     if note:
         text = f"{text}\n{note}" if text else note
@@ -277,7 +279,7 @@ def plot_trajectories(data: Any, *, title: str | None = None,
                      ha="right", va="top", fontsize=8)
     if not np.isfinite(xr).any():
         _no_data(top, "trajectories")
-    _title(fig, title, data)
+    _title(fig, title, data, sampled_arrays=True)
     return fig, np.array([top, bottom])
 
 

@@ -449,8 +449,10 @@ def _finish(fig: Figure, panels: np.ndarray, groups: list[Any], scale: dict | No
     if n_div or n_fail:
         counts = " and ".join(f"{k} {s}" for k, s in ((n_div, "diverged"), (n_fail, "failed"))
                               if k)
-        lines.append(f"{counts} of {len(masks['ok'])} scenarios: lines and bands use the ok "
-                     f"scenarios only")
+        pending = len(masks["ok"]) - int(sum(m.sum() for m in masks.values()))
+        lines.append(f"{counts} of {len(masks['ok'])} scenarios"
+                     + (f" ({pending} pending)" if pending else "")
+                     + ": lines and bands use the ok scenarios only")
     width = max(60, int(fig.get_figwidth() * 72 / (9 * 0.55)))
     lines += [textwrap.fill(note, width) for note in notes]
     fig.suptitle("\n".join(lines), fontsize=10)

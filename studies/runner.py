@@ -182,7 +182,7 @@ SCENARIO_OVERHEAD_S = 0.03
 #: :func:`fptmpc.engine.closed_loop.kernel_key`): what `fptmpc run` prints as "compiled in
 #: X s" on a machine with an empty kernel cache; later runs load the kernels in about a
 #: second (same measurement)
-COMPILE_S = 40.0
+COMPILE_S = 60.0
 #: cost of one Newton iteration per unknown, in units (a banded factorisation, an inertia
 #: count and a line search)
 NEWTON_ITERATION_UNITS = 8

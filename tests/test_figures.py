@@ -220,9 +220,10 @@ def test_summary_table_and_small_multiples(syn, tmp_path):
 
     with open_study(syn) as st:
         fig, axes = plot_metric_grid(st)
-        assert len(axes) == len(METRIC_NAMES)
+        # every metric but the timing wall_time_s (none is constant here)
+        assert [a.get_gid() for a in axes] == [m for m in METRIC_NAMES if m != "wall_time_s"]
         ax = axes[METRIC_NAMES.index("rms_force")]
-        assert ax.get_title() == "rms_force"
+        assert ax.get_title() == "RMS of the applied force [N]"
         j = METRIC_NAMES.index("rms_force")
         # x = controller.A (sorted: -3, -0.3); one line per (A_x, alpha_x) combination
         got = {ln.get_label(): list(ln.get_ydata()) for ln in ax.get_lines()}
@@ -348,27 +349,23 @@ def test_non_paper_study_draws_the_study_figure_unless_asked(tmp_path, capsys):
 
 
 def test_figures_say_which_store_level_they_need(tmp_path, capsys):
-    """A summary-level file draws the trajectories (sampled) and leaves out the
-    gradient-norm and eigenvalue figures with the level they need; a metrics-level file
-    has no per-scenario figures at all."""
+    """A summary-level file draws the trajectories (sampled) and the gradient-norm and
+    eigenvalue figures from its per-horizon summaries (the iteration history itself needs
+    the full level); a metrics-level file has no per-scenario figures at all."""
     from test_portable import write_real_study
 
     summ = write_real_study(tmp_path / "s.h5", "summary", rows=[0, 2])
     rc = main(["figures", str(summ), "-o", str(tmp_path / "f"), "--formats", "png", "--all"])
     err = capsys.readouterr().err
     assert rc == 0
-    assert sorted(p.name for p in (tmp_path / "f").iterdir()) == [
-        "port-00000_trajectories.png", "port-00002_trajectories.png"]
-    notes = [ln for ln in err.splitlines() if ln.startswith("fptmpc figures: skipped")]
-    assert len(notes) == 2 and all("store level 'full'" in n and "--store full" in n
-                                   for n in notes)
+    assert sorted(p.name for p in (tmp_path / "f").iterdir()) == sorted(
+        f"port-0000{i}_{k}.png" for i in (0, 2) for k in F.FIGURE_KINDS)
+    assert not [ln for ln in err.splitlines() if ln.startswith("fptmpc figures: skipped")]
     with open_study(summ) as st:
         with pytest.raises(ValueError, match="store level 'full'"):
             F.plot_gradient_norm(st.scenario("port-00000"))
         fig, _ = F.plot_trajectories(st.scenario("port-00000"))
         assert len(fig.axes[0].get_lines()[0].get_xdata()) == 7  # sampled every 50 ms
-        with pytest.raises(ValueError, match="cannot draw the gradient-norm figure"):
-            F.save_figure_set(st.scenario("port-00000"), tmp_path / "g")
     met = write_real_study(tmp_path / "m.h5", "metrics", rows=[0])
     rc = main(["figures", str(met), "-o", str(tmp_path / "m"), "--all"])
     err = capsys.readouterr().err
