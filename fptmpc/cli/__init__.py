@@ -34,7 +34,7 @@ import sys
 import threading
 from collections.abc import Callable, Iterator
 
-from fptmpc.cli import analysis, fields, run, scenario, show, store
+from fptmpc.cli import analysis, fields, run, scenario, show, store, usage  # noqa: F401
 from fptmpc.cli.errors import BadInput, Terminated
 
 __all__ = ["main", "build_parser", "COMMANDS"]

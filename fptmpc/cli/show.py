@@ -183,7 +183,7 @@ def _render(o: dict[str, Any]) -> str:
     sample = f"; from {e['evaluated']:,} evenly sampled configurations" if e["sampled"] else ""
     lines.append(f"estimate: run time ~{_fmt_seconds(e['wall_s'])} on {e['workers']} "
                  f"worker(s): {_fmt_seconds(e['compute_s'])} of compute at "
-                 f"{e['seconds_per_unit']:.2e} s per cost unit ({basis}) spread over the "
+                 f"{e['seconds_per_unit']:.2e} s per cost unit, {basis}; spread over the "
                  f"workers, plus ~{_fmt_seconds(e['overhead_s'])} of start-up and "
                  f"per-scenario overhead{sample}")
     sets = f"{e['kernel_sets']} kernel set{'s' if e['kernel_sets'] != 1 else ''}"
