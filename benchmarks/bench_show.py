@@ -16,8 +16,9 @@ Steps, each a fresh ``python -m fptmpc.cli`` process (what a user types):
 
 Prints one line per step and a JSON line with every number; the ratios are
 measured / estimated (run: the warm command's wall time; compile: the client's cold
-compile as the run prints it).  The numbers in benchmarks/RESULTS.md ("show estimates") come from this script;
-the machine is shared, so expect ±50 % between runs.
+compile as the run prints it).  The numbers in benchmarks/RESULTS.md ("Outputs and
+`fptmpc show` estimates") come from this script; the machine is shared, so expect ±50 %
+between runs.
 """
 
 from __future__ import annotations
@@ -53,7 +54,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--calibrate", action="store_true", help="also time show --calibrate")
     args = ap.parse_args(argv)
     w = str(args.workers)
-    print(f"study {args.study}, {args.workers} workers, {os.cpu_count()} CPUs, load average "
+    shown = os.path.relpath(args.study, ROOT) if Path(args.study).is_absolute() else args.study
+    print(f"study {shown}, {args.workers} workers, {os.cpu_count()} CPUs, load average "
           f"at start {os.getloadavg()[0]:.2f}", flush=True)
     res: dict[str, float] = {}
     with tempfile.TemporaryDirectory(prefix="fptmpc-bench-show-") as tmp:
