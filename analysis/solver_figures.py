@@ -169,19 +169,30 @@ def plot_tracking_vs_gradient(rows: Sequence[SolverRow]) -> tuple[Figure, np.nda
 
 def plot_time_per_horizon(rows: Sequence[SolverRow]) -> tuple[Figure, np.ndarray]:
     """Wall time per solved horizon of every scenario (all B_x, runs without the
-    certificate), by method; the bar is the median.  Failed scenarios are left out."""
+    certificate), by method; the bar is the median.  Diverged scenarios (their time per
+    horizon up to the divergence) are red crosses (gid ``<method>|diverged``) with a legend
+    entry; failed scenarios are left out."""
     rows = _plain(rows)
     methods = method_order(rows)
     fig = Figure(figsize=(1.0 * len(methods) + 2.4, 3.8), layout="constrained")
     ax = fig.subplots()
     rng = np.random.default_rng(0)
+    n_div = 0
     for k, method in enumerate(methods):
-        vals = np.array([r.time_per_horizon for r in rows if r.method == method and
-                         r.status != "failed" and math.isfinite(r.time_per_horizon)])
+        sel = [r for r in rows if r.method == method and r.status != "failed"
+               and math.isfinite(r.time_per_horizon)]
+        vals = np.array([r.time_per_horizon for r in sel])
+        diverged = np.array([r.status == "diverged" for r in sel], dtype=bool)
         colour, marker = _style(method, k)
         jitter = k + rng.uniform(-0.18, 0.18, vals.size)
-        ax.scatter(jitter, vals * 1e6, c=colour, marker=marker, s=14, alpha=0.7,
-                   gid=f"{method}")
+        ax.scatter(jitter[~diverged], vals[~diverged] * 1e6, c=colour, marker=marker, s=14,
+                   alpha=0.7, gid=f"{method}")
+        if diverged.any():
+            n_div += int(diverged.sum())
+            ax.scatter(jitter[diverged], vals[diverged] * 1e6, c="tab:red", marker="X", s=30,
+                       edgecolors="k", linewidths=0.4, gid=f"{method}|diverged",
+                       label="diverged (time per horizon up to the divergence)"
+                       if n_div == diverged.sum() else None)
         if vals.size:
             med = float(np.median(vals)) * 1e6
             ax.hlines(med, k - 0.3, k + 0.3, colors="0.2", lw=2.0, gid=f"median|{method}")
@@ -191,6 +202,8 @@ def plot_time_per_horizon(rows: Sequence[SolverRow]) -> tuple[Figure, np.ndarray
     ax.set_ylabel("scenario wall time / horizons solved [µs]")
     ax.grid(True, axis="y", which="both", alpha=0.3)
     ax.set_title("Time per horizon (planning, tracking and bookkeeping)", fontsize=10)
+    if n_div:
+        ax.legend(loc="best", fontsize=7)
     return fig, np.array([ax])
 
 

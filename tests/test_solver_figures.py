@@ -108,7 +108,10 @@ def test_time_figure_plots_time_per_horizon_and_medians(study_file):
                 seg = coll.get_segments()[0]
                 assert seg[0, 1] == pytest.approx(want, rel=1e-12)
             else:
-                want = sorted(r.time_per_horizon * 1e6 for r in rows if r.method == gid)
+                method, _, status = gid.partition("|")
+                want = sorted(r.time_per_horizon * 1e6 for r in rows if r.method == method
+                              and r.status != "failed" and not r.certificate
+                              and (r.status == "diverged") == (status == "diverged"))
                 got = sorted(np.asarray(coll.get_offsets())[:, 1])
                 np.testing.assert_allclose(got, want, rtol=1e-12)
         assert [t.get_text() for t in ax.get_xticklabels()] == PLAIN
@@ -149,3 +152,23 @@ def test_summary_table_and_saved_files(study_file, tmp_path):
                                          "solvers_contraction.png", "solvers_summary.md"]
     assert all(p.stat().st_size > 1000 for p in written[:3])
     assert not math.isnan(rows[0].wall_time_s)
+
+
+def test_time_figure_draws_diverged_scenarios_apart():
+    def row(i, method, status):
+        return sf.SolverRow(index=i, method=method, solver_method=method, B_x=1.0,
+                            scenario="fast-loose-sharp", status=status,
+                            rms_realized_nominal=0.01, final_grad_norm_median=0.5,
+                            wall_time_s=0.1 * (i + 1), horizons=10,
+                            time_per_horizon=0.01 * (i + 1), converged=1.0,
+                            median_iterations=5.0)
+
+    rows = [row(0, "newton", "ok"), row(1, "newton", "diverged"), row(2, "newton", "ok"),
+            row(3, "fpt-100", "diverged")]
+    fig, (ax,) = sf.plot_time_per_horizon(rows)
+    by_gid = {c.get_gid(): np.asarray(c.get_offsets())[:, 1] for c in ax.collections}
+    np.testing.assert_allclose(sorted(by_gid["newton"]), [1e4, 3e4])
+    np.testing.assert_allclose(by_gid["newton|diverged"], [2e4])
+    np.testing.assert_allclose(by_gid["fpt-100|diverged"], [4e4])
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels == ["diverged (time per horizon up to the divergence)"]

@@ -8,8 +8,10 @@ is the exit code.  Plotting modules (matplotlib) load only when a handler runs.
 ``fptmpc figures`` draws the paper's Figs. 2–25 for the paper study; for any other
 study the study-level figure (every metric across the grid axes) unless
 ``--scenario NAME`` (repeatable) or ``--all`` asks for per-scenario figure sets.
-Figures whose arrays the file's store level does not keep are left out with a note
-naming the level they need.
+A file of store level summary gets the gradient-norm and eigenvalue figures drawn from
+its per-horizon summaries (titled as such); figures whose arrays the file's store level
+does not keep at all (the metrics level) are left out with a note naming the level they
+need.
 """
 
 from __future__ import annotations
