@@ -173,15 +173,16 @@ SECONDS_PER_UNIT = 6e-8
 #: fixed cost [s] of an `fptmpc run` command beyond the scenarios' compute: Python and the
 #: engine imports, the embedded cluster's start, every worker loading the cached kernels,
 #: the file's creation and closing (benchmarks/bench_show.py, a 200-scenario study on the
-#: 2-core development machine; see benchmarks/RESULTS.md "show estimates")
+#: 2-core development machine while other jobs loaded it; benchmarks/RESULTS.md, "Outputs
+#: and `fptmpc show` estimates")
 RUN_START_S = 14.0
 #: cost [s] per scenario beyond its compute on a worker: the task's transfer, the client's
 #: write and progress bookkeeping (same measurement)
 SCENARIO_OVERHEAD_S = 0.03
 #: a cold compile [s] of one scenario kernel set (one per distinct triple of plants,
 #: :func:`fptmpc.engine.closed_loop.kernel_key`): what `fptmpc run` prints as "compiled in
-#: X s" on a machine with an empty kernel cache; later runs load the kernels in about a
-#: second (same measurement)
+#: X s" on a machine with an empty kernel cache; later runs load the kernels in seconds
+#: (same measurement; 36-152 s in four runs on the loaded 2-core machine)
 COMPILE_S = 60.0
 #: cost of one Newton iteration per unknown, in units (a banded factorisation, an inertia
 #: count and a line search)

@@ -190,7 +190,7 @@ def _render(o: dict[str, Any]) -> str:
     lines.append(f"          kernel compile ~{_fmt_seconds(e['compile_s'])} more on a machine "
                  f"whose kernel cache is empty ({sets} x {e['compile_s_per_kernel_set']:.0f} s, "
                  f"a cold compile measured by benchmarks/bench_show.py on the development "
-                 f"machine); a warm cache loads them in under a second")
+                 f"machine, loaded by other jobs); a warm cache loads them in seconds")
     lines.append(f"          file ~{_fmt_bytes(e['file_bytes'])} before compression "
                  f"(store level {st['level']})")
     return "\n".join(lines)
