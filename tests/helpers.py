@@ -10,6 +10,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -219,3 +224,58 @@ def write_real_paper_study(path: Path, T: float = 0.5, level: str = "full") -> P
             res = run_scenario(s.config)
             store.write([(s.index, res, res.metrics.get("wall_time_s", 0.0))])
     return path
+
+
+# ----------------------------------------------------------------- signals sent to a run
+
+#: the last words of an interrupted run
+MESSAGE = "finished scenarios are kept, run the same command again to resume"
+_ROOT = Path(__file__).resolve().parents[1]
+_CLI = [sys.executable, "-m", "fptmpc.cli"]
+
+def long_study(tmp_path: Path) -> Path:
+    """The paper's 8 scenarios at T = 1 s, 100 repeats each: far more than the test waits."""
+    text = (_ROOT / "studies" / "paper.toml").read_text()
+    text = text.replace('name = "paper"', 'name = "long"\nrepeats = 100')
+    text = text.replace("T = 10.0 ", "T = 1.0  ")
+    path = tmp_path / "long.toml"
+    path.write_text(text)
+    return path
+
+
+def finished(out: Path) -> int:
+    from fptmpc.store.read import read_status
+
+    c = read_status(out).counts
+    return c["total"] - c["pending"]
+
+
+def signal_run(study_file: Path, out: Path, workers: int, ready, signum: int,
+               to_group: bool, poll_s: float = 0.01) -> tuple[subprocess.Popen, str, str]:
+    """Start `fptmpc run` in a session of its own, wait until ``ready(proc)`` (polled
+    every ``poll_s``, at most 180 s), send ``signum`` (to the process group, as a
+    terminal's Ctrl-C, or to the process, as `kill PID`); returns the finished process
+    and its output."""
+    proc = subprocess.Popen(_CLI + ["run", str(study_file), "-o", str(out), "--workers",
+                                   str(workers)],
+                            cwd=out.parent, start_new_session=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 180
+        is_ready = False
+        while time.time() < deadline and proc.poll() is None:
+            is_ready = ready(proc)  # evaluated once: what it saw may be gone a moment later
+            if is_ready:
+                break
+            time.sleep(poll_s)
+        assert is_ready and proc.poll() is None, proc.communicate()
+        if to_group:
+            os.killpg(proc.pid, signum)
+        else:
+            proc.send_signal(signum)
+        stdout, stderr = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    return proc, stdout, stderr

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_reader import paper_configs, write_synthetic_study
+from helpers import paper_configs, write_synthetic_study
 
 from fptmpc.analysis import figures as F
 from fptmpc.analysis import tables as T
@@ -84,7 +84,7 @@ def test_legend_of_many_lines_becomes_a_colour_scale(tmp_path):
 
 
 def test_panels_have_names_and_units_and_leave_out_timing_and_constants(tmp_path):
-    from test_portable import write_real_study
+    from helpers import write_real_study
 
     path = write_real_study(tmp_path / "real.h5", "summary", rows=[0, 1, 2])
     with open_study(path) as st:
@@ -108,7 +108,7 @@ def test_panels_have_names_and_units_and_leave_out_timing_and_constants(tmp_path
 # ------------------------------------------------------------- summary-level figures
 @pytest.fixture(scope="module")
 def summary_file(tmp_path_factory):
-    from test_portable import write_real_study
+    from helpers import write_real_study
 
     return write_real_study(tmp_path_factory.mktemp("summ") / "s.h5", "summary", rows=[0, 2])
 
@@ -155,7 +155,7 @@ class _Stored(dict):
 
 
 def test_a_long_failure_reason_is_wrapped_not_cut():
-    from test_reader import synthetic_arrays
+    from helpers import synthetic_arrays
 
     cfg = ScenarioConfig(T=0.2)
     reason = ("plant state not finite at step 1234 (t = 1.234 s): the realized position "
@@ -198,7 +198,7 @@ def test_parquet_needs_the_extra_and_says_so(tmp_path, monkeypatch, syn_study):
 
 @pytest.fixture(scope="module")
 def syn_study(tmp_path_factory):
-    from test_reader import write_synthetic_paper_study
+    from helpers import write_synthetic_paper_study
 
     return write_synthetic_paper_study(tmp_path_factory.mktemp("syn") / "paper.h5")
 

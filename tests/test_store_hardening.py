@@ -229,7 +229,7 @@ def test_a_lock_record_whose_pid_an_unrelated_process_has_is_stale():
 
 
 def test_sighup_stops_a_run_like_sigterm(tmp_path):
-    from test_cli_signals import MESSAGE, finished, long_study, signal_run
+    from helpers import MESSAGE, finished, long_study, signal_run
 
     study_file = long_study(tmp_path)
     out = tmp_path / "long.h5"
