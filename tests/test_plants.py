@@ -173,10 +173,10 @@ def test_the_pendulum_study_runs_end_to_end_through_the_cli(tmp_path):
     figs = _cli("figures", str(out), "-o", str(tmp_path / "figs"), "--all", cwd=tmp_path)
     assert figs.returncode == 0, figs.stderr
     pngs = sorted(p.name for p in (tmp_path / "figs").glob("*.png"))
-    # the study is stored at the summary level: trajectories for every scenario; the
-    # gradient-norm and eigenvalue figures need the full level and are skipped with a note
-    assert pngs == [f"pendulum-{i:05d}_trajectories.png" for i in range(6)]
-    assert "full" in figs.stdout + figs.stderr
+    # the study is stored at the summary level: every scenario's trajectories, and its
+    # gradient-norm and eigenvalue figures drawn from the stored per-horizon summaries
+    assert pngs == sorted(f"pendulum-{i:05d}_{kind}.png" for i in range(6)
+                          for kind in ("trajectories", "gradient-norm", "jtj-eigenvalues"))
 
 
 @pytest.mark.slow

@@ -154,12 +154,12 @@ def _paper_results() -> list:
 
 
 @pytest.mark.parametrize("level", LEVELS)
-def test_ncdump_reads_the_header(files, level):
+def test_ncdump_reads_the_header(port_files, level):
     """netCDF-C's ncdump lists every group, variable and attribute (where installed:
     Debian's netcdf-bin)."""
     if not shutil.which("ncdump"):
         pytest.skip("ncdump is not installed (apt-get install netcdf-bin)")
-    res = subprocess.run(["ncdump", "-h", str(files[level])], capture_output=True, text=True,
+    res = subprocess.run(["ncdump", "-h", str(port_files[level])], capture_output=True, text=True,
                          timeout=60)
     assert res.returncode == 0, res.stderr
     assert "group: scenarios" in res.stdout
@@ -168,9 +168,9 @@ def test_ncdump_reads_the_header(files, level):
 @pytest.mark.xfail(strict=False, reason="netCDF-C 4.9.0 (Debian 12) crashes on fixed-length "
                    "string variables (status, reason, config_json, /runs); fixed in 4.9.1. "
                    "Issue 24: the string layout is still to change")
-def test_ncdump_reads_every_value(files):
+def test_ncdump_reads_every_value(port_files):
     if not shutil.which("ncdump"):
         pytest.skip("ncdump is not installed (apt-get install netcdf-bin)")
-    res = subprocess.run(["ncdump", str(files["full"])], capture_output=True, text=True,
+    res = subprocess.run(["ncdump", str(port_files["full"])], capture_output=True, text=True,
                          timeout=120)
     assert res.returncode == 0, res.stderr[-300:]

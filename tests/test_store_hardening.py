@@ -220,8 +220,9 @@ def test_a_lock_record_whose_pid_an_unrelated_process_has_is_stale():
         record = LockRecord(other.pid, socket.gethostname(),
                             datetime.now(UTC).isoformat(), "fptmpc run x.toml", None)
         assert writer_alive(record) is False  # another program
+        mine = Path(f"/proc/{os.getpid()}/cmdline").read_bytes().replace(b"\0", b" ")
         me = LockRecord(os.getpid(), socket.gethostname(), datetime.now(UTC).isoformat(),
-                        " ".join(sys.argv), None)
+                        mine.decode().strip(), None)  # this process, however it was started
         assert writer_alive(me) is True
     finally:
         other.kill()
