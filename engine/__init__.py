@@ -44,6 +44,8 @@ _WHERE = {
     "Param": "models",
     "Plant": "models",
     "VanDerPol": "models",
+    "TwoLinkArm": "arm",
+    "VectorPlant": "vector_plants",
     "check_derivatives": "models",
     "model_from_config": "models",
     "plant_class": "registry",

@@ -45,7 +45,7 @@ import keyword
 import math
 import threading
 import unicodedata
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from functools import lru_cache
 from typing import Any, ClassVar
 
@@ -65,6 +65,7 @@ from fptmpc.engine.expression_tree import (
 from fptmpc.engine.fields import ConfigError
 from fptmpc.engine.models import Plant
 from fptmpc.engine.registry import Param
+from fptmpc.engine.vector_plants import _LazyVector
 
 __all__ = ["ExpressionPlant", "DEFAULT_UNITS"]
 
@@ -99,16 +100,31 @@ class ExpressionPlant(Plant):
 
     kind: ClassVar[str] = "expression"
     derivs = _LazyDerivs()
+    # the d-coordinate kernels (vf, vderivs, affine) for d = 1, generated on first access
+    # by fptmpc.engine.vector_codegen; derivs above is unaffected by them
+    vf = _LazyVector("vf")
+    vderivs = _LazyVector("vderivs")
+    affine = _LazyVector("affine")
+    is_affine = _LazyVector("is_affine")
+    _module: ClassVar[Any] = None
     _expr: ClassVar[ExpressionTree | None] = None
     _names: ClassVar[tuple[str, ...]] = ()
     _lock: ClassVar[threading.Lock] = threading.Lock()
 
-    def __new__(cls, f: str = "", params: Mapping[str, float] | None = None,
-                units: Mapping[str, str] | None = None) -> ExpressionPlant:
-        return object.__new__(_validated(f, params, units)[0])
+    def __new__(cls, f: str | Sequence[str] = "", params: Mapping[str, float] | None = None,
+                units: Mapping[str, str] | None = None, *, coords: Sequence[str] | None = None,
+                inputs: Sequence[str] | None = None) -> Any:
+        scalar = _scalar_form(f, coords, inputs)
+        if scalar is None:   # d >= 2: a VectorExpressionPlant (not an ExpressionPlant)
+            from fptmpc.engine.vector_plants import vector_expression_plant
 
-    def __init__(self, f: str = "", params: Mapping[str, float] | None = None,
-                 units: Mapping[str, str] | None = None) -> None:
+            return vector_expression_plant(f, params, units, coords, inputs)
+        return object.__new__(_validated(scalar, params, units)[0])
+
+    def __init__(self, f: str | Sequence[str] = "", params: Mapping[str, float] | None = None,
+                 units: Mapping[str, str] | None = None, *, coords: Sequence[str] | None = None,
+                 inputs: Sequence[str] | None = None) -> None:
+        f = _scalar_form(f, coords, inputs)
         _, values, unit_items = _validated(f, params, units)
         self.params = dict(values)
         self.theta = np.array([v for _, v in values], dtype=np.float64)
@@ -116,20 +132,40 @@ class ExpressionPlant(Plant):
         self._units = dict(unit_items)
 
     @classmethod
+    def _vector_module(cls) -> Any:
+        """The module of vf/vderivs/affine (coordinate x, velocity v, input u)."""
+        expr = cls.__dict__.get("_expr")
+        if expr is None:
+            raise AttributeError("ExpressionPlant has no kernels of its own; build a plant "
+                                 "with ExpressionPlant(f, params=...)")
+        with cls._lock:
+            if cls.__dict__.get("_module") is None:
+                from fptmpc.engine.vector_codegen import vector_module
+
+                cls._module = vector_module((expr,), ("x",), ("v",), ("u",), cls._names)
+        return cls._module
+
+    @classmethod
     def param_specs(cls) -> tuple[Param, ...]:
         """The parameters of this expression class (no defaults: every one is given)."""
         return tuple(Param(n, math.nan, "", "expression parameter") for n in cls._names)
 
     @classmethod
-    def from_config(cls, params: Mapping[str, float], f: str = "",
-                    units: Mapping[str, str] | None = None) -> ExpressionPlant:
-        """The plant of a config's ``f``, ``params`` and ``units``."""
-        return ExpressionPlant(f, params, units)
+    def from_config(cls, params: Mapping[str, float], f: str | Sequence[str] = "",
+                    units: Mapping[str, str] | None = None, *,
+                    coords: Sequence[str] | None = None,
+                    inputs: Sequence[str] | None = None) -> Plant:
+        """The plant of a config's ``f``, ``params`` and ``units`` (and, for d ≥ 2, the
+        keyword arguments ``coords``/``inputs``: ``f`` is then a list, one per coordinate)."""
+        return ExpressionPlant(f, params, units, coords=coords, inputs=inputs)
 
     @classmethod
     def check_start(cls, plant: Plant, role: str, x: float, v: float, u: float) -> None:
         """Refuse a plant whose f or a partial is not finite at (x, v, u), and an
         approximate model whose ∂f/∂u is 0 there (the controller divides by it)."""
+        if getattr(plant, "d", 1) != 1:
+            type(plant).check_start(plant, role, x, v, u)
+            return
         if not isinstance(plant, ExpressionPlant):
             raise TypeError(f"{role}: expected an ExpressionPlant, got {plant!r}")
         values = _partials_at(plant.expression, tuple(plant.params.items()), float(x),
@@ -166,6 +202,24 @@ class ExpressionPlant(Plant):
     def __repr__(self) -> str:
         return (f"ExpressionPlant({self.expression!r}, params={self.params!r}, "
                 f"units={self._units!r})")
+
+
+def _scalar_form(f: Any, coords: Any, inputs: Any) -> Any:
+    """``f`` as today's one-coordinate text (x, v, u), or None for d >= 2 (a list of two or
+    more expressions).  A list of one expression is the one-coordinate plant; its coords
+    and inputs, if given, must be ["x"] and ["u"]."""
+    if isinstance(f, (list, tuple)):
+        if len(f) != 1:
+            return None
+        f = f[0]
+    elif coords is None and inputs is None:
+        return f
+    for field, value, name in (("coords", coords, "x"), ("inputs", inputs, "u")):
+        if value is not None and (isinstance(value, str) or list(value) != [name]):
+            raise ConfigError(field, f"a plant with one coordinate is written in x, v, u "
+                             f"(coords = ['x'], inputs = ['u']), got {value!r}; name the "
+                             f"coordinates of plants with two or more")
+    return f
 
 
 def _items(m: Any) -> tuple:

@@ -62,6 +62,20 @@ class Plant:
     X_UNIT: ClassVar[str] = "m"
     U_UNIT: ClassVar[str] = "N"
     kind: ClassVar[str] = ""
+    #: number of coordinates (1: ẍ = f(x, v, u); d > 1: engine.vector_plants.VectorPlant)
+    d: ClassVar[int] = 1
+    COORDS: ClassVar[tuple[str, ...]] = ("x",)
+    INPUTS: ClassVar[tuple[str, ...]] = ("u",)
+
+    @property
+    def coords(self) -> tuple[str, ...]:
+        """Names of the coordinates (``("x",)`` for d = 1)."""
+        return tuple(type(self).COORDS)
+
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        """Names of the inputs (``("u",)`` for d = 1)."""
+        return tuple(type(self).INPUTS)
 
     def __init__(self, **params: float) -> None:
         specs = {p.name: p for p in self.param_specs()}
@@ -212,8 +226,14 @@ def model_from_config(pc: Any) -> Plant:
 def check_derivatives(plant: Plant, points: np.ndarray | None = None, h: float = 1e-5) -> float:
     """Largest relative error of the plant's partials against central differences.
 
-    ``points``: (P, 3) array of (x, v, u); default 20 random points in [−2, 2]³.
+    ``points``: (P, 3) array of (x, v, u); default 20 random points in [−2, 2]³.  For a
+    plant with d > 1 coordinates: every first and second partial of ``vderivs`` (and
+    ``affine``), :func:`fptmpc.engine.vector_plants.check_vector_derivatives`.
     """
+    if getattr(plant, "d", 1) != 1:
+        from fptmpc.engine.vector_plants import check_vector_derivatives
+
+        return check_vector_derivatives(plant, points, h)  # type: ignore[arg-type]
     if points is None:
         points = np.random.default_rng(0).uniform(-2.0, 2.0, size=(20, 3))
     worst = 0.0

@@ -82,7 +82,7 @@ def _is_number(value: Any) -> bool:
 #: kind -> plant class; filled by fptmpc.engine.models (built-ins) and register_plant
 _PLANTS: dict[str, type] = {}
 #: kinds that ship with the package (never replaced or removed)
-BUILTIN_PLANTS: tuple[str, ...] = ("duffing", "vanderpol", "expression")
+BUILTIN_PLANTS: tuple[str, ...] = ("duffing", "vanderpol", "expression", "arm2")
 #: kind -> cost class; filled by fptmpc.engine.costs
 _COSTS: dict[str, type] = {}
 #: the snapshot of the running task (workers), consulted before _PLANTS
@@ -104,7 +104,18 @@ def _check_plant_class(kind: str, cls: type) -> None:
 
     if not (isinstance(cls, type) and issubclass(cls, Plant)):
         raise ConfigError(f"{kind}", f"expected a subclass of fptmpc.engine.Plant, got {cls!r}")
-    if getattr(cls, "derivs", None) is None:
+    if getattr(cls, "d", 1) != 1:
+        import inspect
+
+        for name in ("vf", "vderivs") + (("affine",) if cls.is_affine else ()):
+            if inspect.getattr_static(cls, name, None) is None:
+                raise ConfigError(f"{kind}", f"{cls.__name__} has d = {cls.d} coordinates but "
+                                 f"no jitted {name} (see fptmpc.engine.vector_plants)")
+        if len(cls.INPUTS) != cls.d:
+            raise ConfigError(f"{kind}", f"{cls.__name__} has {cls.d} coordinates and "
+                             f"{len(cls.INPUTS)} inputs; underactuated plants are not "
+                             f"supported (yet)")
+    elif getattr(cls, "derivs", None) is None:
         raise ConfigError(f"{kind}", f"{cls.__name__} has no jitted derivs(x, v, u, theta)")
     names = [p.name for p in cls.param_specs()]
     if len(set(names)) != len(names):
@@ -150,6 +161,7 @@ def _ensure_builtins() -> None:
 
     with contextlib.suppress(ImportError):
         import fptmpc.engine.expression  # noqa: F401
+    import fptmpc.engine.arm  # noqa: F401  (registers the two-link arm, kind "arm2")
     _LOADED.append(True)
 
 
