@@ -113,8 +113,8 @@ class ExpressionTree:
     variables: frozenset[str]
 
 
-def _fail(problem: str) -> ValueError:
-    return ValueError(f"f: {problem}; {allowed_text()}")
+def _fail(problem: str) -> ConfigError:
+    return ConfigError("f", f"{problem}; {allowed_text()}")
 
 
 def _segment(text: str, node: ast.AST) -> str:
