@@ -561,6 +561,12 @@ class ScenarioConfig:
 
 def _shared_state_meaning(cfg: ScenarioConfig) -> None:
     """The three plants must agree on what x and u are (their units)."""
+    for part in PLANT_ROLES:   # plants with d > 1 coordinates: the plant layer only, so far
+        pc = getattr(cfg, part)
+        plant = _built_plant(registry.plant_class(pc.kind), pc)[0]
+        if getattr(plant, "d", 1) != 1:
+            raise ConfigError(f"{part}.kind", f"{pc.kind!r} has {plant.d} coordinates; "
+                              f"scenarios run plants with one coordinate (x, v, u) only so far")
     units = {part: getattr(cfg, part).units_of() for part in PLANT_ROLES}
     for what in ("x", "u"):
         seen = {part: u[what] for part, u in units.items()}

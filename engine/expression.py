@@ -96,6 +96,15 @@ class ExpressionPlant(Plant):
 
     ``ExpressionPlant(f, params, units)`` returns an instance of the class shared by all
     plants with the same canonical expression and parameter names.
+
+    Several coordinates (d ≥ 2): ``ExpressionPlant(f=[f1, ..., fd], params=..., units=...,
+    coords=[...], inputs=[...])``, one expression per coordinate, velocities written
+    ``<coord>_dot``, returns a :class:`fptmpc.engine.vector_plants.VectorExpressionPlant`
+    (kind ``"expression"``, jitted ``vf``/``vderivs``/``affine``; docs/plants.md section 3);
+    the config layer calls ``ExpressionPlant.from_config(params, f, units, coords=[...],
+    inputs=[...])`` with ``f`` a list.  ``coords`` defaults to q1 … qd and ``inputs`` to
+    u1 … ud; fewer inputs than coordinates (underactuated) is refused.  A scalar ``f`` (or a
+    list of one, with coords ["x"] and inputs ["u"] if given) is the plant above.
     """
 
     kind: ClassVar[str] = "expression"

@@ -297,3 +297,9 @@ def test_a_second_process_loads_the_kernels_without_sympy(tmp_path):
                             text=True, check=True).stdout.split()
     assert first[-1] == "True" and second[-1] == "False"
     assert first[:-1] == second[:-1]
+
+
+def test_a_scenario_refuses_a_plant_with_several_coordinates_for_now():
+    with pytest.raises(ConfigError, match="'arm2' has 2 coordinates") as err:
+        engine.config_replace(engine.ScenarioConfig(), {"exact.kind": "arm2"})
+    assert err.value.path == "exact.kind"
