@@ -194,7 +194,7 @@ def test_the_python_examples_of_docs_plants_md_run():
 
     text = (ROOT / "docs" / "plants.md").read_text()
     blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
-    assert len(blocks) == 3
+    assert len(blocks) == 5
     namespace: dict = {}
     try:
         for block in blocks:
@@ -204,8 +204,11 @@ def test_the_python_examples_of_docs_plants_md_run():
         assert namespace["sol"].z.shape == (12,)
         assert namespace["cfg"].exact.kind == "expression"
         assert engine.plant_class("pendulum") is namespace["Pendulum"]
+        assert namespace["pair"].d == 2 and namespace["pair"].is_affine
+        assert engine.plant_class("chain2") is namespace["MassChain"]
     finally:
         engine.unregister_plant("pendulum")
+        engine.unregister_plant("chain2")
 
 
 def test_a_named_scenario_overrides_an_expression_plant():
