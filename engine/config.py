@@ -31,6 +31,8 @@ from fptmpc.engine.fields import (
     Declaration,
     Flag,
     Integer,
+    Names,
+    PerCoordinate,
     Real,
     Reals,
     Text,
@@ -66,6 +68,11 @@ __all__ = [
     "field_info",
     "describe_fields",
     "is_plant_path",
+    "plant_shape",
+    "plant_coordinates",
+    "ScalarOrList",
+    "NameList",
+    "TextOrList",
 ]
 
 #: the three plant roles of a scenario
@@ -103,6 +110,29 @@ _GAIN = Real(lo=1.0, lo_open=True)
 #: the φ families of eq. 44 (fptmpc.engine.phi gives each its kernel code)
 PHI_FAMILIES = ("tanh", "algebraic")
 _PHI = Choice(PHI_FAMILIES)
+
+
+class ScalarOrList:
+    """Type of a per-coordinate number field in :func:`field_paths`: a float (every
+    coordinate or input) or a list of floats (one each)."""
+
+
+class NameList:
+    """Type of a list-of-names field (``<role>.coords``, ``<role>.inputs``) in
+    :func:`field_paths`."""
+
+
+class TextOrList:
+    """Type of ``<role>.f`` in :func:`field_paths`: one expression, or a list of them (one
+    per coordinate)."""
+
+
+def _per_coord(check: Real, over: str = "coordinate") -> PerCoordinate:
+    return PerCoordinate(check, over)
+
+
+_PER_COORD_RULE = "a list has one entry per coordinate (d)"
+_PER_INPUT_RULE = "a list has one entry per input (d)"
 
 
 class FrozenMap(Mapping):
@@ -170,12 +200,22 @@ class PlantConfig:
                         "or one registered with fptmpc.engine.register_plant")
     params: FrozenMap = field(default_factory=FrozenMap, metadata={
         "doc": "the plant's own parameters by name (see `fptmpc fields` for each kind's)"})
-    f: str = declare("", Text(empty=True), also="only with kind = \"expression\"",
-                     doc="expression plants only: ẍ = f(x, v, u; params), e.g. "
-                     "\"(-k*x - b*v + u)/m\"")
+    f: str | tuple[str, ...] = declare(
+        "", PerCoordinate(Text(empty=True)), also="only with kind = \"expression\"; a "
+        "list needs coords, one expression per coordinate",
+        doc="expression plants only: ẍ = f(x, v, u; params), e.g. \"(-k*x - b*v + u)/m\"; "
+        "for d > 1 a list [f_1, …] in the coordinates, their <coord>_dot and the inputs")
     units: FrozenMap = field(default_factory=FrozenMap, metadata={
         "doc": "expression plants only: unit of each parameter and of x and u, e.g. "
                "{x = \"rad\", u = \"N m\"}"})
+    coords: tuple[str, ...] = declare((), Names(), also="empty: one coordinate x; "
+                                      "len(inputs) = len(coords)",
+                                      doc="names of the plant's d coordinates (d > 1), "
+                                      "e.g. [\"q1\", \"q2\"]; empty: the SISO x")
+    inputs: tuple[str, ...] = declare((), Names(), also="len(inputs) = len(coords) "
+                                      "(fully actuated)",
+                                      doc="names of the plant's d inputs (d > 1), e.g. "
+                                      "[\"u1\", \"u2\"]; empty: the SISO u")
 
     def __post_init__(self) -> None:
         params = self.params if isinstance(self.params, Mapping) else None
@@ -200,6 +240,7 @@ class PlantConfig:
         except ConfigError as exc:
             raise exc.under(prefix) from None
         check_fields(self, prefix)
+        _check_f_names(self, prefix)
         for name, unit in self.units.items():
             if not isinstance(unit, str):
                 raise ConfigError(f"{prefix}.units.{name}", f"expected a string, got {unit!r}")
@@ -233,10 +274,19 @@ def _built_plant(cls: type, pc: PlantConfig) -> tuple[Any, FrozenMap]:
     once per distinct input (raises what from_config raises; failures are not kept)."""
     # repr tells -0.0 from 0.0 (equal as keys, but not in the config's JSON and id)
     key = (cls, tuple((k, type(v), repr(v)) for k, v in pc.params._items), pc.f,
-           pc.units._items)
+           pc.units._items, pc.coords, pc.inputs)
     hit = _BUILT_PLANTS.get(key)
     if hit is None:
-        plant = cls.from_config(pc.params, pc.f, pc.units)
+        if pc.coords or pc.inputs or isinstance(pc.f, tuple):  # d > 1: names travel along
+            try:
+                plant = cls.from_config(pc.params, pc.f, pc.units, coords=pc.coords,
+                                        inputs=pc.inputs)
+            except TypeError:
+                raise ConfigError("coords", f"{cls.__name__} plants name their own "
+                                  f"coordinates and inputs; remove coords and inputs (or use "
+                                  f"a plant kind that takes them)") from None
+        else:
+            plant = cls.from_config(pc.params, pc.f, pc.units)
         hit = (plant, FrozenMap(plant.params))
         if len(_BUILT_PLANTS) >= _BUILT_MAX:
             _BUILT_PLANTS.clear()
@@ -261,23 +311,34 @@ class ExactConfig(PlantConfig):
     integrator: str = declare("euler", Choice(("euler", "rk4")),
                               doc="plant integration over one controller step: \"euler\" "
                               "(explicit, the horizon constraints' scheme) or \"rk4\"")
-    u_min: float = declare(-math.inf, Real(allow_inf=True), unit="[u]", also="< u_max",
-                           doc="actuator lower limit: the plant receives "
-                           "min(max(u, u_min), u_max); -inf = none")
-    u_max: float = declare(math.inf, Real(allow_inf=True), unit="[u]", also="> u_min",
-                           doc="actuator upper limit: the plant receives "
-                           "min(max(u, u_min), u_max); inf = none")
+    u_min: float | tuple[float, ...] = declare(
+        -math.inf, _per_coord(Real(allow_inf=True), "input"), unit="[u]",
+        also=f"< u_max; {_PER_INPUT_RULE}", doc="actuator lower limit: the plant receives "
+        "min(max(u, u_min), u_max); -inf = none")
+    u_max: float | tuple[float, ...] = declare(
+        math.inf, _per_coord(Real(allow_inf=True), "input"), unit="[u]",
+        also=f"> u_min; {_PER_INPUT_RULE}", doc="actuator upper limit: the plant receives "
+        "min(max(u, u_min), u_max); inf = none")
 
     def validate(self, prefix: str) -> None:
         super().validate(prefix)
-        if float(self.u_max) == -math.inf or float(self.u_min) == math.inf:
-            name = "u_max" if float(self.u_max) == -math.inf else "u_min"
-            raise ConfigError(f"{prefix}.{name}", f"{getattr(self, name)!r} leaves no "
-                              f"admissible input; use a finite limit (or "
-                              f"{'inf' if name == 'u_max' else '-inf'} for none)")
-        if not float(self.u_min) < float(self.u_max):
-            raise ConfigError(f"{prefix}.u_min", f"must be < {prefix}.u_max, got "
-                              f"u_min = {self.u_min!r}, u_max = {self.u_max!r}")
+        lows, highs = _paired(self.u_min, self.u_max)
+        for i, (lo, hi) in enumerate(zip(lows, highs, strict=True)):
+            at = "" if len(lows) == 1 else f"[{i}]"
+            if float(hi) == -math.inf or float(lo) == math.inf:
+                name = "u_max" if float(hi) == -math.inf else "u_min"
+                value = hi if name == "u_max" else lo
+                raise ConfigError(f"{prefix}.{name}{at}" if isinstance(
+                    getattr(self, name), tuple) else f"{prefix}.{name}",
+                    f"{value!r} leaves no admissible input; use a finite limit (or "
+                    f"{'inf' if name == 'u_max' else '-inf'} for none)")
+            if not float(lo) < float(hi):
+                if len(lows) == 1:
+                    raise ConfigError(f"{prefix}.u_min", f"must be < {prefix}.u_max, got "
+                                      f"u_min = {self.u_min!r}, u_max = {self.u_max!r}")
+                raise ConfigError(f"{prefix}.u_min", f"must be < {prefix}.u_max for every "
+                                  f"input, got u_min = {lo!r}, u_max = {hi!r} for input "
+                                  f"{i + 1}")
 
 
 # ----------------------------------------------------------------------------- groups
@@ -294,17 +355,24 @@ class CostConfig:
     kind: str = declare("tamed", Choice(values_of=registry.cost_kinds), paper=True,
                         slot="C_KIND", doc="\"tamed\": ln(1 + M (|e|/A)^α); \"power\": "
                         "(|e|/A)^α (the paper's original form)")
-    A_x: float = declare(0.1, _POSITIVE, unit="[x]", paper=True, slot="C_A_X",
-                         doc="tracking cost width: 0.1 \"loose\", 0.05 \"strict\"")
-    alpha_x: float = declare(6.0, Real(lo=1.0), paper=True, slot="C_ALPHA_X",
-                             doc="tracking cost exponent: 6 \"sharp\", 2 \"soft\"")
-    B_x: float = declare(1.0, _NONNEGATIVE, slot="C_B_X",
-                         doc="tracking weight (eq. 8 has none; proposed 1)")
-    A_u: float = declare(1.0, _POSITIVE, unit="[u]", paper=True, slot="C_A_U",
-                         doc="effort cost width")
-    alpha_u: float = declare(3.0, Real(lo=1.0), paper=True, slot="C_ALPHA_U",
-                             doc="effort cost exponent")
-    B_u: float = declare(1.0, _NONNEGATIVE, paper=True, slot="C_B_U", doc="effort weight")
+    A_x: float | tuple[float, ...] = declare(
+        0.1, _per_coord(_POSITIVE), unit="[x]", paper=True, slot="C_A_X",
+        also=_PER_COORD_RULE, doc="tracking cost width: 0.1 \"loose\", 0.05 \"strict\"")
+    alpha_x: float | tuple[float, ...] = declare(
+        6.0, _per_coord(Real(lo=1.0)), paper=True, slot="C_ALPHA_X", also=_PER_COORD_RULE,
+        doc="tracking cost exponent: 6 \"sharp\", 2 \"soft\"")
+    B_x: float | tuple[float, ...] = declare(
+        1.0, _per_coord(_NONNEGATIVE), slot="C_B_X", also=_PER_COORD_RULE,
+        doc="tracking weight (eq. 8 has none; proposed 1)")
+    A_u: float | tuple[float, ...] = declare(
+        1.0, _per_coord(_POSITIVE, "input"), unit="[u]", paper=True, slot="C_A_U",
+        also=_PER_INPUT_RULE, doc="effort cost width")
+    alpha_u: float | tuple[float, ...] = declare(
+        3.0, _per_coord(Real(lo=1.0), "input"), paper=True, slot="C_ALPHA_U",
+        also=_PER_INPUT_RULE, doc="effort cost exponent")
+    B_u: float | tuple[float, ...] = declare(
+        1.0, _per_coord(_NONNEGATIVE, "input"), paper=True, slot="C_B_U",
+        also=_PER_INPUT_RULE, doc="effort weight")
     M: float = declare(0.01, _POSITIVE, paper=True, slot="C_M",
                        doc="taming constant of the tamed cost")
     w: float = declare(1e-6, _POSITIVE, unit="[x] or [u]", paper=True, slot="C_W",
@@ -453,19 +521,31 @@ class NominalConfig:
     """
 
     kind: str = declare("sine", Choice(("sine", "samples")), doc="\"sine\" or \"samples\"")
-    amplitude: float = declare(0.4, _ANY, unit="[x]", doc="sine amplitude")
-    omega: float = declare(5.0, _ANY, unit="rad/s", doc="sine angular frequency")
-    phase: float = declare(0.0, _ANY, unit="rad", doc="sine phase")
-    offset: float = declare(0.0, _ANY, unit="[x]", doc="constant offset")
-    values: tuple[float, ...] = declare((), Reals(), unit="[x]", also="at least 2 for kind "
-                                        "= \"samples\"", doc="samples of x^N (kind = "
-                                        "\"samples\")")
+    amplitude: float | tuple[float, ...] = declare(0.4, _per_coord(_ANY), unit="[x]",
+                                                   also=_PER_COORD_RULE, doc="sine amplitude")
+    omega: float | tuple[float, ...] = declare(5.0, _per_coord(_ANY), unit="rad/s",
+                                               also=_PER_COORD_RULE,
+                                               doc="sine angular frequency")
+    phase: float | tuple[float, ...] = declare(0.0, _per_coord(_ANY), unit="rad",
+                                               also=_PER_COORD_RULE, doc="sine phase")
+    offset: float | tuple[float, ...] = declare(0.0, _per_coord(_ANY), unit="[x]",
+                                                also=_PER_COORD_RULE, doc="constant offset")
+    values: tuple[float, ...] | tuple[tuple[float, ...], ...] = declare(
+        (), PerCoordinate(Reals()), unit="[x]", also="at least 2 for kind = \"samples\"; a "
+        "list of lists has one list per coordinate (d), all of one length",
+        doc="samples of x^N (kind = \"samples\"): one list for every coordinate, or one "
+        "list per coordinate")
     sample_dt: float = declare(0.01, _POSITIVE, unit="s", doc="sample spacing of values")
 
     def validate(self, prefix: str) -> None:
         check_fields(self, prefix)
-        if self.kind == "samples" and len(self.values) < 2:
+        rows = self.values if _NOMINAL_VALUES.is_list(self.values) else (self.values,)
+        if self.kind == "samples" and min(len(r) for r in rows) < 2:
             raise ConfigError(f"{prefix}.values", "kind='samples' needs at least 2 values")
+        if len({len(r) for r in rows}) > 1:
+            raise ConfigError(f"{prefix}.values", f"the per-coordinate sample lists differ "
+                              f"in length ({', '.join(str(len(r)) for r in rows)}); give "
+                              f"every coordinate the same number of samples")
 
 
 def _exact_default() -> ExactConfig:
@@ -511,8 +591,10 @@ class ScenarioConfig:
                             doc="\"first-interval\": re-plan every dt_h from the realized "
                             "state, track the plan's first interval; \"block\": track N−2 "
                             "intervals, then re-plan")
-    q0: float = declare(0.0, _ANY, unit="[x]", doc="initial position")
-    v0: float = declare(0.0, _ANY, unit="[x]/s", doc="initial velocity")
+    q0: float | tuple[float, ...] = declare(0.0, _per_coord(_ANY), unit="[x]",
+                                            also=_PER_COORD_RULE, doc="initial position")
+    v0: float | tuple[float, ...] = declare(0.0, _per_coord(_ANY), unit="[x]/s",
+                                            also=_PER_COORD_RULE, doc="initial velocity")
     eigenvalues: bool = declare(True, Flag(), doc="compute the JᵀJ spectrum at each "
                                 "horizon's final iterate (paper Figs. 4, 7, …)")
     bound_x: float = declare(100.0, _POSITIVE, unit="[x]",
@@ -545,6 +627,7 @@ class ScenarioConfig:
         if not math.isfinite(steps) or steps > MAX_STEPS:
             raise ConfigError("T", f"T/dt = {steps:.3g} controller steps; at most "
                               f"{MAX_STEPS:g} (shorten T or lengthen dt)")
+        _coordinate_rules(self)
         _shared_state_meaning(self)
         _usable_at_start(self)
 
@@ -558,12 +641,146 @@ class ScenarioConfig:
         """Controller steps in the whole run, round(T / dt)."""
         return int(round(self.T / self.dt))
 
+    @property
+    def d(self) -> int:
+        """The plants' number of coordinates (= inputs); 1 for the SISO plants."""
+        return plant_shape(self.exact)[0]
+
+
+#: the nominal's values check (its per-coordinate form is a list of lists)
+_NOMINAL_VALUES = PerCoordinate(Reals())
+
+
+def _paired(lo: Any, hi: Any) -> tuple[list[Any], list[Any]]:
+    """Two per-input values as equal-length lists (a number repeated to the other's
+    length; lengths that differ are the length rule's to refuse)."""
+    lows = list(lo) if isinstance(lo, tuple) else [lo]
+    highs = list(hi) if isinstance(hi, tuple) else [hi]
+    n = max(len(lows), len(highs))
+    lows = lows * n if len(lows) == 1 else lows
+    highs = highs * n if len(highs) == 1 else highs
+    m = min(len(lows), len(highs))
+    return lows[:m], highs[:m]
+
+
+def _check_f_names(pc: PlantConfig, prefix: str) -> None:
+    """A list f (d > 1): one expression per named coordinate, each in the coordinates,
+    their ``<coord>_dot``, the inputs and the declared parameters only."""
+    if not isinstance(pc.f, tuple):
+        return
+    from fptmpc.engine.expression_tree import parse_expression
+
+    coords, inputs = pc.coords, pc.inputs
+    if not coords:
+        raise ConfigError(f"{prefix}.f", "a list of expressions needs the coordinates named: "
+                          "set coords (and inputs), one name per expression")
+    if len(pc.f) != len(coords):
+        raise ConfigError(f"{prefix}.f", f"{len(pc.f)} expressions for {len(coords)} "
+                          f"coordinates ({', '.join(coords)}); give one expression per "
+                          f"coordinate")
+    known = set(coords) | {f"{c}_dot" for c in coords} | set(inputs) | set(pc.params)
+    for i, text in enumerate(pc.f):
+        at = f"{prefix}.f[{i}]"
+        try:
+            tree = parse_expression(text)
+        except ConfigError as exc:
+            raise ConfigError(at, exc.problem) from None
+        except ValueError as exc:
+            raise ConfigError(at, str(exc).removeprefix("f: ")) from None
+        if tree.variables:
+            used = ", ".join(sorted(tree.variables))
+            raise ConfigError(at, f"uses {used}, the SISO variables; this plant's coordinates "
+                              f"are {', '.join(coords)} (velocities {coords[0]}_dot, …) and "
+                              f"its inputs {', '.join(inputs) or '(none named)'}")
+        for name in tree.params:
+            if name in known:
+                continue
+            if name.endswith("_dot"):
+                raise ConfigError(at, f"unknown coordinate {name[:-4]!r} in {name!r}; the "
+                                  f"coordinates are {', '.join(coords)}")
+            raise ConfigError(at, f"unknown name {name!r}: not a coordinate "
+                              f"({', '.join(coords)}), a velocity (<coord>_dot), an input "
+                              f"({', '.join(inputs) or 'none named'}) or a parameter under "
+                              f"{prefix}.params")
+
+
+def plant_shape(pc: PlantConfig) -> tuple[int, tuple[str, ...], tuple[str, ...]]:
+    """(d, coordinate names, input names) of the plant a PlantConfig builds: (1, ("x",),
+    ("u",)) for the SISO plants."""
+    plant = _built_plant(registry.plant_class(pc.kind), pc)[0]
+    d = int(getattr(plant, "d", 1))
+    coords = tuple(getattr(plant, "coords", ()) or ()) or (("x",) if d == 1 else ())
+    inputs = tuple(getattr(plant, "inputs", ()) or ()) or (("u",) if d == 1 else ())
+    return d, coords, inputs
+
+
+#: groups with per-coordinate fields, in ScenarioConfig order ("" = the top level)
+_PER_COORD_GROUPS = ("exact", "approximate", "generator", "cost", "solver", "controller",
+                     "nominal", "")
+
+
+def _coordinate_rules(cfg: ScenarioConfig) -> None:
+    """The rules between the plants' coordinates and the per-coordinate fields: fully
+    actuated plants, one d for the three roles, list lengths = d, an affine approximate
+    model for d > 1; for d = 1 a one-entry list is stored as its value."""
+    shapes = {}
+    for part in PLANT_ROLES:
+        pc = getattr(cfg, part)
+        if (pc.coords or pc.inputs) and len(pc.inputs) != len(pc.coords):
+            raise ConfigError(f"{part}.inputs", f"{len(pc.inputs)} inputs for "
+                              f"{len(pc.coords)} coordinates; underactuated plants are not "
+                              f"supported yet: name one input per coordinate")
+        d, coords, inputs = shapes[part] = plant_shape(pc)
+        if len(inputs) != d:
+            raise ConfigError(f"{part}.inputs", f"the {pc.kind} plant has {len(inputs)} inputs "
+                              f"for {d} coordinates; underactuated plants are not supported "
+                              f"yet")
+    dims = {part: sh[0] for part, sh in shapes.items()}
+    if len(set(dims.values())) > 1:
+        odd = next(p for p in PLANT_ROLES if dims[p] != dims["exact"])
+        listing = ", ".join(f"{p} {dims[p]} ({', '.join(shapes[p][1])})" for p in PLANT_ROLES)
+        raise ConfigError(f"{odd}.coords", f"the plants disagree on the number of "
+                          f"coordinates: {listing}; the three roles must model one plant")
+    d, coords, inputs = shapes["exact"]
+    for g in _PER_COORD_GROUPS:
+        obj = getattr(cfg, g) if g else cfg
+        for name, decl in declared_fields(type(obj)):
+            check = decl.check
+            if name == "f" or not isinstance(check, PerCoordinate):
+                continue
+            value = getattr(obj, name)
+            if not check.is_list(value):
+                continue
+            names = inputs if check.over == "input" else coords
+            path = f"{g}.{name}" if g else name
+            if len(value) != d:
+                raise ConfigError(path, f"a list of {len(value)} values, but the plants have "
+                                  f"{d} {check.over}s ({', '.join(names)}); give one value per "
+                                  f"{check.over}, or one value for all")
+            if d == 1:
+                object.__setattr__(obj, name, value[0])
+    if d > 1:
+        pc = cfg.approximate
+        plant = _built_plant(registry.plant_class(pc.kind), pc)[0]
+        if not getattr(plant, "is_affine", False):
+            raise ConfigError("approximate.f" if pc.f else "approximate.kind",
+                              "the controller for d > 1 inverts the approximate model as "
+                              "u = B̂⁻¹(q̈Def − â) and needs it affine in the inputs, "
+                              "f = a(q, q̇) + B(q, q̇)·u; write f so that no input is "
+                              "multiplied by another or inside a function")
+
+
+def plant_coordinates(cfg: ScenarioConfig) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(coordinate names, input names) of the scenario's plants: (("x",), ("u",)) for d = 1."""
+    _, coords, inputs = plant_shape(cfg.exact)
+    return coords, inputs
+
 
 def _shared_state_meaning(cfg: ScenarioConfig) -> None:
     """The three plants must agree on what x and u are (their units)."""
     units = {part: getattr(cfg, part).units_of() for part in PLANT_ROLES}
     for what in ("x", "u"):
-        seen = {part: u[what] for part, u in units.items()}
+        seen = {part: u.get(what, "") for part, u in units.items()}
         if len(set(seen.values())) > 1:
             listing = ", ".join(f"{p} ({getattr(cfg, p).kind}) in {u!r}"
                                 for p, u in seen.items())
@@ -577,13 +794,21 @@ def _shared_state_meaning(cfg: ScenarioConfig) -> None:
 def _usable_at_start(cfg: ScenarioConfig) -> None:
     """Each plant must be finite at the start: (q0, v0) with u = 0, and the generator also
     at the optimizer's starting force u_ini."""
+    d = cfg.d
     for part in PLANT_ROLES:
         pc = getattr(cfg, part)
         cls = registry.plant_class(pc.kind)
         plant = _built_plant(cls, pc)[0]
         forces = (0.0, cfg.solver.u_ini) if part == "generator" else (0.0,)
         for u in forces:
-            cls.check_start(plant, part, float(cfg.q0), float(cfg.v0), u)
+            if d == 1:
+                cls.check_start(plant, part, float(cfg.q0), float(cfg.v0), u)
+            else:  # a d > 1 plant receives the start as tuples of d floats
+                cls.check_start(plant, part, _of_d(cfg.q0, d), _of_d(cfg.v0, d), (u,) * d)
+
+
+def _of_d(value: Any, d: int) -> tuple[float, ...]:
+    return tuple(float(v) for v in value) if isinstance(value, tuple) else (float(value),) * d
 
 
 # ----------------------------------------------------------------------------- paths
@@ -648,17 +873,46 @@ def _build_field_paths() -> dict[str, type]:
 
 
 def _type_name(typ: type) -> str:
-    return "list[float]" if typ is tuple else typ.__name__
+    return {tuple: "list[float]", ScalarOrList: "float", NameList: "list[str]",
+            TextOrList: "str"}.get(typ, typ.__name__)
 
 
 def _py_type(annotation: Any) -> type:
     text = str(annotation)
+    if text == "str | tuple[str, ...]":
+        return TextOrList
+    if text == "tuple[str, ...]":
+        return NameList
+    if text.startswith("float | tuple"):
+        return ScalarOrList
     if text.startswith("tuple"):
         return tuple
     return {"float": float, "int": int, "str": str, "bool": bool}[text]
 
 
+def _is_list(value: Any) -> bool:
+    return not isinstance(value, (str, bytes)) and hasattr(value, "__iter__") and \
+        not isinstance(value, Mapping)
+
+
 def _coerce(path: str, value: Any, typ: type) -> Any:
+    if typ is ScalarOrList:
+        if _is_list(value):
+            return tuple(_coerce(f"{path}[{i}]", v, float) for i, v in enumerate(value))
+        return _coerce(path, value, float)
+    if typ is NameList:
+        if not _is_list(value):
+            raise ConfigError(path, f"expected a list of names, got {value!r}")
+        return tuple(value)
+    if typ is TextOrList:
+        if isinstance(value, str):
+            return value
+        if not _is_list(value):
+            raise ConfigError(path, f"expected a string or a list of strings, got {value!r}")
+        for i, v in enumerate(value):
+            if not isinstance(v, str):
+                raise ConfigError(f"{path}[{i}]", f"expected a string, got {v!r}")
+        return tuple(value)
     bad = ConfigError(path, f"expected {typ.__name__}, got {value!r}")
     if typ is float:
         if not _is_real(value):
@@ -675,7 +929,8 @@ def _coerce(path: str, value: Any, typ: type) -> Any:
     if typ is tuple:
         if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
             raise bad
-        return tuple(_coerce(f"{path}[{i}]", v, float) for i, v in enumerate(value))
+        return tuple(_coerce(f"{path}[{i}]", v, tuple if _is_list(v) else float)
+                     for i, v in enumerate(value))
     if not isinstance(value, typ):
         raise bad
     return value
@@ -725,7 +980,7 @@ def _replace_plant(group: PlantConfig, sub: dict[str, Any], prefix: str) -> Plan
     params = dict(group.params) if same else {}
     units = dict(group.units) if same else {}
     f = group.f if same else ""
-    plain: dict[str, Any] = {}
+    plain: dict[str, Any] = {} if same else {"coords": (), "inputs": ()}
     for key, value in sub.items():
         if key.startswith("params."):
             params[key[len("params."):]] = value
@@ -789,21 +1044,29 @@ def config_to_flat(cfg: ScenarioConfig) -> dict[str, Any]:
         if name in PLANT_ROLES:
             out[f"{name}.kind"] = v.kind
             if v.f:
-                out[f"{name}.f"] = v.f
+                out[f"{name}.f"] = list(v.f) if isinstance(v.f, tuple) else v.f
+            for sub in ("coords", "inputs"):  # d > 1 only: d = 1 JSON stays as it was
+                if getattr(v, sub):
+                    out[f"{name}.{sub}"] = list(getattr(v, sub))
             for pname, value in v.params.items():
                 out[f"{name}.params.{pname}"] = float(value)
             for uname, unit in v.units.items():
                 out[f"{name}.units.{uname}"] = unit
             for sub in _field_names(type(v)):
-                if sub not in ("kind", "f") + _MAP_FIELDS:
-                    out[f"{name}.{sub}"] = getattr(v, sub)
+                if sub not in ("kind", "f", "coords", "inputs") + _MAP_FIELDS:
+                    out[f"{name}.{sub}"] = _listed(getattr(v, sub))
         elif is_dataclass(v):
             for sub in _field_names(type(v)):
                 sv = getattr(v, sub)
-                out[f"{name}.{sub}"] = list(sv) if isinstance(sv, tuple) else sv
+                out[f"{name}.{sub}"] = _listed(sv)
         else:
-            out[name] = v
+            out[name] = _listed(v)
     return out
+
+
+def _listed(value: Any) -> Any:
+    """Tuples (also nested) as lists, for JSON; anything else as it is."""
+    return [_listed(v) for v in value] if isinstance(value, tuple) else value
 
 
 _FIELD_NAMES: dict[type, tuple[str, ...]] = {}

@@ -26,7 +26,8 @@ from dataclasses import dataclass
 from typing import Any
 
 __all__ = ["ConfigError", "Check", "Real", "Integer", "Choice", "Flag", "Text", "Reals",
-           "Declaration", "declare", "declaration", "check_fields", "slots_of"]
+           "Names", "PerCoordinate", "Declaration", "declare", "declaration", "check_fields",
+           "slots_of"]
 
 
 class ConfigError(ValueError):
@@ -247,6 +248,82 @@ class Reals(Check):
 
     def boundaries(self) -> tuple[list[Any], list[Any]]:
         return [(), (0.0, 1.0)], [(0.0, float("nan")), (0.0, math.inf), "0.0"]
+
+
+_NAME_CHARS = "abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_"
+#: names a coordinate or an input may not take (the SISO variables, the constant pi)
+RESERVED_NAMES = ("x", "v", "u", "pi")
+
+
+@dataclass(frozen=True)
+class Names(Check):
+    """A list of distinct names (letters, digits and "_", not starting with a digit,
+    not x, v, u or pi, not ending in "_dot"), possibly empty: coordinate or input names."""
+
+    def check(self, path: str, value: Any) -> None:
+        if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+            raise ConfigError(path, f"expected a list of names, e.g. [\"q1\", \"q2\"], got "
+                                    f"{value!r}")
+        seen: set[str] = set()
+        for i, name in enumerate(value):
+            if not isinstance(name, str) or not name or name[0].isdigit() or \
+                    any(ch not in _NAME_CHARS for ch in name):
+                raise ConfigError(f"{path}[{i}]", f"expected a name (letters, digits, _), got "
+                                                  f"{name!r}")
+            if name in RESERVED_NAMES or name.endswith("_dot"):
+                raise ConfigError(f"{path}[{i}]", f"{name!r} is reserved (x, v, u, pi and "
+                                                  f"<name>_dot); choose another name")
+            if name in seen:
+                raise ConfigError(f"{path}[{i}]", f"{name!r} is given twice; names must be "
+                                                  f"distinct")
+            seen.add(name)
+
+    def describe(self) -> str:
+        return "distinct names"
+
+    def boundaries(self) -> tuple[list[Any], list[Any]]:
+        return [()], [("q1", "q1"), ("1q",), ("x",), ("q_dot",), "q1", (1.0,)]
+
+
+@dataclass(frozen=True)
+class PerCoordinate(Check):
+    """One value for every coordinate (or input), or a list with one per coordinate: a
+    value is ``element``'s, a list is checked element by element (``path[i]``); that its
+    length is the plants' d is a rule between fields (fptmpc.engine.config).  For an
+    ``element`` that is itself a list (:class:`Reals`), the per-coordinate form is a list
+    of such lists."""
+
+    element: Check
+    over: str = "coordinate"
+
+    def is_list(self, value: Any) -> bool:
+        """True if ``value`` is the per-coordinate (list) form."""
+        if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)):
+            return False
+        if isinstance(self.element, Reals):
+            return bool(value) and all(isinstance(v, (list, tuple)) for v in value)
+        return True
+
+    def check(self, path: str, value: Any) -> None:
+        if not self.is_list(value):
+            self.element.check(path, value)
+            return
+        if not value:
+            raise ConfigError(path, f"an empty list; give one value (every {self.over}) or "
+                                    f"one per {self.over}")
+        for i, v in enumerate(value):
+            self.element.check(f"{path}[{i}]", v)
+
+    def describe(self) -> str:
+        return f"{self.element.describe()} (or a list, one per {self.over})"
+
+    def boundaries(self) -> tuple[list[Any], list[Any]]:
+        inside, outside = self.element.boundaries()
+        one = inside[-1] if isinstance(self.element, Reals) else inside[0]
+        bad = outside[0]
+        if isinstance(self.element, Reals):
+            return inside + [[list(one)]], outside + [[list(one), bad]]
+        return inside + [[one]], outside + [[one, bad], []]
 
 
 # ----------------------------------------------------------------------------- declarations

@@ -47,7 +47,10 @@ from typing import Any
 from fptmpc.engine.config import (
     PLANT_ROLES,
     ConfigError,
+    NameList,
+    ScalarOrList,
     ScenarioConfig,
+    TextOrList,
     config_replace,
     config_to_flat,
     field_declaration,
@@ -69,7 +72,19 @@ _TYPE_FIX = {
     bool: "write true or false",
     str: 'write a quoted string, e.g. "fpt"',
     tuple: "write a list of numbers, e.g. [0.0, 0.1]",
+    ScalarOrList: "write a number, e.g. 0.1, or a list with one number per coordinate, "
+                  "e.g. [0.1, 0.2]",
+    NameList: 'write a list of names, e.g. ["q1", "q2"]',
+    TextOrList: 'write a quoted string, or a list of them (one per coordinate)',
 }
+
+
+_LABEL = {ScalarOrList: "float", NameList: "a list of names",
+          TextOrList: "str or a list of str"}
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
 class StudyError(ValueError):
@@ -394,19 +409,27 @@ def _check_value(key: str, value: Any, typ: type, source: str, where: str) -> An
         int: lambda v: isinstance(v, int) and not isinstance(v, bool),
         bool: lambda v: isinstance(v, bool),
         str: lambda v: isinstance(v, str),
-        tuple: lambda v: isinstance(v, list) and all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) for x in v),
+        tuple: lambda v: isinstance(v, list) and (all(_is_number(x) for x in v) or all(
+            isinstance(x, list) and all(_is_number(y) for y in x) for x in v)),
+        ScalarOrList: lambda v: _is_number(v) or (isinstance(v, list) and all(
+            _is_number(x) for x in v)),
+        NameList: lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v),
+        TextOrList: lambda v: isinstance(v, str) or (isinstance(v, list) and all(
+            isinstance(x, str) for x in v)),
     }[typ]
     if not ok(value):
-        raise StudyError(f"{source}: {where} {key}: expected {typ.__name__}, got {value!r}; "
-                         f"{_TYPE_FIX[typ]}")
-    if typ in (float, tuple):
-        for v in value if typ is tuple else [value]:
+        raise StudyError(f"{source}: {where} {key}: expected {_LABEL.get(typ, typ.__name__)}, "
+                         f"got {value!r}; {_TYPE_FIX[typ]}")
+    if typ in (float, tuple, ScalarOrList):
+        flat = [value] if not isinstance(value, list) else \
+            [y for x in value for y in (x if isinstance(x, list) else [x])]
+        for v in flat:
             if isinstance(v, int) and not _fits_float(v):
                 raise StudyError(f"{source}: {where} {key}: a {len(str(abs(v)))}-digit number "
                                  f"is beyond the largest float (about 1.8e308); write a "
                                  f"finite number in the field's range")
-    if key.endswith(".f") and key.split(".")[0] in PLANT_ROLES and value.strip():
+    if key.endswith(".f") and key.split(".")[0] in PLANT_ROLES and isinstance(value, str) \
+            and value.strip():
         try:  # the expression's syntax and whitelist; its names need the plant's params
             parse_expression(value)
         except ConfigError as exc:
@@ -482,7 +505,8 @@ def _same_value(a: Any, b: Any) -> bool:
 
 def _example(typ: type) -> str:
     return {float: "0.1, 0.2", int: "6, 8", bool: "true, false", str: '"fpt", "newton"',
-            tuple: "[0.0, 0.1], [0.0, 0.2]"}[typ]
+            tuple: "[0.0, 0.1], [0.0, 0.2]", ScalarOrList: "0.1, [0.1, 0.2]",
+            NameList: '["q1", "q2"]', TextOrList: '"(-k*x + u)/m"'}[typ]
 
 
 def _named(entries: Any, source: str) -> tuple[tuple[str, dict[str, Any]], ...]:
