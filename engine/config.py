@@ -240,6 +240,10 @@ class PlantConfig:
         except ConfigError as exc:
             raise exc.under(prefix) from None
         check_fields(self, prefix)
+        if (self.coords or self.inputs) and len(self.inputs) != len(self.coords):
+            raise ConfigError(f"{prefix}.inputs", f"{len(self.inputs)} inputs for "
+                              f"{len(self.coords)} coordinates; underactuated plants are not "
+                              f"supported yet: name one input per coordinate")
         _check_f_names(self, prefix)
         for name, unit in self.units.items():
             if not isinstance(unit, str):
@@ -298,7 +302,7 @@ def _in_plant(prefix: str, exc: ConfigError) -> ConfigError:
     """A plant's error (path ``k``, ``f``, ``units.x``: relative to the plant) put under
     its role: ``exact.params.k``, ``exact.f``, ``exact.units.x``."""
     head = exc.path.split(".")[0]
-    if not exc.path or head in ("f", "units", "kind", "params"):
+    if not exc.path or head in ("f", "units", "kind", "params", "coords", "inputs"):
         return exc.under(prefix)
     return exc.under(f"{prefix}.params")
 
@@ -726,10 +730,6 @@ def _coordinate_rules(cfg: ScenarioConfig) -> None:
     shapes = {}
     for part in PLANT_ROLES:
         pc = getattr(cfg, part)
-        if (pc.coords or pc.inputs) and len(pc.inputs) != len(pc.coords):
-            raise ConfigError(f"{part}.inputs", f"{len(pc.inputs)} inputs for "
-                              f"{len(pc.coords)} coordinates; underactuated plants are not "
-                              f"supported yet: name one input per coordinate")
         d, coords, inputs = shapes[part] = plant_shape(pc)
         if len(inputs) != d:
             raise ConfigError(f"{part}.inputs", f"the {pc.kind} plant has {len(inputs)} inputs "

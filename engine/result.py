@@ -38,10 +38,22 @@ contraction_observed   (H,)         —       observed factor of ‖∇Φ‖ per
 After a divergence every array keeps its full shape; entries past the
 divergence are NaN (status −1 in ``solver_status``), so results of one
 study stack along a scenario axis.
+
+Plants with d > 1 coordinates (docs/method.md §10.5): every array over coordinates or
+inputs gets a trailing axis of length d (:data:`COORD_ARRAYS`: x_nominal, x_optimized,
+x_realized, v_realized, acc_desired, acc_deformed, acc_realized (S+1 or S, d); x_plan
+(H, N, d); :data:`INPUT_ARRAYS`: force, force_requested (S, d), u_plan (H, N−2, d)),
+jtj_eigenvalues has 3d(N−2) columns, everything else keeps its shape; d = 1 shapes are
+the table's.  The metrics keep their names, an error metric now of the Euclidean norm
+of the error vector over time (``rms_*``: RMS over time of ‖e(t)‖₂, ``max_abs_*``: its
+maximum; the d = 1 values bit for bit), and for d > 1 gain one metric per coordinate or
+input, named ``<metric>[<name>]`` (e.g. ``rms_realized_nominal[q1]``,
+``max_abs_force[u2]``; :func:`metric_names`).
 """
 
 from __future__ import annotations
 
+import math
 from collections import namedtuple
 from dataclasses import dataclass, field
 
@@ -50,7 +62,8 @@ import numpy as np
 from fptmpc.engine.status import STATUS_NOT_SOLVED
 
 __all__ = ["ScenarioResult", "STEP_ARRAYS", "HORIZON_ARRAYS", "METRIC_NAMES", "ResultArrays",
-           "result_arrays", "result_shapes"]
+           "result_arrays", "result_shapes", "COORD_ARRAYS", "INPUT_ARRAYS",
+           "COORD_METRICS", "INPUT_METRICS", "metric_names", "error_metrics"]
 
 #: arrays on the controller time grid
 STEP_ARRAYS = (
@@ -102,6 +115,87 @@ METRIC_NAMES = (
 )
 
 
+#: arrays with a trailing coordinate axis for d > 1
+COORD_ARRAYS = ("x_nominal", "x_optimized", "x_realized", "v_realized", "acc_desired",
+                "acc_deformed", "acc_realized", "x_plan")
+#: arrays with a trailing input axis for d > 1
+INPUT_ARRAYS = ("force", "force_requested", "u_plan")
+#: metrics that get a per-coordinate copy ``name[coord]`` for d > 1
+COORD_METRICS = ("rms_realized_nominal", "rms_optimized_nominal", "rms_realized_optimized",
+                 "max_abs_realized_nominal", "max_abs_optimized_nominal",
+                 "max_abs_realized_optimized")
+#: metrics that get a per-input copy ``name[input]`` for d > 1
+INPUT_METRICS = ("max_abs_force", "rms_force")
+
+
+def metric_names(coords: tuple[str, ...] = ("x",), inputs: tuple[str, ...] = ("u",)
+                 ) -> tuple[str, ...]:
+    """The metric names of a scenario with these coordinates and inputs: METRIC_NAMES for
+    d = 1; for d > 1 followed by ``<metric>[<coord>]`` (COORD_METRICS, coordinate by
+    coordinate) and ``<metric>[<input>]`` (INPUT_METRICS)."""
+    if len(coords) <= 1:
+        return METRIC_NAMES
+    per = tuple(f"{m}[{c}]" for c in coords for m in COORD_METRICS)
+    per += tuple(f"{m}[{u}]" for u in inputs for m in INPUT_METRICS)
+    return METRIC_NAMES + per
+
+
+def _sumsq(d: np.ndarray) -> np.ndarray:
+    """Σ_c e_c² per time (d = 1: e², the scalar code's product)."""
+    return d * d if d.ndim == 1 else np.sum(d * d, axis=1)
+
+
+def _rms_norm(d: np.ndarray) -> float:
+    """RMS over time of ‖e(t)‖₂ over the finite rows: sqrt(mean(Σ_c e_c²))."""
+    ss = _sumsq(d)
+    ss = ss[np.isfinite(ss)]
+    return float(np.sqrt(np.mean(ss))) if ss.size else math.nan
+
+
+def _max_norm(d: np.ndarray) -> float:
+    """max over time of ‖e(t)‖₂ over the rows without NaN (d = 1: max |e|)."""
+    n = np.abs(d) if d.ndim == 1 else np.sqrt(np.sum(d * d, axis=1))
+    n = n[~np.isnan(n)]
+    return float(np.max(n)) if n.size else math.nan
+
+
+def error_metrics(arrays: dict[str, np.ndarray], coords: tuple[str, ...] = ("x",),
+                  inputs: tuple[str, ...] = ("u",)) -> dict[str, float]:
+    """The position-error and force metrics (COORD_METRICS, INPUT_METRICS and
+    saturation_fraction) of result ``arrays`` of any d, in NumPy: the norm metrics, and for
+    d > 1 the per-coordinate/input ones of :func:`metric_names`.  For d = 1 equal bit for
+    bit to fptmpc.engine.closed_loop.scenario_metrics."""
+    xr, xo, xn = arrays["x_realized"], arrays["x_optimized"], arrays["x_nominal"]
+    bad = np.isnan(xr) | np.isnan(xo)
+    ok = ~(bad if bad.ndim == 1 else np.any(bad, axis=1))
+    diffs = {"realized_nominal": (xr - xn)[ok], "optimized_nominal": (xo - xn)[ok],
+             "realized_optimized": (xr - xo)[ok]}
+    force, req = arrays["force"], arrays["force_requested"]
+    fnan = np.isnan(force)
+    done = ~(fnan if fnan.ndim == 1 else np.any(fnan, axis=1))
+    out: dict[str, float] = {}
+    for what, d in diffs.items():
+        out[f"rms_{what}"] = _rms_norm(d)
+    for what, d in diffs.items():
+        out[f"max_abs_{what}"] = _max_norm(d)
+    out["max_abs_force"] = _max_norm(force)
+    out["rms_force"] = _rms_norm(force)
+    differs = force[done] != req[done]
+    if differs.ndim > 1:
+        differs = np.any(differs, axis=1)
+    out["saturation_fraction"] = float(np.mean(differs)) if done.any() else math.nan
+    if xr.ndim > 1 and xr.shape[1] > 1:
+        for c, name in enumerate(coords):
+            for m in COORD_METRICS:
+                what = m.split("_", 1)[1].removeprefix("abs_")
+                d = diffs[what][:, c]
+                out[f"{m}[{name}]"] = _rms_norm(d) if m.startswith("rms") else _max_norm(d)
+        for c, name in enumerate(inputs):
+            out[f"max_abs_force[{name}]"] = _max_norm(force[:, c])
+            out[f"rms_force[{name}]"] = _rms_norm(force[:, c])
+    return out
+
+
 @dataclass
 class ScenarioResult:
     """Everything one scenario produced; see the module docstring for shapes."""
@@ -139,7 +233,8 @@ def result_shapes(cfg) -> dict[str, tuple[int, ...]]:
     N = cfg.N
     H = horizon_count(S, cfg.steps_per_interval, N, cfg.chaining)
     K = cfg.solver.budget + 1
-    n = 3 * (N - 2)
+    d = getattr(cfg, "d", 1)
+    n = 3 * d * (N - 2)
     shapes: dict[str, tuple[int, ...]] = {}
     for name in STEP_ARRAYS:
         shapes[name] = (S + 1,) if name in ("t", "x_nominal", "x_optimized", "x_realized",
@@ -157,6 +252,9 @@ def result_shapes(cfg) -> dict[str, tuple[int, ...]]:
         iterations_to_tol=(H,),
         contraction_observed=(H,),
     )
+    if d > 1:
+        for name in COORD_ARRAYS + INPUT_ARRAYS:
+            shapes[name] = shapes[name] + (d,)
     return shapes
 
 
