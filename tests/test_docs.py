@@ -313,7 +313,8 @@ def test_fields_markdown_has_one_row_per_field():
     rows = [ln for ln in md.splitlines() if ln.startswith("| `")]
     assert len(rows) == len(describe_fields())
     assert "| `solver.kappa` | float | `1.0` |  | (0, 2) |  | safety factor" in md
-    assert "| `exact.u_max` | float | `inf` | N | a number or ±inf; > u_min |" in md
+    assert "| `exact.u_max` | float | `inf` | N | a number or ±inf (or a list, one per input); " \
+        "> u_min; a list has one entry per input (d) |" in md
 
 
 def test_fields_filter_and_bad_pattern(capsys):
