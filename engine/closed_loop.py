@@ -38,6 +38,7 @@ import numpy as np
 from fptmpc.engine.adaptive import ACCEL_MODEL, ACCEL_SECOND_DIFFERENCE, controller_params
 from fptmpc.engine.config import NominalConfig, ScenarioConfig, config_replace
 from fptmpc.engine.costs import cost_from_config
+from fptmpc.engine.fields import ConfigError
 from fptmpc.engine.kernels import loop_kernels
 from fptmpc.engine.linalg import norm2
 from fptmpc.engine.loop_common import N_METRICS, LoopScalars
@@ -196,6 +197,16 @@ def _eigs_after(inp: LoopInputs, z_hist: np.ndarray, solved: int) -> None:
 # ----------------------------------------------------------------------------- kernel path
 
 
+def require_one_coordinate(cfg: ScenarioConfig) -> None:
+    """ConfigError naming ``exact.kind`` unless the scenario's plants have one coordinate:
+    the closed loop runs d = 1 plants.  Plants with d > 1 coordinates already have their
+    plant layer, per-coordinate fields and vector controller (engine.vector_plants,
+    engine.adaptive_vec); the loop that plans and tracks them is not built yet."""
+    if cfg.d != 1:
+        raise ConfigError("exact.kind", f"{cfg.exact.kind!r} has {cfg.d} coordinates; "
+                          f"closed-loop scenarios run plants with one coordinate only so far")
+
+
 def run_scenario(cfg: ScenarioConfig) -> ScenarioResult:
     """Run one closed-loop scenario end to end on one core in the compiled kernel; never
     raises for a diverging or failing scenario (see the module docstring).  Raises
@@ -204,6 +215,10 @@ def run_scenario(cfg: ScenarioConfig) -> ScenarioResult:
         raise ValueError(f"cfg: expected a fptmpc.engine.config.ScenarioConfig, got "
                          f"{type(cfg).__name__}")
     t0 = time.perf_counter()
+    try:
+        require_one_coordinate(cfg)
+    except ConfigError as exc:
+        return _failed(cfg, exc, time.perf_counter() - t0)
     if cfg.solver.method == "ipopt":
         return _run_python_loop(cfg, t0)
     try:
@@ -403,6 +418,7 @@ def simulate(cfg: ScenarioConfig, planner: Planner | None = None,
     :class:`EnginePlanner`); the readable reference of :func:`run_scenario`.  Raises on
     unexpected errors.  ``timings`` (if given) accumulates the controller time under
     "controller"."""
+    require_one_coordinate(cfg)
     t_start = time.perf_counter()
     timings = timings if timings is not None else {}
     timings.setdefault("controller", 0.0)
