@@ -23,16 +23,31 @@ from __future__ import annotations
 
 import numbers
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
 from fptmpc.engine.costs import _Cost
 from fptmpc.engine.horizon_kernels import BANDWIDTH
-from fptmpc.engine.kernels import plan_kernels
+from fptmpc.engine.kernels import plan_kernels, vplan_kernels
 from fptmpc.engine.linalg import band_to_dense
 from fptmpc.engine.models import Plant
 
-__all__ = ["HorizonProblem", "BANDWIDTH"]
+__all__ = ["HorizonProblem", "VectorHorizonProblem", "BANDWIDTH", "bandwidth"]
+
+
+def bandwidth(d: int) -> int:
+    """Half-bandwidth of J for a plant with d coordinates: 9d − 1 (8 for d = 1)."""
+    return 9 * int(d) - 1
+
+
+def plant_dof(model: Plant) -> int:
+    """The plant's number of coordinates d (1 for a plant that does not declare it)."""
+    d = getattr(model, "d", 1)
+    if isinstance(d, (bool, np.bool_)) or not isinstance(d, numbers.Integral) or d < 1:
+        raise ValueError(f"model.d: the number of coordinates must be an integer >= 1, got "
+                         f"{d!r}")
+    return int(d)
 
 
 def _as_finite_array(name: str, value, length: int | None = None) -> np.ndarray:
@@ -60,7 +75,17 @@ class HorizonProblem:
     dt : horizon grid step Δt [s] > 0.
     x_init : (x_1, x_2) [m], the fixed initial state (x_2 = x_1 + Δt·ẋ_1).
     x_nominal : x^N_3..x^N_N [m], length N − 2.
+
+    A plant with d > 1 coordinates (``model.d``) gives a :class:`VectorHorizonProblem`
+    (q_1, q_2 of shape (d,), x_nominal (N − 2, d)); d = 1 is this class, unchanged.
     """
+
+    d = 1
+
+    def __new__(cls, model: Plant, *args: Any, **kwargs: Any) -> HorizonProblem:
+        if cls is HorizonProblem and isinstance(model, Plant) and plant_dof(model) > 1:
+            cls = VectorHorizonProblem
+        return super().__new__(cls)
 
     def __init__(self, model: Plant, cost: _Cost, dt: float, x_init: Sequence[float],
                  x_nominal: Sequence[float]) -> None:
@@ -164,3 +189,125 @@ class HorizonProblem:
         z = self._check_z(z)
         return float(self._k.objective(z, self.x1, self.x2, self.x_nominal, self._cp,
                                           self._th, self.dt)[0])
+
+
+def _as_finite_matrix(name: str, value: Any, shape: tuple[int, int]) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: expected an array of numbers, got {value!r} ({exc})") \
+            from None
+    if arr.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: all values must be finite")
+    return np.ascontiguousarray(arr)
+
+
+class VectorHorizonProblem(HorizonProblem):
+    """The NLP of one horizon of a plant with d > 1 coordinates (docs/method.md §2 with
+    every grid value a vector in R^d; built by ``HorizonProblem(model=...)``).
+
+    Parameters
+    ----------
+    model : plant with ``d`` coordinates and jitted ``vf``/``vderivs`` (the multi-DOF
+        interface); the kernels are compiled once per (vf, vderivs, d).
+    cost : TamedPowerCost or PowerCost; per-coordinate fields as scalars or d numbers.
+    dt : horizon grid step Δt [s] > 0.
+    x_init : (q_1, q_2), each of shape (d,) (q_2 = q_1 + Δt·q̇_1).
+    x_nominal : q^N_3..q^N_N, shape (N − 2, d).
+
+    z has 3d(N − 2) entries in blocks of d per time index, z = (q_3, u_1, λ_1, q_4, …);
+    J has half-bandwidth 9d − 1 and is stored as band (9d, 3d(N − 2)).
+    """
+
+    def __init__(self, model: Plant, cost: _Cost, dt: float, x_init: Any,
+                 x_nominal: Any) -> None:
+        if not isinstance(model, Plant):
+            raise ValueError(f"model: expected an engine Plant, got {model!r}")
+        if not isinstance(cost, _Cost):
+            raise ValueError(f"cost: expected TamedPowerCost or PowerCost, got {cost!r}")
+        if isinstance(dt, (bool, np.bool_)) or not isinstance(dt, numbers.Real) \
+                or not float(dt) > 0 or not np.isfinite(float(dt)):
+            raise ValueError(f"dt: must be a finite number > 0, got {dt!r}")
+        d = plant_dof(model)
+        for attr in ("vf", "vderivs"):
+            if getattr(type(model), attr, None) is None:
+                raise ValueError(f"model: a plant with d = {d} coordinates needs a jitted "
+                                 f"{attr} (the multi-DOF plant interface); "
+                                 f"{type(model).__name__} has none")
+        xn = np.asarray(x_nominal, dtype=np.float64) if not isinstance(x_nominal, np.ndarray) \
+            else x_nominal
+        if xn.ndim != 2 or xn.shape[1] != d:
+            raise ValueError(f"x_nominal: expected shape (N − 2, {d}) (one row per grid point "
+                             f"3..N, one column per coordinate), got {np.shape(xn)}")
+        if xn.shape[0] + 2 < 4:
+            raise ValueError(f"x_nominal: gives N = {xn.shape[0] + 2} grid points; N must be "
+                             ">= 4 (x_nominal holds grid points 3..N)")
+        self.model = model
+        self.cost = cost
+        self.d = d
+        self.dt = float(dt)
+        self.N = xn.shape[0] + 2
+        self.n = self.N - 2
+        self.size = 3 * d * self.n
+        self._cp = cost.vector_params(d)
+        self._k = vplan_kernels(type(model).vf, type(model).vderivs, d)
+        self._th = model.theta
+        self.grad_buf = np.zeros(self.size)
+        self.band_buf = np.zeros((bandwidth(d) + 1, self.size))
+        self.x_nominal = np.zeros((self.n, d))
+        self.x1 = np.zeros(d)
+        self.x2 = np.zeros(d)
+        self.set_boundary(x_init, xn)
+
+    def set_boundary(self, x_init: Any, x_nominal: Any) -> None:
+        """Re-target the problem in place: new (q_1, q_2) ((2, d)) and nominal ((N − 2, d))."""
+        xi = _as_finite_matrix("x_init", x_init, (2, self.d))
+        xn = _as_finite_matrix("x_nominal", x_nominal, (self.n, self.d))
+        self.x1[:] = xi[0]
+        self.x2[:] = xi[1]
+        self.x_nominal[:] = xn
+
+    def _blocks(self, z: np.ndarray) -> np.ndarray:
+        return z.reshape(self.n, 3, self.d)
+
+    def pack(self, x: Any, u: Any, lam: Any) -> np.ndarray:
+        """Interleave q_3..q_N, u_1..u_{N−2}, λ_1..λ_{N−2} (each (N−2, d)) into z."""
+        z = np.empty(self.size)
+        b = self._blocks(z)
+        shape = (self.n, self.d)
+        b[:, 0] = _as_finite_matrix("x", x, shape)
+        b[:, 1] = _as_finite_matrix("u", u, shape)
+        b[:, 2] = _as_finite_matrix("lam", lam, shape)
+        return z
+
+    def unpack(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, u, λ) from z, each (N−2, d)."""
+        b = self._blocks(self._check_z(z))
+        return b[:, 0].copy(), b[:, 1].copy(), b[:, 2].copy()
+
+    def initial_guess(self, u_ini: Any = 10.0) -> np.ndarray:
+        """x = nominal, u = u_ini (a number or d numbers), λ = 0."""
+        u = np.broadcast_to(np.asarray(u_ini, dtype=np.float64), (self.d,))
+        return self.pack(self.x_nominal, np.tile(u, (self.n, 1)), np.zeros((self.n, self.d)))
+
+    def grid(self, z: np.ndarray) -> np.ndarray:
+        """All N grid points (q_1, q_2, q_3..q_N), shape (N, d)."""
+        q = self._blocks(self._check_z(z))[:, 0]
+        return np.vstack((self.x1, self.x2, q))
+
+    def jacobian_band(self, z: np.ndarray) -> np.ndarray:
+        """J = ∂∇Φ/∂z in lower band form, shape (9d, 3d(N−2)): band[r, c] = J[c+r, c]."""
+        z = self._check_z(z)
+        band = np.zeros((bandwidth(self.d) + 1, self.size))
+        self._k.evaluate(z, self.x1, self.x2, self.x_nominal, self._cp, self._th, self.dt,
+                         self.grad_buf, band, True)
+        return band
+
+    def constraints(self, z: np.ndarray) -> np.ndarray:
+        """g_1..g_{N−2}, shape (N−2, d); zero on a dynamically consistent plan."""
+        z = self._check_z(z)
+        out = np.empty(self.n * self.d)
+        self._k.constraints(z, self.x1, self.x2, self.x_nominal, self._th, self.dt, out)
+        return out.reshape(self.n, self.d)

@@ -25,6 +25,7 @@ import numpy as np
 from numba import njit
 
 from fptmpc.engine.costs import h_d12, h_value
+from fptmpc.engine.linalg import band_ldlt  # noqa: F401 (the solvers' LDLᵀ, see DOF)
 from fptmpc.engine.slots import (
     C_A_U,
     C_A_X,
@@ -47,6 +48,10 @@ CACHE = True
 
 #: half-bandwidth of J in the interleaved layout
 BANDWIDTH = 8
+#: coordinates per block of z: the solver template (fptmpc.engine.solver_kernels) reads
+#: its layout from DOF, and takes band_ldlt (λ rows: index mod 3 = 2) and convexify from
+#: here; the d > 1 kernels (fptmpc.engine.vhorizon_kernels) supply their own
+DOF = 1
 
 
 @njit(cache=CACHE, nogil=True, inline="always")
@@ -196,3 +201,27 @@ def cost_gradient(z, xn, cp, out):
         out[3 * k] = -wq * h_d12(xn[k] - z[3 * k], kind, A_x, al_x, M, w)[0]
         out[3 * k + 1] = B_u * h_d12(z[3 * k + 1], kind, A_u, al_u, M, w)[0]
         out[3 * k + 2] = 0.0
+
+@njit(cache=CACHE, nogil=True)
+def convexify(band, z, xn, cp, K):
+    """K = J with the negative curvature of every cost term flipped (h'' → |h''|).
+
+    The cost's Hessian is diagonal (one h_q'' per x, one h_u'' per u), so this is the
+    exact "absolute value" modification of its indefinite part; the constraint rows
+    and the constraint curvature λ·Δt²·f'' are J's.  Modified in place: K.
+    """
+    n = xn.shape[0]
+    kind, A_x, al_x, B_x = cp[C_KIND], cp[C_A_X], cp[C_ALPHA_X], cp[C_B_X]
+    A_u, al_u, B_u, M = cp[C_A_U], cp[C_ALPHA_U], cp[C_B_U], cp[C_M]
+    w, B_T = cp[C_W], cp[C_B_TERMINAL]
+    for d in range(band.shape[0]):
+        for c in range(band.shape[1]):
+            K[d, c] = band[d, c]
+    for k in range(n):
+        wq = B_x + (B_T if k == n - 1 else 0.0)
+        hq2 = h_d12(xn[k] - z[3 * k], kind, A_x, al_x, M, w)[1]
+        hu2 = h_d12(z[3 * k + 1], kind, A_u, al_u, M, w)[1]
+        if hq2 < 0.0:
+            K[0, 3 * k] -= 2.0 * wq * hq2
+        if hu2 < 0.0:
+            K[0, 3 * k + 1] -= 2.0 * B_u * hu2

@@ -24,7 +24,7 @@ from typing import Any
 
 from fptmpc.engine import codegen
 
-__all__ = ["plan_kernels", "loop_kernels", "engine_source_hash", "plant_binding"]
+__all__ = ["plan_kernels", "vplan_kernels", "loop_kernels", "engine_source_hash", "plant_binding"]
 
 _ENGINE_DIR = Path(__file__).resolve().parent
 _BEGIN = "# >>> plant binding: generated modules replace this block"
@@ -108,15 +108,51 @@ def plan_kernels(derivs: Any) -> ModuleType:
     eh = engine_source_hash()
     if ref is None:
         hk = _load("fptmpc_hk", "horizon_kernels", "", f"engine {eh}", {"derivs": derivs})
-        names = ("BANDWIDTH", "cost_gradient", "evaluate", "objective", "constraints")
         sk = _load("fptmpc_sk", "solver_kernels", "", f"engine {eh}",
-                   {n: getattr(hk, n) for n in names})
+                   {n: getattr(hk, n) for n in _SOLVER_NAMES})
     else:
         key = f"engine {eh}; plant {ref[0]} {ref[1]}"
         hk = _load("fptmpc_hk", "horizon_kernels", _import_line(ref[0], "derivs"), key, None)
-        sk = _load("fptmpc_sk", "solver_kernels",
-                   f"from {hk.__name__} import (\n    BANDWIDTH,\n    constraints,\n"
-                   f"    cost_gradient,\n    evaluate,\n    objective,\n)", key, None)
+        sk = _load("fptmpc_sk", "solver_kernels", _solver_binding(hk.__name__), key, None)
+    _MEMO[memo] = sk
+    return sk
+
+
+#: what the solver template takes from a horizon-kernel module (d = 1 or d > 1)
+_SOLVER_NAMES = ("BANDWIDTH", "DOF", "band_ldlt", "constraints", "convexify",
+                 "cost_gradient", "evaluate", "objective")
+
+
+def _solver_binding(module: str) -> str:
+    return f"from {module} import (\n" + "".join(f"    {n},\n" for n in _SOLVER_NAMES) + ")"
+
+
+def vplan_kernels(vf: Any, vderivs: Any, d: int) -> ModuleType:
+    """The horizon and solver kernels of a plant with d > 1 coordinates: the solver
+    template (fptmpc.engine.solver_kernels) bound to the d > 1 horizon template
+    (fptmpc.engine.vhorizon_kernels) of the plant's jitted ``vf`` and ``vderivs``, with
+    the block size DOF = d a compile-time constant.  The generated module's ``solve``,
+    ``evaluate``, ``objective``, ``constraints`` take x1, x2 of shape (d,), xn (N−2, d),
+    z (3d(N−2),) and the per-coordinate cost vector (fptmpc.engine.costs.VCOST_FIELDS)."""
+    d = int(d)
+    if d < 2:
+        raise ValueError(f"d: vplan_kernels is for plants with d >= 2 coordinates, got {d}")
+    memo = ("vplan", vf, vderivs, d)
+    if memo in _MEMO:
+        return _MEMO[memo]
+    refs = [plant_binding(fn) for fn in (vf, vderivs)]
+    eh = engine_source_hash()
+    if any(r is None for r in refs):
+        hk = _load("fptmpc_vhk", "vhorizon_kernels", f"DOF = {d}", f"engine {eh}; d {d}",
+                   {"vf": vf, "vderivs": vderivs, "DOF": d})
+        sk = _load("fptmpc_vsk", "solver_kernels", "", f"engine {eh}; d {d}",
+                   {n: getattr(hk, n) for n in _SOLVER_NAMES})
+    else:
+        key = f"engine {eh}; d {d}; plant " + "; ".join(f"{r[0]} {r[1]}" for r in refs)
+        lines = [_import_line(refs[0][0], "vf"), _import_line(refs[1][0], "vderivs"),
+                 f"DOF = {d}"]
+        hk = _load("fptmpc_vhk", "vhorizon_kernels", "\n".join(lines), key, None)
+        sk = _load("fptmpc_vsk", "solver_kernels", _solver_binding(hk.__name__), key, None)
     _MEMO[memo] = sk
     return sk
 

@@ -13,6 +13,7 @@ import numpy as np
 from numba import njit
 
 __all__ = ["norm2", "power_lambda_max", "power_steps", "solve_small", "band_ldlt",
+           "band_ldlt_blocks",
            "band_ldlt_solve", "band_matvec", "band_matvec2", "band_to_dense",
            "band_to_dense_into", "count_below",
            "extreme_abs_eigs", "dense_eigvalsh", "jtj_eigenvalues_of_band"]
@@ -90,6 +91,42 @@ def band_ldlt(band, shift_x, shift_l, W, piv_tol):
     nsmall = 0
     for j in range(n):
         s = band[0, j] + (shift_x if j % 3 != 2 else -shift_l)
+        for k in range(max(0, j - nb), j):
+            lk = W[j - k, k]
+            s -= lk * lk * W[0, k]
+        W[0, j] = s
+        if abs(s) <= piv_tol:
+            nsmall += 1
+            s = piv_tol if s >= 0 else -piv_tol
+            W[0, j] = s
+        if s > 0:
+            npos += 1
+        else:
+            nneg += 1
+        for i in range(j + 1, min(n, j + nb + 1)):
+            t = band[i - j, j]
+            for k in range(max(0, i - nb), j):
+                t -= W[i - k, k] * W[j - k, k] * W[0, k]
+            W[i - j, j] = t / s
+    return npos, nneg, nsmall
+
+
+@njit(cache=True, nogil=True)
+def band_ldlt_blocks(band, shift_x, shift_l, W, piv_tol, dof):
+    """:func:`band_ldlt` for the interleaved blocks of a plant with ``dof`` coordinates:
+    z = (q, u, λ) per time index, each of length dof, so the λ rows are those with
+    (index mod 3·dof) ≥ 2·dof; shift_x is added on the others, −shift_l on them.  For
+    dof = 1 the same operations as band_ldlt.  Returns (n_pos, n_neg, n_small).
+    Modified in place: W."""
+    nb = band.shape[0] - 1
+    n = band.shape[1]
+    b3 = 3 * dof
+    b2 = 2 * dof
+    npos = 0
+    nneg = 0
+    nsmall = 0
+    for j in range(n):
+        s = band[0, j] + (shift_x if j % b3 < b2 else -shift_l)
         for k in range(max(0, j - nb), j):
             lk = W[j - k, k]
             s -= lk * lk * W[0, k]

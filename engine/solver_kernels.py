@@ -47,9 +47,7 @@ import math
 import numpy as np
 from numba import njit
 
-from fptmpc.engine.costs import h_d12
 from fptmpc.engine.linalg import (
-    band_ldlt,
     band_ldlt_solve,
     band_matvec,
     band_matvec2,
@@ -60,18 +58,6 @@ from fptmpc.engine.linalg import (
     solve_small,
 )
 from fptmpc.engine.phi import phi_value
-from fptmpc.engine.slots import (
-    C_A_U,
-    C_A_X,
-    C_ALPHA_U,
-    C_ALPHA_X,
-    C_B_TERMINAL,
-    C_B_U,
-    C_B_X,
-    C_KIND,
-    C_M,
-    C_W,
-)
 from fptmpc.engine.status import (
     STATUS_CONVERGED,
     STATUS_FAILED,
@@ -86,7 +72,10 @@ from fptmpc.engine.status import (
 # >>> plant binding: generated modules replace this block
 from fptmpc.engine.horizon_kernels import (
     BANDWIDTH,  # noqa: F401 (part of the binding kernels.py writes)
+    DOF,
+    band_ldlt,
     constraints,  # noqa: F401 (re-exported to the loop kernels)
+    convexify,
     cost_gradient,
     evaluate,
     objective,
@@ -299,31 +288,6 @@ def band_scale(band):
 
 
 @njit(cache=CACHE, nogil=True)
-def convexify(band, z, xn, cp, K):
-    """K = J with the negative curvature of every cost term flipped (h'' → |h''|).
-
-    The cost's Hessian is diagonal (one h_q'' per x, one h_u'' per u), so this is the
-    exact "absolute value" modification of its indefinite part; the constraint rows
-    and the constraint curvature λ·Δt²·f'' are J's.  Modified in place: K.
-    """
-    n = xn.shape[0]
-    kind, A_x, al_x, B_x = cp[C_KIND], cp[C_A_X], cp[C_ALPHA_X], cp[C_B_X]
-    A_u, al_u, B_u, M = cp[C_A_U], cp[C_ALPHA_U], cp[C_B_U], cp[C_M]
-    w, B_T = cp[C_W], cp[C_B_TERMINAL]
-    for d in range(band.shape[0]):
-        for c in range(band.shape[1]):
-            K[d, c] = band[d, c]
-    for k in range(n):
-        wq = B_x + (B_T if k == n - 1 else 0.0)
-        hq2 = h_d12(xn[k] - z[3 * k], kind, A_x, al_x, M, w)[1]
-        hu2 = h_d12(z[3 * k + 1], kind, A_u, al_u, M, w)[1]
-        if hq2 < 0.0:
-            K[0, 3 * k] -= 2.0 * wq * hq2
-        if hu2 < 0.0:
-            K[0, 3 * k + 1] -= 2.0 * B_u * hu2
-
-
-@njit(cache=CACHE, nogil=True)
 def kkt_factor(band, z, xn, cp, K, W, delta_last, piv_tol):
     """Factor the inertia-corrected KKT matrix into W; returns (δ, code).
 
@@ -370,8 +334,10 @@ def merit_parts(z, p, x1, x2, xn, cp, th, dt, nu, cg):
     n3 = z.shape[0]
     nc = n3 // 3
     lam_max = 0.0
-    for k in range(nc):
-        lam_max = max(lam_max, abs(z[3 * k + 2] + p[3 * k + 2]))
+    for k in range(nc // DOF):  # λ of block k: z[3·DOF·k + 2·DOF + c]
+        for c in range(DOF):
+            i = 3 * DOF * k + 2 * DOF + c
+            lam_max = max(lam_max, abs(z[i] + p[i]))
     if nu < 1.1 * lam_max:
         nu = 1.1 * lam_max + 1e-8
     cost0, g10, _ = objective(z, x1, x2, xn, cp, th, dt)
@@ -392,10 +358,11 @@ def second_order_correction(z, zt, x1, x2, xn, cp, th, dt, W, nu, m0, dd, corr, 
     n3 = z.shape[0]
     nc = n3 // 3
     constraints(zt, x1, x2, xn, th, dt, gc)
-    for k in range(nc):
-        corr[3 * k] = 0.0
-        corr[3 * k + 1] = 0.0
-        corr[3 * k + 2] = -gc[k]
+    for k in range(nc // DOF):  # g of block k: gc[DOF·k + c]
+        for c in range(DOF):
+            corr[3 * DOF * k + c] = 0.0
+            corr[3 * DOF * k + DOF + c] = 0.0
+            corr[3 * DOF * k + 2 * DOF + c] = -gc[DOF * k + c]
     band_ldlt_solve(W, corr)
     for i in range(n3):
         corr[i] += zt[i]
@@ -504,7 +471,7 @@ def plan_norm(h, all_unknowns):
         return norm2(h)
     s = 0.0
     for i in range(h.shape[0]):
-        if i % 3 != 2:
+        if i % (3 * DOF) < 2 * DOF:  # not a λ
             s += h[i] * h[i]
     return math.sqrt(s) if s > 0.0 else norm2(h)
 

@@ -38,7 +38,7 @@ from fptmpc.engine.config import (
     solver_fields,
 )
 from fptmpc.engine.fields import Choice, ConfigError, Flag, Integer, Real, declared_fields
-from fptmpc.engine.horizon import BANDWIDTH, HorizonProblem
+from fptmpc.engine.horizon import BANDWIDTH, HorizonProblem, bandwidth
 from fptmpc.engine.linalg import band_ldlt
 from fptmpc.engine.phi import PHI_KINDS, phi_fixed_point
 from fptmpc.engine.status import (  # the codes' one home; re-exported here
@@ -145,10 +145,11 @@ def config_options(sc: Any) -> dict[str, Any]:
     return out
 
 
-def workspace(n3: int, memory: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray,
-                                                  np.ndarray]:
-    """(ws, wb, wm, info) buffers of :func:`solve` for 3n unknowns."""
-    return (np.empty((sk.N_WORK + 2 * memory, n3)), np.zeros((sk.N_BANDS, BANDWIDTH + 1, n3)),
+def workspace(n3: int, memory: int = 1, bandwidth: int = BANDWIDTH,
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(ws, wb, wm, info) buffers of :func:`solve` for n3 unknowns (3n for d = 1, 3dn for
+    d coordinates, whose J has half-bandwidth 9d − 1)."""
+    return (np.empty((sk.N_WORK + 2 * memory, n3)), np.zeros((sk.N_BANDS, bandwidth + 1, n3)),
             np.empty((memory, memory + 1)), np.empty(sk.N_INFO))
 
 
@@ -159,7 +160,8 @@ def workspace(n3: int, memory: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndar
 class HorizonSolution:
     """Result of one horizon solve (like ``scipy.optimize.OptimizeResult``).
 
-    z : final iterate (3(N−2),); x, u, lam : its parts (N−2,) each.
+    z : final iterate (3(N−2),); x, u, lam : its parts (N−2,) each (for a plant with
+    d > 1 coordinates: z (3d(N−2),), x, u, lam (N−2, d) each).
     grad_norm : ‖∇Φ‖ at every iterate, starting with z0: exactly ``iterations + 1``
     entries.  status : STATUS_* code, ``message`` its name; converged : status is
     STATUS_CONVERGED (‖∇Φ‖ < tol; newton and ipopt: also at a minimum).
@@ -170,7 +172,8 @@ class HorizonSolution:
     inertia : (n_pos, n_neg, n_small) of J at z (newton always, ipopt whenever z is
     finite, the fpt family when converged); is_minimum : None unless the solve converged
     (newton, ipopt: also False at a KKT point that is not a minimum), else whether the
-    inertia is (2(N−2), N−2, 0), i.e. the reduced Hessian is positive definite.  regularization :
+    inertia is (2(N−2), N−2, 0) (d coordinates: (2d(N−2), d(N−2), 0)), i.e. the reduced
+    Hessian is positive definite.  regularization :
     the last δ of the KKT matrix (newton, fpt-newton).  contraction : the certificate's
     predicted contraction factor per iteration at z and iterations_to_tol : the
     iterations it predicts to the certificate tolerance (NaN unless ``certificate``);
@@ -290,13 +293,18 @@ class HorizonSolver:
         budget = o["iterations"] if method in FIXED_POINT_METHODS else o["max_iter"]
         self._opts = solver_options(method, **o)
         self._hist = np.empty(budget + 1)
-        self._ws, self._wb, self._wm, self._info = workspace(n3, o.get("memory", 1)
-                                                             if method == "anderson" else 1)
+        self._ws, self._wb, self._wm, self._info = workspace(
+            n3, o.get("memory", 1) if method == "anderson" else 1, bandwidth(prob.d))
         self._z = np.empty(n3)
         self._u_ini = o["u_ini"]
         self._tol = float(o.get("tol") or 0.0)
         self._ipopt = None
-        if method == "ipopt":
+        if method == "ipopt" and prob.d > 1:
+            from fptmpc.engine.ipopt import vipopt_for
+
+            self._ipopt = vipopt_for(prob.model, prob.N, float(prob._cp[0]), o["tol"],
+                                     o["max_iter"], history=True)
+        elif method == "ipopt":
             from fptmpc.engine.ipopt import ipopt_for
 
             self._ipopt = ipopt_for(type(prob.model).derivs, prob._th.shape[0], prob.N,
@@ -327,7 +335,12 @@ class HorizonSolver:
             prob.set_boundary((prob.x1, prob.x2) if x_init is None else x_init,
                               prob.x_nominal if x_nominal is None else x_nominal)
         z = self._z
-        if start is None:
+        if start is None and prob.d > 1:
+            blocks = z.reshape(prob.n, 3, prob.d)
+            blocks[:, 0] = prob.x_nominal
+            blocks[:, 1] = self._u_ini
+            blocks[:, 2] = 0.0
+        elif start is None:
             z[0::3] = prob.x_nominal
             z[1::3] = self._u_ini
             z[2::3] = 0.0
@@ -359,7 +372,7 @@ class HorizonSolver:
                 elapsed: float, inertia: tuple[int, int, int] | None,
                 **extra: Any) -> HorizonSolution:
         prob = self.prob
-        n = prob.n
+        n = prob.n * prob.d
         converged = status == STATUS_CONVERGED
         is_min = None
         if converged and inertia is not None:
@@ -371,7 +384,12 @@ class HorizonSolver:
         if np.all(np.isfinite(zc)):
             objective = float(prob._k.objective(zc, prob.x1, prob.x2, prob.x_nominal, prob._cp,
                                                 prob._th, prob.dt)[0])
-        return HorizonSolution(z=zc, x=zc[0::3].copy(), u=zc[1::3].copy(), lam=zc[2::3].copy(),
+        if prob.d > 1:
+            blocks = zc.reshape(prob.n, 3, prob.d)
+            x, u, lam = blocks[:, 0].copy(), blocks[:, 1].copy(), blocks[:, 2].copy()
+        else:
+            x, u, lam = zc[0::3].copy(), zc[1::3].copy(), zc[2::3].copy()
+        return HorizonSolution(z=zc, x=x, u=u, lam=lam,
                                grad_norm=hist, status=status, converged=converged,
                                iterations=its, method=self.method, objective=objective,
                                time_s=elapsed, inertia=inertia, is_minimum=is_min, **extra)
@@ -401,13 +419,15 @@ class HorizonSolver:
             status = STATUS_NONFINITE
         else:
             W = self._wb[sk.B_FACTOR]
-            a, b, c = band_ldlt(band, 0.0, 0.0, W, 1e-13 * max(float(np.abs(band).max()), 1.0))
+            ldlt = band_ldlt if prob.d == 1 else prob._k.band_ldlt
+            a, b, c = ldlt(band, 0.0, 0.0, W, 1e-13 * max(float(np.abs(band).max()), 1.0))
             inertia = (int(a), int(b), int(c))
+            n_lam = prob.n * prob.d
             if res.return_status == "Maximum_Iterations_Exceeded":
                 status = STATUS_MAX_ITER
             elif not res.success:
                 status = STATUS_FAILED
-            elif inertia != (2 * prob.n, prob.n, 0):
+            elif inertia != (2 * n_lam, n_lam, 0):
                 status = STATUS_NOT_MINIMUM
             elif not hist[-1] < self._tol:  # IPOPT's criteria are scaled, tol is on ‖∇Φ‖
                 status = STATUS_INACCURATE
