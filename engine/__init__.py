@@ -39,6 +39,7 @@ _WHERE = {
     "cost_from_config": "costs",
     "BANDWIDTH": "horizon",
     "HorizonProblem": "horizon",
+    "VectorHorizonProblem": "horizon",
     "Duffing": "models",
     "ExpressionPlant": "expression",
     "Param": "models",

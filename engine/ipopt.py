@@ -32,7 +32,7 @@ import numpy as np
 from fptmpc.engine.slots import COST_SLOTS
 
 __all__ = ["IpoptUnavailable", "INSTALL_HINT", "available", "require_casadi", "IpoptHorizon",
-           "ipopt_for", "IpoptResult"]
+           "ipopt_for", "IpoptResult", "VectorIpoptHorizon", "vipopt_for", "casadi_vf"]
 
 INSTALL_HINT = "pip install 'fptmpc[ipopt]'"
 
@@ -314,5 +314,168 @@ def ipopt_for(derivs: Any, n_theta: int, N: int, cost_kind: float, tol: float,
     built = _BUILT.get(key)
     if built is None:
         built = IpoptHorizon(derivs, n_theta, N, cost_kind, tol, max_iter, history)
+        _BUILT[key] = built
+    return built
+
+
+# --------------------------------------------------------------------------- d > 1
+def casadi_vf(ca: Any, model: Any) -> Any:
+    """The vector f(q, v, u, θ) of a plant with d > 1 coordinates as a CasADi Function,
+    traced by calling the Python body of its jitted ``vf(q, v, u, theta, F)`` on CasADi
+    SX vectors (F an SX vector it assigns element by element) and checked against the
+    jitted ``vf`` at a few points.  Supported: bodies written with arithmetic, indexing,
+    ``q.shape[0]``, loops and numpy functions CasADi knows (np.sin, …); a body CasADi cannot
+    follow (``math.*`` on a symbol, array allocation inside, in-place numpy calls) is
+    refused naming the plant."""
+    vf = type(model).vf
+    py = getattr(vf, "py_func", None)
+    name = f"{type(model).__module__}.{type(model).__qualname__}.vf"
+    if py is None:
+        raise ValueError(f"model: its vf ({name}) is not a numba-jitted function")
+    d = int(model.d)
+    n_theta = int(model.theta.shape[0])
+    sq, sv, su = ca.SX.sym("q", d), ca.SX.sym("v", d), ca.SX.sym("u", d)
+    sth = ca.SX.sym("theta", n_theta)
+    why = ""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)
+            F = ca.SX.zeros(d)
+            py(sq, sv, su, sth, F)
+            f = ca.Function("fptmpc_vplant", [sq, sv, su, sth], [F])
+        rng = np.random.default_rng(7)
+        compared = 0
+        for _ in range(4):
+            q, v, u = rng.uniform(-0.7, 0.7, (3, d))
+            want = np.empty(d)
+            vf(q, v, u, model.theta, want)
+            if not np.all(np.isfinite(want)):
+                continue
+            compared += 1
+            got = np.asarray(f(q, v, u, model.theta)).ravel()
+            if not (np.all(np.isfinite(got))
+                    and np.all(np.abs(got - want) <= 1e-9 * np.maximum(1.0, np.abs(want)))):
+                why = f"the traced f differs from the plant's at q = {q.tolist()}"
+                break
+        if not why and not compared:
+            why = "the plant's f is not finite at any of the check points"
+    except Exception as exc:  # noqa: BLE001 - a plant body CasADi cannot trace
+        why = f"{type(exc).__name__}: {exc}"
+    if why:
+        raise ValueError(
+            f"generator plant: its vf ({name}) cannot be evaluated on CasADi symbols ({why}); "
+            f"method 'ipopt' needs a vf written with arithmetic, indexing and numpy "
+            f"functions CasADi knows, assigning F[i] element by element")
+    return f
+
+
+class VectorIpoptHorizon:
+    """IPOPT for horizons of N grid points of one plant with d > 1 coordinates.
+
+    The NLP of :class:`IpoptHorizon` with every grid value in R^d: unknowns w = (q_3, u_1,
+    q_4, u_2, …) in blocks of d, constraints g_1..g_n ∈ R^d (so IPOPT's ``lam_g`` are the
+    engine's λ in block order), the per-coordinate cost of fptmpc.engine.costs.VCOST_FIELDS.
+    f comes from :func:`casadi_vf`.  Boundary values, nominal, Δt, θ and the cost vector
+    are NLP parameters.
+    """
+
+    def __init__(self, model: Any, N: int, cost_kind: float, tol: float, max_iter: int,
+                 history: bool = True) -> None:
+        from fptmpc.engine.costs import VC_HEAD, VC_M, VCOST_FIELDS
+
+        ca = require_casadi()
+        d = int(model.d)
+        n = N - 2
+        self.n, self.d = n, d
+        n_theta = int(model.theta.shape[0])
+        ncp = VC_HEAD + len(VCOST_FIELDS) * d
+        q = ca.SX.sym("q", n * d)
+        u = ca.SX.sym("u", n * d)
+        x1, x2, dt = ca.SX.sym("x1", d), ca.SX.sym("x2", d), ca.SX.sym("dt")
+        xn = ca.SX.sym("xn", n * d)
+        th = ca.SX.sym("theta", n_theta)
+        cp = ca.SX.sym("cost", ncp)
+        f = casadi_vf(ca, model)
+
+        def field(name: str, c: int) -> Any:
+            return cp[VC_HEAD + VCOST_FIELDS.index(name) * d + c]
+
+        M = cp[VC_M]
+        grid = [x1, x2] + [q[k * d:(k + 1) * d] for k in range(n)]
+        g = []
+        cost = 0
+        for k in range(n):
+            qa, qb, qc = grid[k], grid[k + 1], grid[k + 2]
+            uk = u[k * d:(k + 1) * d]
+            g.append(dt * dt * f(qa, (qb - qa) / dt, uk, th) - (qc - 2 * qb + qa))
+            for c in range(d):
+                wq = field("B_x", c) + (field("B_terminal", c) if k == n - 1 else 0)
+                cost += wq * _h(ca, xn[k * d + c] - q[k * d + c], cost_kind, field("A_x", c),
+                                field("alpha_x", c), M)
+                cost += field("B_u", c) * _h(ca, uk[c], cost_kind, field("A_u", c),
+                                             field("alpha_u", c), M)
+        w = ca.vertcat(*[ca.vertcat(q[k * d:(k + 1) * d], u[k * d:(k + 1) * d])
+                         for k in range(n)])
+        p = ca.vertcat(x1, x2, dt, xn, th, cp)
+        opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                                "ipopt.tol": float(tol), "ipopt.max_iter": int(max_iter),
+                                "calc_lam_p": False, "record_time": True}
+        self._history = _History.make(ca, 2 * n * d, n * d, int(max_iter) + 1) \
+            if history else None
+        if self._history is not None:
+            opts["iteration_callback"] = self._history
+        self._solver = ca.nlpsol("fptmpc_vipopt", "ipopt",
+                                 {"x": w, "f": cost, "g": ca.vertcat(*g), "p": p}, opts)
+        self._p = np.empty(2 * d + 1 + n * d + n_theta + ncp)
+        self._n_theta = n_theta
+
+    def _interleave(self, w: np.ndarray, lam: np.ndarray) -> np.ndarray:
+        n, d = self.n, self.d
+        z = np.empty((n, 3, d))
+        wb = w.reshape(n, 2, d)
+        z[:, 0], z[:, 1], z[:, 2] = wb[:, 0], wb[:, 1], lam.reshape(n, d)
+        return z.ravel()
+
+    def solve(self, z0: np.ndarray, x1: np.ndarray, x2: np.ndarray, xn: np.ndarray,
+              cp: np.ndarray, th: np.ndarray, dt: float) -> IpoptResult:
+        """Solve from the (q, u) of the interleaved z0 (3dn,); x1, x2 (d,), xn (n, d), cp
+        the per-coordinate cost vector, th the plant's theta."""
+        n, d = self.n, self.d
+        p = self._p
+        o = 0
+        for part in (x1, x2, [dt], np.ravel(xn), th, cp):
+            part = np.asarray(part, dtype=np.float64).ravel()
+            p[o:o + part.size] = part
+            o += part.size
+        w0 = z0.reshape(n, 3, d)[:, :2].ravel()
+        if self._history is not None:
+            self._history.count = 0
+        t0 = time.perf_counter()
+        res = self._solver(x0=w0, p=p, lbg=0.0, ubg=0.0)
+        wall = time.perf_counter() - t0
+        stats = self._solver.stats()
+        z = self._interleave(np.asarray(res["x"]).ravel(), np.asarray(res["lam_g"]).ravel())
+        iterates = None
+        if self._history is not None:
+            rows = min(self._history.count, self._history.table.shape[0])
+            tab = self._history.table[:rows]
+            iterates = np.array([self._interleave(r[:2 * n * d], r[2 * n * d:]) for r in tab])
+            iterates = iterates.reshape(rows, 3 * n * d)
+        return IpoptResult(z=z, return_status=str(stats.get("return_status", "unknown")),
+                           success=bool(stats.get("success", False)),
+                           iterations=int(stats.get("iter_count", 0)), t_wall=wall,
+                           iterates=iterates)
+
+
+def vipopt_for(model: Any, N: int, cost_kind: float, tol: float, max_iter: int,
+               history: bool = True) -> VectorIpoptHorizon:
+    """The process's :class:`VectorIpoptHorizon` for this (plant functions, d, number of
+    parameters, N, cost kind, options), built on first use and reused after."""
+    cls = type(model)
+    key = ("v", cls.vf, cls.vderivs, int(model.d), int(model.theta.shape[0]), int(N),
+           float(cost_kind), float(tol), int(max_iter), bool(history))
+    built = _BUILT.get(key)
+    if built is None:
+        built = VectorIpoptHorizon(model, N, cost_kind, tol, max_iter, history)
         _BUILT[key] = built
     return built

@@ -93,9 +93,10 @@ class DuffingChain(Plant):
 
 
 def random_chain(rng: np.random.Generator, d: int) -> DuffingChain:
-    """A chain with random parameters (every term present)."""
-    return DuffingChain(d, kc=rng.uniform(5, 40), p=rng.uniform(-0.5, 0.5),
+    """A chain with random parameters (every term present, the input terms small enough
+    that f stays monotone in u over |u| < 100)."""
+    return DuffingChain(d, kc=rng.uniform(5, 40), p=rng.uniform(-0.3, 0.3),
                         m=rng.uniform(0.6, 1.6, d), k=rng.uniform(50, 150, d),
                         l=rng.uniform(0.1, 2.0, d), b=rng.uniform(0.2, 2.0, d),
-                        e=rng.uniform(-1, 1, d), c=rng.uniform(0.0, 0.5, d),
-                        s=rng.uniform(-0.2, 0.2, d), h=rng.uniform(-0.05, 0.05, d))
+                        e=rng.uniform(-0.3, 0.3, d), c=rng.uniform(0.0, 0.2, d),
+                        s=rng.uniform(-0.05, 0.05, d), h=rng.uniform(-0.002, 0.002, d))
