@@ -1,7 +1,12 @@
 """Template: the horizon solvers of one plant (fpt and its variants, Newton-KKT).
 
 A *template* like fptmpc.engine.horizon_kernels: the binding block imports the
-horizon kernels of the plant; fptmpc.engine.kernels writes one copy per plant.
+horizon kernels of the plant; fptmpc.engine.kernels writes one copy per plant.  The same
+text serves plants with d > 1 coordinates (kernels.vplan_kernels binds it to
+fptmpc.engine.vhorizon_kernels): the binding supplies the block size DOF (z is blocks
+(q, u, λ) of DOF entries each; 1 for the d = 1 kernels), the LDLᵀ ``band_ldlt`` that
+shifts the λ rows of that layout, and the cost's ``convexify``; every index below is
+written in DOF, every floating-point operation is the same for DOF = 1.
 :func:`solve` is the one entry point, used by ``HorizonSolver``/``solve_horizon``
 and by the scenario kernel alike, so both run the same machine code.
 
