@@ -50,12 +50,24 @@ def plant_dof(model: Plant) -> int:
     return int(d)
 
 
-def _as_finite_array(name: str, value, length: int | None = None) -> np.ndarray:
+def _real_array(name: str, value: Any) -> np.ndarray:
+    """``value`` as a float64 array, refusing what a float conversion would silently
+    change: complex numbers (their imaginary part), strings, booleans and objects."""
     try:
-        arr = np.asarray(value, dtype=np.float64)
+        raw = np.asarray(value)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: expected a sequence of numbers, got {value!r} ({exc})") \
-            from None
+        raise ValueError(f"{name}: expected numbers, got {value!r} ({exc})") from None
+    if raw.dtype.kind == "c":
+        raise ValueError(f"{name}: expected real numbers, got complex values ({value!r}); "
+                         f"pass the real part explicitly if that is meant")
+    if raw.dtype.kind not in "iuf":
+        raise ValueError(f"{name}: expected real numbers, got {raw.dtype.name} values "
+                         f"({value!r})")
+    return raw.astype(np.float64, copy=False)
+
+
+def _as_finite_array(name: str, value, length: int | None = None) -> np.ndarray:
+    arr = _real_array(name, value)
     if arr.ndim != 1:
         raise ValueError(f"{name}: expected a 1-D sequence, got shape {arr.shape}")
     if length is not None and arr.shape[0] != length:
@@ -192,11 +204,7 @@ class HorizonProblem:
 
 
 def _as_finite_matrix(name: str, value: Any, shape: tuple[int, int]) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: expected an array of numbers, got {value!r} ({exc})") \
-            from None
+    arr = _real_array(name, value)
     if arr.shape != shape:
         raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -236,8 +244,7 @@ class VectorHorizonProblem(HorizonProblem):
                 raise ValueError(f"model: a plant with d = {d} coordinates needs a jitted "
                                  f"{attr} (the multi-DOF plant interface); "
                                  f"{type(model).__name__} has none")
-        xn = np.asarray(x_nominal, dtype=np.float64) if not isinstance(x_nominal, np.ndarray) \
-            else x_nominal
+        xn = _real_array("x_nominal", x_nominal)
         if xn.ndim != 2 or xn.shape[1] != d:
             raise ValueError(f"x_nominal: expected shape (N − 2, {d}) (one row per grid point "
                              f"3..N, one column per coordinate), got {np.shape(xn)}")
