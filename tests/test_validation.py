@@ -139,7 +139,7 @@ def test_numpy_scalars_are_accepted_and_bad_sequences_name_the_argument():
     cfg = engine.config_replace(engine.ScenarioConfig(), {"N": np.int64(8),
                                                           "cost.A_x": np.float32(0.05)})
     assert cfg.N == 8 and cfg.cost.A_x == pytest.approx(0.05)
-    with pytest.raises(ValueError, match=r"^x_init: expected a sequence of numbers"):
+    with pytest.raises(ValueError, match=r"^x_init: expected real numbers"):
         engine.HorizonProblem(model=engine.Duffing(), cost=engine.TamedPowerCost(), dt=0.05,
                               x_init=("a", "b"), x_nominal=np.zeros(4))
 
