@@ -69,13 +69,22 @@ class Plant:
 
     @property
     def coords(self) -> tuple[str, ...]:
-        """Names of the coordinates (``("x",)`` for d = 1)."""
-        return tuple(type(self).COORDS)
+        """Names of the coordinates (``("x",)`` for d = 1; the class's ``COORDS`` unless
+        an instance whose d is its own, such as a chain of any length, sets them)."""
+        return self.__dict__.get("_coords") or tuple(type(self).COORDS)
+
+    @coords.setter
+    def coords(self, names: tuple[str, ...]) -> None:
+        self.__dict__["_coords"] = tuple(names)
 
     @property
     def inputs(self) -> tuple[str, ...]:
-        """Names of the inputs (``("u",)`` for d = 1)."""
-        return tuple(type(self).INPUTS)
+        """Names of the inputs (``("u",)`` for d = 1; like :attr:`coords`)."""
+        return self.__dict__.get("_inputs") or tuple(type(self).INPUTS)
+
+    @inputs.setter
+    def inputs(self, names: tuple[str, ...]) -> None:
+        self.__dict__["_inputs"] = tuple(names)
 
     def __init__(self, **params: float) -> None:
         specs = {p.name: p for p in self.param_specs()}
