@@ -28,16 +28,21 @@ import numpy as np
 
 from fptmpc.store.format import (
     ARRAY_META,
+    INTEGER_ARRAYS,
     LEVEL_OF_ARRAY,
     LEVELS,
     METRIC_META,
+    OPTIONAL_ARRAYS,
     READABLE_VERSIONS,
     SCHEMA,
     SCHEMA_VERSION,
     STATUSES,
+    absent_optional,
+    from_stored,
 )
 from fptmpc.store.health import DamagedFile
-from fptmpc.store.read import file_level, open_reader, schema_version, table_problem
+from fptmpc.store.layout import is_strlen
+from fptmpc.store.read import file_level, open_reader, schema_version, table_problem, text
 
 __all__ = ["Study", "Scenario", "open_study", "LevelError", "SCHEMA", "SCHEMA_VERSION",
            "v1_param_name", "read_parquet"]
@@ -71,9 +76,10 @@ def v1_param_name(name: str) -> str:
 
 
 def _read_column(ds: h5py.Dataset, index: Any = ()) -> Any:
-    """Read ``ds[index]``, decoding strings to ``str`` and flag booleans to bool."""
-    if h5py.check_string_dtype(ds.dtype) is not None:
-        return ds.asstr()[index]
+    """Read ``ds[index]``, decoding strings (char arrays too) to ``str`` and flag
+    booleans to bool."""
+    if h5py.check_string_dtype(ds.dtype) is not None or ds.dtype == np.dtype("S1"):
+        return text(ds, index)
     values = ds[index]
     if _is_flag_bool(ds):
         return np.asarray(values).astype(bool) if np.ndim(values) else bool(values)
@@ -189,7 +195,7 @@ class Study:
             return []
         grp = self._file["runs"]
         cols = {k: _read_column(ds) for k, ds in grp.items()
-                if isinstance(ds, h5py.Dataset) and k != "run"}
+                if isinstance(ds, h5py.Dataset) and k != "run" and not is_strlen(k)}
         n = grp["run"].shape[0]
         return [{k: _scalar(v[i]) for k, v in cols.items()} for i in range(n)]
 
@@ -240,7 +246,8 @@ class Study:
                     raise DamagedFile(f"{where} is damaged: {problem}; `fptmpc check "
                                       f"{where}` reports what is readable")
                 self._table_checked = True
-            if ds.shape != (len(self),):  # a crafted column: never allocate for it
+            rows = ds.shape[:1] if ds.dtype == np.dtype("S1") and ds.ndim == 2 else ds.shape
+            if rows != (len(self),):  # a crafted column: never allocate for it
                 where = self.path or "file object"
                 raise DamagedFile(f"{where} is damaged: {ds.name} has shape {ds.shape}, "
                                   f"expected ({len(self)},); `fptmpc check {where}` "
@@ -384,7 +391,16 @@ class Study:
             dims = tuple(_V1_DIMS.get(ds.dims[d].label, ds.dims[d].label) or f"dim_{d}"
                          for d in range(ds.ndim))
             data = da.from_array(ds, chunks=ds.chunks or ds.shape)
+            if name in INTEGER_ARRAYS and ds.dtype.kind in "iu":  # as schema 2: float, NaN
+                data = data.map_blocks(lambda b, n=name: from_stored(n, b), dtype=np.float64)
             variables[name] = xr.Variable(dims, data, attrs=_cf_attrs(ds))
+        if self.version >= 2 and "horizon" in grp and LEVELS.index(self.level) >= 1:
+            for name in OPTIONAL_ARRAYS:  # left out (NaN by construction): NaN here too
+                if name not in grp:
+                    shape = (len(index), grp["horizon"].shape[0])
+                    variables[name] = xr.Variable(
+                        ("scenario", "horizon"), da.full(shape, np.nan, chunks=shape),
+                        attrs={"units": "1", "long_name": ARRAY_META[name][1]})
         if "t_horizon" in variables and variables["t_horizon"].dims == ("horizon",):
             variables.pop("t_horizon")
             coords["t_horizon"] = (("horizon",), grp["t_horizon"][:],
@@ -545,15 +561,25 @@ class _LazyArrays(Mapping):
             return grp[name]
         return None
 
+    def _left_out(self, name: str) -> bool:
+        """An optional array this group leaves out (NaN by construction)."""
+        grp = self._group
+        return (grp is not None and self._study.version >= 2 and name in OPTIONAL_ARRAYS
+                and name not in grp and "horizon" in grp
+                and LEVELS.index(self._study.level) >= LEVELS.index("summary"))
+
     def __getitem__(self, name: str) -> np.ndarray:
         if name not in self._cache:
             ds = self._dataset(name)
             if ds is None:
+                if self._left_out(name):
+                    self._cache[name] = absent_optional(name, self._group["horizon"].shape[0])
+                    return self._cache[name]
                 raise self._missing(name)
             per_row = self._study.version == 1 or (ds.ndim >= 1 and
                                                     ds.dims[0].label == "scenario")
             value = ds[self._row] if per_row else ds[:]
-            self._cache[name] = np.asarray(value)
+            self._cache[name] = from_stored(name, value)
         return self._cache[name]
 
     def _missing(self, name: str) -> KeyError:
@@ -575,6 +601,7 @@ class _LazyArrays(Mapping):
         names = [k for k in grp.keys() if k not in _GROUP_META]
         if self._study.version >= 2 and "time" in grp:
             names = ["t", *names]
+        names += [n for n in OPTIONAL_ARRAYS if self._left_out(n)]
         order = {n: i for i, n in enumerate(ARRAY_META)}
         return iter(sorted(names, key=lambda n: (order.get(n, len(order)), n)))
 
@@ -583,11 +610,15 @@ class _LazyArrays(Mapping):
 
     def units(self, name: str) -> str:
         ds = self._dataset(name)
-        return "" if ds is None else _attr_str(ds.attrs.get("units", ""))
+        if ds is None:
+            return "1" if self._left_out(name) else ""
+        return _attr_str(ds.attrs.get("units", ""))
 
     def long_name(self, name: str) -> str:
         ds = self._dataset(name)
-        return name if ds is None else _attr_str(ds.attrs.get("long_name", name))
+        if ds is None:
+            return ARRAY_META[name][1] if self._left_out(name) else name
+        return _attr_str(ds.attrs.get("long_name", name))
 
     def loaded(self) -> list[str]:
         """Names already read from the file."""

@@ -4,7 +4,7 @@
 (fptmpc/store/read.py :func:`read_status`).  ``check`` verifies that every finished row
 of a study file is readable and finite where its status says it should be
 (fptmpc/store/read.py :func:`check_study`); exit code 0 if so, 1 if not, 2 if the file
-cannot be opened at all.  ``upgrade`` converts a schema 1 file to schema 2
+cannot be opened at all.  ``upgrade`` converts a schema 1 or 2 file to schema 3
 (fptmpc/store/upgrade.py).
 """
 
@@ -53,14 +53,15 @@ def add_check_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
 def add_upgrade_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``upgrade`` on an argparse ``add_subparsers()`` object."""
     up = subparsers.add_parser(
-        "upgrade", help="convert a study file of schema 1 to the current schema",
-        description="Convert a study file written by fptmpc 0.1 (schema 1) to schema 2, in "
-                    "place (the original is kept as NAME.schema1.h5) or into -o OUT.h5.")
+        "upgrade", help="convert a study file of schema 1 or 2 to the current schema",
+        description="Convert a study file of schema 1 (fptmpc 0.1) or 2 to the current schema "
+                    "(3), in place (the original is kept as NAME.schema1.h5 or "
+                    "NAME.schema2.h5) or into -o OUT.h5.")
     up.add_argument("file", metavar="FILE.h5")
     up.add_argument("-o", "--output", metavar="OUT.h5", help="write the upgraded file here "
                     "and leave FILE.h5 as it is")
     up.add_argument("--no-backup", action="store_true",
-                    help="in place: do not keep the original as NAME.schema1.h5")
+                    help="in place: do not keep the original as NAME.schema<v>.h5")
     up.set_defaults(func=cmd_upgrade)
     return up
 
@@ -119,6 +120,6 @@ def cmd_upgrade(args: argparse.Namespace) -> int:
               f"current one); nothing to do")
         return 0
     kept = f"; the original is kept as {rep['backup']}" if rep["backup"] else ""
-    print(f"fptmpc upgrade: {rep['path']}: {rep['rows']} scenarios converted to schema 2 "
-          f"({rep['groups_before']} array groups -> {rep['groups_after']}){kept}")
+    print(f"fptmpc upgrade: {rep['path']}: {rep['rows']} scenarios converted to schema "
+          f"{SCHEMA_VERSION} ({rep['groups_before']} array groups -> {rep['groups_after']}){kept}")
     return 0

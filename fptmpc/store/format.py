@@ -1,4 +1,4 @@
-"""What a study file holds, level by level (schema version 2; docs/hdf5-schema.md).
+"""What a study file holds, level by level (schema version 3; docs/hdf5-schema.md).
 
 This module is the single description of the layout: the writer (fptmpc/store/writer.py),
 the size estimate (:func:`row_variables`), the reader (analysis/reader.py) and the
@@ -33,12 +33,14 @@ __all__ = ["SCHEMA", "SCHEMA_VERSION", "READABLE_VERSIONS", "LEVELS", "FINISHED"
            "VarSpec", "GroupDims", "group_dims", "row_variables", "group_variables",
            "coordinate_values", "decimation", "TRAJECTORIES", "LEVEL_OF_ARRAY",
            "cf_units", "plant_units", "var_shape", "reduce_result", "var_bytes",
-           "reduce_array", "reduce_block"]
+           "reduce_array", "reduce_block", "INTEGER_ARRAYS", "to_stored", "from_stored",
+           "absent_optional", "decode_text", "encode_text", "cf_unit_comment"]
 
 SCHEMA = "fptmpc-study"
-SCHEMA_VERSION = 2
-#: schema versions the readers of this version understand (1 is read as is)
-READABLE_VERSIONS = (1, 2)
+SCHEMA_VERSION = 3
+#: schema versions the readers of this version understand (1 and 2 are read as they are;
+#: ``fptmpc upgrade`` converts them)
+READABLE_VERSIONS = (1, 2, 3)
 LEVELS = ("metrics", "summary", "full")
 STATUSES = ("pending", "ok", "diverged", "failed")
 FINISHED = ("ok", "diverged", "failed")
@@ -96,9 +98,19 @@ ARRAY_META: dict[str, tuple[str, str, tuple[str, ...]]] = {
 HORIZON_SCALARS = ("constraint_residual", "solver_status", "solver_iterations",
                    "contraction_predicted", "iterations_to_tol", "contraction_observed")
 
-#: per-horizon arrays that a file may leave out when every value would be NaN (the
-#: certificate arrays of a study without ``solver.certificate``); readers return NaN
+#: per-horizon arrays that a file leaves out when every value would be NaN by
+#: construction (the certificate arrays of a group without ``solver.certificate``);
+#: readers return NaN of the right shape for them
 OPTIONAL_ARRAYS = ("contraction_predicted", "iterations_to_tol")
+
+#: integer-valued per-horizon arrays, stored as integers since schema 3: name -> (dtype,
+#: the value stored for NaN).  ``solver_status`` keeps -1 (not solved) as -1 and stores
+#: a row not yet written (NaN) as -128; ``solver_iterations`` stores "not solved" (NaN)
+#: as -1.  Readers give float64 with NaN for that value, as schema 2 stored them
+INTEGER_ARRAYS: dict[str, tuple[str, int]] = {
+    "solver_status": ("int8", -128),
+    "solver_iterations": ("int32", -1),
+}
 
 #: the trajectories (sampled at the summary level, optionally float32)
 TRAJECTORIES = ("x_nominal", "x_optimized", "x_realized", "v_realized", "force",
@@ -134,8 +146,77 @@ def plant_units(unit: str, units: dict[str, str] | None) -> str:
 
 
 def cf_units(unit: str) -> str:
-    """CF spelling of a unit: dimensionless is "1"."""
+    """CF spelling of a unit: dimensionless is "1"; a unit that depends on the term a
+    field acts in ("m or N": cost.w softens sgn(e) in both the tracking and the effort
+    term) is the first one, the tracking term's (see :func:`cf_unit_comment`)."""
+    unit = unit.split(" or ")[0].strip() if unit else unit
     return unit if unit and unit not in ("-", "–") else "1"
+
+
+def cf_unit_comment(unit: str | None) -> str:
+    """The CF ``comment`` that says which unit :func:`cf_units` chose ("" if none)."""
+    if not unit or " or " not in unit:
+        return ""
+    return (f"in {unit.split(' or ')[0].strip()} in the tracking term; the same value "
+            f"acts in {' or '.join(p.strip() for p in unit.split(' or ')[1:])} in the "
+            f"effort term")
+
+
+def to_stored(spec: VarSpec, values: Any) -> np.ndarray:
+    """``values`` (float) in the stored dtype of ``spec``: integer arrays
+    (:data:`INTEGER_ARRAYS`) with NaN as their NaN value, others as ``spec.dtype``."""
+    dtype = np.dtype(spec.dtype)
+    if dtype.kind == "i" and spec.name in INTEGER_ARRAYS:
+        a = np.asarray(values, dtype=np.float64)
+        return np.ascontiguousarray(np.where(np.isfinite(a), a, INTEGER_ARRAYS[spec.name][1]),
+                                    dtype=dtype)
+    return np.ascontiguousarray(values, dtype=dtype)
+
+
+def from_stored(name: str, values: Any) -> np.ndarray:
+    """Stored values of array ``name`` as the readers return them: integer arrays as
+    float64 with NaN for their NaN value (schema 2 stored them as float64)."""
+    a = np.asarray(values)
+    if a.dtype.kind in "iu" and name in INTEGER_ARRAYS:
+        out = a.astype(np.float64)
+        out[a == INTEGER_ARRAYS[name][1]] = np.nan
+        return out
+    return a
+
+
+def absent_optional(name: str, horizons: int) -> np.ndarray:
+    """What a reader returns for an optional array a group leaves out (one row)."""
+    if name not in OPTIONAL_ARRAYS:
+        raise KeyError(name)
+    return np.full(horizons, np.nan)
+
+
+def encode_text(values: Any, width: int) -> np.ndarray:
+    """UTF-8 text as a netCDF char array: (n, width) of dtype S1, each value clipped to
+    ``width`` bytes and NUL-padded."""
+    raw = np.array([str(v).encode()[:width] for v in values], dtype=f"S{max(width, 1)}")
+    return raw.view("S1").reshape(len(raw), max(width, 1))
+
+
+def decode_text(values: np.ndarray) -> Any:
+    """Text from a char array (..., width) of dtype S1 (trailing NULs dropped): a str for
+    one row, else an object array of str; other arrays (fixed or variable length
+    strings) are decoded element by element."""
+    a = np.asarray(values)
+    if a.dtype == np.dtype("S1") and a.ndim >= 1:
+        width = a.shape[-1]
+        flat = np.ascontiguousarray(a).view(f"S{width}") if width else \
+            np.zeros(a.shape[:-1] + (1,), "S1")
+        flat = flat.reshape(a.shape[:-1])
+        if flat.ndim == 0:
+            return flat.item().decode(errors="replace")
+        return np.array([v.decode(errors="replace") for v in flat.ravel()],
+                        dtype=object).reshape(flat.shape)
+    if a.ndim == 0:
+        v = a.item()
+        return v.decode(errors="replace") if isinstance(v, bytes) else str(v)
+    return np.array([v.decode(errors="replace") if isinstance(v, bytes) else str(v)
+                     for v in a.ravel()], dtype=object).reshape(a.shape)
 
 
 @dataclass(frozen=True)
@@ -218,7 +299,7 @@ def row_variables(level: str, float32: bool = False, nominal_per_row: bool = Fal
     if level == "full":
         for name in ("x_plan", "u_plan", "grad_norm", "jtj_eigenvalues", *HORIZON_SCALARS):
             units, long_name, dims = ARRAY_META[name]
-            out.append(VarSpec(name, dims, units, long_name, "float64", name))
+            out.append(VarSpec(name, dims, units, long_name, _stored_dtype(name), name))
         return out
     out += [
         VarSpec("final_grad_norm", ("horizon",), "1",
@@ -233,8 +314,12 @@ def row_variables(level: str, float32: bool = False, nominal_per_row: bool = Fal
     ]
     for name in HORIZON_SCALARS:
         units, long_name, dims = ARRAY_META[name]
-        out.append(VarSpec(name, dims, units, long_name, "float64", name))
+        out.append(VarSpec(name, dims, units, long_name, _stored_dtype(name), name))
     return out
+
+
+def _stored_dtype(name: str) -> str:
+    return INTEGER_ARRAYS[name][0] if name in INTEGER_ARRAYS else "float64"
 
 
 def group_variables(level: str, float32: bool = False, nominal_per_row: bool = False
@@ -319,8 +404,7 @@ def reduce_result(res: Any, cfg: Any, options: Any) -> Any:
     if any(np.shape(res.arrays.get(n)) != s for n, s in shapes.items()):
         return res
     k = decimation(cfg.dt, options.trajectory_step, cfg.dt_h)
-    arrays = {spec.name: np.ascontiguousarray(reduce_array(spec, res.arrays[spec.source], k),
-                                              dtype=spec.dtype)
+    arrays = {spec.name: to_stored(spec, reduce_array(spec, res.arrays[spec.source], k))
               for spec in row_variables(options.level, options.float32, nominal_per_row=True)}
     arrays["t"] = np.asarray(res.arrays["t"], dtype=np.float64)[::k].copy()
     arrays["t_horizon"] = np.asarray(res.arrays["t_horizon"], dtype=np.float64).copy()
@@ -348,4 +432,4 @@ def reduce_block(spec: VarSpec, block: np.ndarray, k: int) -> np.ndarray:
                 masked = np.where(finite, block, fill)
                 out = masked.min(axis=2) if spec.reduce == "min" else masked.max(axis=2)
         out = np.where(any_f, out, np.nan)
-    return np.ascontiguousarray(out, dtype=spec.dtype)
+    return to_stored(spec, out)

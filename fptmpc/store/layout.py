@@ -5,16 +5,21 @@ upgrade (fptmpc/store/upgrade.py).  Every variable gets CF ``units`` (numeric on
 and ``long_name``, and its dimensions as HDF5 dimension scales, which netCDF-4 reads as
 named dimensions with coordinate variables.
 
-Strings written once (scenario names, ids, string parameters) are variable-length
-UTF-8, which both netCDF-C and h5netcdf return as text; the strings rewritten during
-an SWMR run (``status``, ``reason``, the run record) are fixed-length, because SWMR
-cannot safely write variable-length data.
+Text columns of the scenario table and the run record are netCDF char arrays: dtype
+``S1`` of shape (rows, width) with a string-length dimension ``strlen<width>`` (a
+dimension without a coordinate variable) and ``_Encoding = "utf-8"``, the string
+convention every netCDF reader knows.  They are fixed-size, so the columns rewritten
+during an SWMR run (``status``, ``reason``, the run record) are written in place, which
+SWMR requires; netCDF-C 4.9.0 (Debian 12), which crashes on HDF5 fixed-length string
+datasets, reads them.  Coordinate variables (the scenario names, which must be 1-D) and
+string parameters are written once, before SWMR starts, as variable-length UTF-8.
+Compression is never applied to variable-length strings (netCDF-C cannot read that).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -23,12 +28,15 @@ import numpy as np
 
 from fptmpc.store.format import (
     DIM_META,
+    INTEGER_ARRAYS,
     METRIC_META,
     REASON_BYTES,
     STATUS_BYTES,
     GroupDims,
+    cf_unit_comment,
     cf_units,
     coordinate_values,
+    encode_text,
     group_variables,
     plant_units,
     row_variables,
@@ -36,8 +44,11 @@ from fptmpc.store.format import (
 )
 
 __all__ = ["LIBVER", "GZIP", "CHUNK_TARGET", "CHUNK_MAX", "AUTO_COMPRESSED", "VLEN",
-           "ParamColumn", "RUN_FIELDS", "create_table", "create_group", "create_runs",
-           "encode_fixed", "chunks_for"]
+           "CONVENTIONS", "Text", "ParamColumn", "RUN_FIELDS", "create_table", "create_group",
+           "create_runs", "chunks_for", "is_strlen", "text_column"]
+
+#: the root attribute ``Conventions``
+CONVENTIONS = "CF-1.8"
 
 #: HDF5 file-format bounds: readable by HDF5 >= 1.10 and still allowing SWMR
 LIBVER = ("v110", "v110")
@@ -61,28 +72,71 @@ AUTO_COMPRESSED: dict[str, frozenset[str] | None] = {
     "summary": frozenset(),
 }
 VLEN = h5py.string_dtype("utf-8")
-_STR8 = h5py.string_dtype("utf-8", STATUS_BYTES)
 
-#: the /runs table: name -> (dtype, units, long_name)
+
+@dataclass(frozen=True)
+class Text:
+    """A text column stored as a char array of ``width`` bytes (UTF-8)."""
+
+    width: int
+
+
+#: the /runs table: name -> (numpy dtype or Text(width), units, long_name)
 RUN_FIELDS: dict[str, tuple[Any, str, str]] = {
-    "start": (h5py.string_dtype("utf-8", 32), "", "start of the run (ISO 8601, UTC)"),
-    "end": (h5py.string_dtype("utf-8", 32), "", "end of the run (ISO 8601, UTC); empty "
-                                                "while running or if it was killed"),
-    "mode": (h5py.string_dtype("utf-8", 8), "", "fresh (created the file) or resumed"),
-    "outcome": (h5py.string_dtype("utf-8", 16), "",
-                "running, finished, interrupted, disk-full or failed"),
+    "start": (Text(32), "", "start of the run (ISO 8601, UTC)"),
+    "end": (Text(32), "", "end of the run (ISO 8601, UTC); empty while running or if it "
+                          "was killed"),
+    "mode": (Text(8), "", "fresh (created the file) or resumed"),
+    "outcome": (Text(16), "", "running, finished, interrupted, disk-full or failed"),
     "pending_at_start": (np.int64, "1", "scenarios pending when the run started"),
     "completed": (np.int64, "1", "scenarios this run finished and stored"),
-    "store_level": (h5py.string_dtype("utf-8", 8), "", "store level of the run"),
+    "store_level": (Text(8), "", "store level of the run"),
     "pid": (np.int64, "1", "process id of the writer"),
-    "host": (h5py.string_dtype("utf-8", 64), "", "host name of the writer"),
+    "host": (Text(64), "", "host name of the writer"),
     "cpu_count": (np.int32, "1", "CPUs of the writer's host"),
-    "command": (h5py.string_dtype("utf-8", 256), "", "command line of the writer"),
-    "git_commit": (h5py.string_dtype("utf-8", 48), "", "git commit of the fptmpc checkout"),
+    "command": (Text(256), "", "command line of the writer"),
+    "git_commit": (Text(48), "", "git commit of the fptmpc checkout"),
     "git_dirty": (np.int8, "1", "checkout had uncommitted changes: 1 yes, 0 no, -1 unknown"),
-    **{f"{k}_version": (h5py.string_dtype("utf-8", 32), "", f"{k} version") for k in
+    **{f"{k}_version": (Text(32), "", f"{k} version") for k in
        ("fptmpc", "python", "numpy", "scipy", "numba", "h5py", "hdf5", "dask", "distributed")},
 }
+
+#: NAME of a netCDF dimension that has no coordinate variable (netCDF-C's own text)
+_DIM_ONLY = "This is a netCDF dimension but not a netCDF variable."
+
+
+def is_strlen(name: str) -> bool:
+    """Whether a dataset name is a string-length dimension (``strlen<width>``), which
+    readers skip: it holds no data."""
+    return name.startswith("strlen") and name[6:].isdigit()
+
+
+def _strlen(grp: h5py.Group, width: int) -> h5py.Dataset:
+    """The group's string-length dimension ``strlen<width>`` (made on first use)."""
+    name = f"strlen{width}"
+    if name in grp:
+        return grp[name]
+    ds = grp.create_dataset(name, shape=(width,), dtype="f4")
+    ds.make_scale(f"{_DIM_ONLY}{width:10d}")
+    return ds
+
+
+def text_column(grp: h5py.Group, name: str, values: Any, width: int, row_scale: h5py.Dataset,
+                row_dim: str, long_name: str, *, chunks: tuple[int, ...] | None,
+                compress: bool = False, maxrows: int | None = -1) -> h5py.Dataset:
+    """A char-array text column (rows, width) of ``grp``: dimensions ``row_dim`` and
+    ``strlen<width>``, ``_Encoding`` utf-8.  ``maxrows`` None: extendible rows."""
+    width = max(1, int(width))
+    data = encode_text(values, width)
+    extra = GZIP if compress and data.shape[0] else {}
+    shape = (data.shape[0], width)
+    ds = grp.create_dataset(name, shape=shape, dtype="S1", data=data if shape[0] else None,
+                            chunks=(*chunks[:1], width) if chunks else None,
+                            maxshape=(None, width) if maxrows is None else None, **extra)
+    _attach(ds, [row_scale, _strlen(grp, width)], (row_dim, f"strlen{width}"))
+    ds.attrs["_Encoding"] = np.bytes_(b"utf-8")
+    ds.attrs["long_name"] = long_name
+    return ds
 
 
 @dataclass(frozen=True)
@@ -96,12 +150,6 @@ class ParamColumn:
     is_bool: bool = False
 
 
-def encode_fixed(values: Iterable[str], length: int) -> np.ndarray:
-    """UTF-8 fixed-length bytes, each clipped to ``length`` bytes."""
-    return np.array([v.encode()[:length] for v in values],
-                    dtype=h5py.string_dtype("utf-8", length))
-
-
 def _attach(ds: h5py.Dataset, scales: Sequence[h5py.Dataset], dims: Sequence[str]) -> None:
     for d, (scale, label) in enumerate(zip(scales, dims, strict=True)):
         ds.dims[d].attach_scale(scale)
@@ -109,9 +157,24 @@ def _attach(ds: h5py.Dataset, scales: Sequence[h5py.Dataset], dims: Sequence[str
 
 
 def _describe(ds: h5py.Dataset, units: str | None, long_name: str) -> None:
+    """CF ``units`` (numeric variables; a term-dependent unit gets a ``comment`` naming
+    the choice) and ``long_name``."""
     if units is not None:
         ds.attrs["units"] = cf_units(units)
+        comment = cf_unit_comment(units)
+        if comment:
+            ds.attrs["comment"] = comment
     ds.attrs["long_name"] = long_name
+
+
+#: coordinates that are times: CF standard_name "time", and axis "T" for the dimensions
+_TIME_COORDS = ("time", "step")
+
+
+def _time_attrs(ds: h5py.Dataset, axis: bool = True) -> None:
+    ds.attrs["standard_name"] = "time"
+    if axis:
+        ds.attrs["axis"] = "T"
 
 
 def _scale(grp: h5py.Group, name: str, data: Any, *, text: bool = False) -> h5py.Dataset:
@@ -122,6 +185,8 @@ def _scale(grp: h5py.Group, name: str, data: Any, *, text: bool = False) -> h5py
     else:
         ds = grp.create_dataset(name, data=data)
         _describe(ds, DIM_META[name][0], DIM_META[name][1])
+        if name in _TIME_COORDS:
+            _time_attrs(ds)
     ds.make_scale(name)
     return ds
 
@@ -169,18 +234,22 @@ def create_table(f: h5py.File, *, names: Sequence[str], ids: Sequence[str],
         _describe(ds, units, long_name)
         return ds
 
-    text = lambda values: np.array(list(values), dtype=object)  # noqa: E731
-    col(sc, scale, "name", text(names), VLEN, None, "scenario name")
-    col(sc, scale, "id", text(ids), VLEN, None,
-        "16-hex content hash of the scenario's config (and repeat)")
-    cj_len = max([1] + [len(c.encode()) for c in config_jsons])
-    col(sc, scale, "config_json", encode_fixed(config_jsons, cj_len),
-        h5py.string_dtype("utf-8", cj_len), None, "complete scenario configuration, flat JSON")
-    col(sc, scale, "status", encode_fixed(status, STATUS_BYTES), _STR8, None,
-        "pending, ok, diverged or failed (written last for each row)", compress=False)
-    col(sc, scale, "reason", encode_fixed(reasons, REASON_BYTES),
-        h5py.string_dtype("utf-8", REASON_BYTES), None,
-        "why the scenario diverged or failed (empty when ok)", compress=False)
+    def text(name: str, values: Sequence[str], width: int, long_name: str, *,
+             compress: bool = True) -> None:
+        text_column(sc, name, values, width, scale, "scenario", long_name,
+                    chunks=_table_chunk(S, max(1, width)), compress=compress)
+
+    def widest(values: Sequence[str]) -> int:
+        return max([1] + [len(v.encode()) for v in values])
+
+    text("name", names, widest(names), "scenario name")
+    text("id", ids, widest(ids), "16-hex content hash of the scenario's config (and repeat)")
+    text("config_json", config_jsons, widest(config_jsons),
+         "complete scenario configuration, flat JSON")
+    text("status", status, STATUS_BYTES,
+         "pending, ok, diverged or failed (written last for each row)", compress=False)
+    text("reason", reasons, REASON_BYTES, "why the scenario diverged or failed (empty when "
+         "ok)", compress=False)
     col(sc, scale, "repeat", np.asarray(repeats, np.int64), np.int64, "1",
         "repeat index of the scenario")
     col(sc, scale, "diverged_step", np.full(S, -1, np.int64), np.int64, "1",
@@ -215,13 +284,15 @@ def create_table(f: h5py.File, *, names: Sequence[str], ids: Sequence[str],
 def create_group(arrays: h5py.Group, g: int, *, names: Sequence[str], indices: Sequence[int],
                  dims: GroupDims, dt: float, t_horizon: np.ndarray, level: str,
                  float32: bool, nominal_per_row: bool, compression: str,
-                 units: dict[str, str] | None = None) -> h5py.Group:
+                 units: dict[str, str] | None = None,
+                 omit: Collection[str] = ()) -> h5py.Group:
     """Create /arrays/g<g>: coordinates, ``scenario_index``, the group-level variables
     (``t_horizon`` filled in, a shared ``x_nominal`` NaN until the first result) and the
-    per-row variables at ``level`` (NaN until written), in the plant's ``units``
-    ({"x", "u"}; None: m and N)."""
+    per-row variables at ``level`` (NaN until written; integer arrays their NaN value),
+    in the plant's ``units`` ({"x", "u"}; None: m and N).  ``omit``: optional arrays
+    (format.OPTIONAL_ARRAYS) left out because they are NaN by construction."""
     n_g = len(names)
-    rows = row_variables(level, float32, nominal_per_row)
+    rows = [v for v in row_variables(level, float32, nominal_per_row) if v.name not in omit]
     shared = group_variables(level, float32, nominal_per_row)
     grp = arrays.create_group(f"g{g}")
     grp.attrs.update(n_rows=n_g, level=level, k=dims.k, dt=float(dt),
@@ -245,6 +316,8 @@ def create_group(arrays: h5py.Group, g: int, *, names: Sequence[str], indices: S
                                 fillvalue=np.nan, data=data)
         _attach(ds, [scales[d] for d in spec.dims], spec.dims)
         _describe(ds, plant_units(spec.units, units), spec.long_name)
+        if spec.name == "t_horizon":
+            _time_attrs(ds, axis=False)  # an auxiliary coordinate: no axis
     chosen = AUTO_COMPRESSED.get(level)
     for spec in rows:
         shape = var_shape(spec, dims)
@@ -252,10 +325,14 @@ def create_group(arrays: h5py.Group, g: int, *, names: Sequence[str], indices: S
         compress = chunks is not None and (
             compression == "gzip" or (compression == "auto" and (chosen is None
                                                                  or spec.name in chosen)))
+        integer = np.dtype(spec.dtype).kind == "i"
+        fill = INTEGER_ARRAYS[spec.name][1] if integer else np.nan
         ds = grp.create_dataset(spec.name, shape=(n_g, *shape), dtype=spec.dtype,
-                                chunks=chunks, fillvalue=np.nan, **(GZIP if compress else {}))
+                                chunks=chunks, fillvalue=fill, **(GZIP if compress else {}))
         _attach(ds, [scales[d] for d in ("scenario", *spec.dims)], ("scenario", *spec.dims))
         _describe(ds, plant_units(spec.units, units), spec.long_name)
+        if integer:  # netCDF's missing value: what NaN was in a float array
+            ds.attrs.create("_FillValue", fill, dtype=ds.dtype)
         if "horizon" in spec.dims:
             ds.attrs["coordinates"] = "t_horizon"
     return grp
@@ -270,6 +347,10 @@ def create_runs(f: h5py.File) -> h5py.Group:
     _describe(scale, DIM_META["run"][0], DIM_META["run"][1])
     scale.make_scale("run")
     for name, (dtype, units, long_name) in RUN_FIELDS.items():
+        if isinstance(dtype, Text):
+            text_column(runs, name, [], dtype.width, scale, "run", long_name, chunks=(16,),
+                        maxrows=None)
+            continue
         ds = runs.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dtype, chunks=(16,))
         _attach(ds, [scale], ("run",))
         _describe(ds, units or None, long_name)

@@ -34,6 +34,8 @@ from fptmpc.store.format import (
     OPTIONAL_ARRAYS,
     READABLE_VERSIONS,
     SCHEMA,
+    decode_text,
+    from_stored,
     group_variables,
     row_variables,
 )
@@ -45,7 +47,7 @@ from fptmpc.store.health import (
     probe_open,
 )
 
-__all__ = ["open_reader", "read_status", "StatusSummary", "check_study",
+__all__ = ["open_reader", "read_status", "text", "StatusSummary", "check_study",
            "check_study_isolated", "CheckReport", "RowProblem", "file_level",
            "per_row_datasets", "schema_version", "table_problem", "structure_problems",
            "TABLE_COLUMNS"]
@@ -192,7 +194,7 @@ def table_problem(f: h5py.File, path: str | Path = "", *, columns_only: bool = F
         ds = sc.get(col)
         if not isinstance(ds, h5py.Dataset):
             return f"the table column /scenarios/{col} is missing"
-        if ds.ndim != 1:
+        if ds.ndim != (2 if _is_char(ds) else 1):
             return f"/scenarios/{col} has shape {ds.shape}, expected one entry per scenario"
         if S is None:
             S = int(ds.shape[0])
@@ -220,8 +222,21 @@ def file_level(f: h5py.File) -> str:
     return level.decode() if isinstance(level, bytes) else str(level)
 
 
+def _is_char(ds: h5py.Dataset) -> bool:
+    """A netCDF char array (schema 3 text columns): dtype S1, (rows, width)."""
+    return ds.dtype == np.dtype("S1") and ds.ndim == 2
+
+
+def text(ds: h5py.Dataset, index: Any = slice(None)) -> Any:
+    """Text of a string column, as str (one index) or an object array of str: a char
+    array (schema 3) or a fixed- or variable-length string dataset (schema 1 and 2)."""
+    if _is_char(ds):
+        return decode_text(ds[index])
+    return ds.asstr()[index]
+
+
 def _strings(ds: h5py.Dataset, index: Any = slice(None)) -> np.ndarray:
-    return ds.asstr()[index].astype(str) if ds.shape[0] else np.zeros(0, str)
+    return np.asarray(text(ds, index)).astype(str) if ds.shape[0] else np.zeros(0, str)
 
 
 @dataclass
@@ -393,7 +408,7 @@ def _check(f: h5py.File, rep: CheckReport, thorough: bool) -> CheckReport:
                                   ("ok", "diverged", "failed", "pending")}}
     if thorough:  # every object and the whole table, and the ids' hashes
         _read_objects(f, rep)
-        if "upgraded_from_schema" not in f.attrs:  # ids of an older expansion otherwise
+        if f.attrs.get("upgraded_from_schema", 0) != 1:  # ids of an older expansion then
             _check_ids(sc, names, rep)
     unknown = np.flatnonzero(~np.isin(status, STATUS_VALUES))
     if unknown.size:
@@ -484,7 +499,7 @@ def _check(f: h5py.File, rep: CheckReport, thorough: bool) -> CheckReport:
                 for i, r in zip(members[sel], member_rows[sel], strict=True):
                     if not ok[i]:
                         continue
-                    v = block[int(r) - lo]
+                    v = from_stored(name, block[int(r) - lo])
                     if name == "grad_norm":
                         v = v[..., 0]
                     if not np.isfinite(v).all():

@@ -1,9 +1,16 @@
-"""Converting a schema 1 study file to schema 2 (``fptmpc upgrade FILE.h5``).
+"""Converting schema 1 and 2 study files to schema 3 (``fptmpc upgrade FILE.h5``).
+
+Schema 2 differs from schema 3 in its text columns (HDF5 fixed-length strings, which
+netCDF-C 4.9.0 cannot read, instead of char arrays), in ``solver_status`` and
+``solver_iterations`` (float64 instead of integers) and in keeping the certificate
+arrays of groups without ``solver.certificate`` (all NaN).  Its upgrade keeps every
+value, id, the fingerprint, the run record and the store level; the file can be resumed
+afterwards.  The original is kept as ``<name>.schema2.h5``.
 
 Schema 1 (fptmpc 0.1) stored every array per scenario in float64 under HDF5's newest
 format (``libver="latest"``), compressed some datasets with LZF, had no dimension scales
 and named plant parameters ``exact.m`` (now ``exact.params.m``).  The upgrade writes a
-schema 2 file at the ``full`` level with the same rows, values and statuses:
+schema 3 file at the ``full`` level with the same rows, values and statuses:
 
 * ``t``, ``t_horizon`` and (when equal for all rows of a group) ``x_nominal`` become
   group-level variables; rows are regrouped so that each group has one time grid;
@@ -27,21 +34,31 @@ import numpy as np
 
 from fptmpc.engine.config import field_info
 from fptmpc.store.format import (
+    OPTIONAL_ARRAYS,
     SCHEMA,
     SCHEMA_VERSION,
+    GroupDims,
+    cf_units,
     decimation,
+    encode_text,
     group_dims,
+    group_variables,
     row_variables,
+    to_stored,
 )
 from fptmpc.store.health import StoreError, WriterLock
 from fptmpc.store.layout import (
+    CONVENTIONS,
     LIBVER,
+    RUN_FIELDS,
     ParamColumn,
+    Text,
     create_group,
     create_runs,
     create_table,
+    is_strlen,
 )
-from fptmpc.store.read import open_reader, schema_version
+from fptmpc.store.read import open_reader, schema_version, text
 
 __all__ = ["upgrade_file", "UpgradeReport"]
 
@@ -61,19 +78,19 @@ class UpgradeReport(dict):
 
 
 def _text(ds: h5py.Dataset) -> list[str]:
-    return [str(v) for v in ds.asstr()[:]] if ds.shape[0] else []
+    return [str(v) for v in text(ds)] if ds.shape[0] else []
 
 
 def upgrade_file(path: str | Path, *, output: str | Path | None = None,
                  keep_backup: bool = True) -> UpgradeReport:
-    """Convert schema 1 study file ``path`` to schema 2.
+    """Convert schema 1 or 2 study file ``path`` to the current schema (3).
 
-    ``output`` None converts in place (the original is kept as ``<name>.schema1.h5``,
-    or ``<name>.schema1-2.h5``, ... if that exists: a backup is never replaced, unless
-    ``keep_backup`` is False); a file already at the current schema is left as it is
-    (the report's ``current`` is True); otherwise the new file is written to ``output``
-    and ``path`` is left as it is.  Raises :class:`StoreError` for a file that is not a
-    schema 1 study file, is being written, or is damaged.
+    ``output`` None converts in place (the original is kept as ``<name>.schema<v>.h5``
+    for a schema v file, or ``<name>.schema<v>-2.h5``, ... if that exists: a backup is
+    never replaced, unless ``keep_backup`` is False); a file already at the current
+    schema is left as it is (the report's ``current`` is True); otherwise the new file is
+    written to ``output`` and ``path`` is left as it is.  Raises :class:`StoreError` for
+    a file that is not a schema 1 or 2 study file, is being written, or is damaged.
     """
     path = Path(path)
     real = Path(os.path.realpath(path))
@@ -87,12 +104,12 @@ def upgrade_file(path: str | Path, *, output: str | Path | None = None,
             if version == SCHEMA_VERSION:
                 return UpgradeReport(path=str(path), backup="", rows=0, groups_before=0,
                                      groups_after=0, current=True)
-            if version != 1:
-                raise StoreError(f"{path}: schema version {version}; only version 1 files "
-                                 f"can be upgraded")
+            if version not in (1, 2):
+                raise StoreError(f"{path}: schema version {version}; only version 1 and 2 "
+                                 f"files can be upgraded")
             tmp = target.with_name(f".{target.name}.upgrading-{os.getpid()}")
             try:
-                report = _convert(src, tmp)
+                report = _convert(src, tmp) if version == 1 else _convert_v2(src, tmp)
             except BaseException:
                 if tmp.exists():
                     tmp.unlink()
@@ -100,7 +117,7 @@ def upgrade_file(path: str | Path, *, output: str | Path | None = None,
         backup = None
         if output is None:
             if keep_backup:  # never replaces an existing backup: the next free name
-                backup = _free_backup_name(real)
+                backup = _free_backup_name(real, version)
                 try:
                     os.link(real, backup)  # fails (FileExistsError) rather than replace one
                 except FileExistsError:
@@ -111,21 +128,22 @@ def upgrade_file(path: str | Path, *, output: str | Path | None = None,
             os.replace(tmp, real)
         else:
             os.replace(tmp, target)
-        report.update(path=str(target), backup=str(backup) if backup else "")
+        report.update(path=str(target), backup=str(backup) if backup else "",
+                      from_version=version)
         return report
     finally:
         lock.release(remove=True)
 
 
-def _free_backup_name(real: Path) -> Path:
-    """``NAME.schema1.h5``, or ``NAME.schema1-2.h5``, ``-3``, ... if that exists."""
+def _free_backup_name(real: Path, version: int = 1) -> Path:
+    """``NAME.schema<v>.h5``, or ``NAME.schema<v>-2.h5``, ``-3``, ... if that exists."""
     for k in range(1, 1000):
-        tag = ".schema1" if k == 1 else f".schema1-{k}"
+        tag = f".schema{version}" if k == 1 else f".schema{version}-{k}"
         cand = real.with_name(real.stem + tag + real.suffix)
         if not os.path.lexists(cand):
             return cand
-    raise StoreError(f"{real}: 999 backups {real.stem}.schema1*.h5 exist already; move them "
-                     f"away or upgrade with --no-backup")
+    raise StoreError(f"{real}: 999 backups {real.stem}.schema{version}*.h5 exist already; "
+                     f"move them away or upgrade with --no-backup")
 
 
 def _convert(src: h5py.File, out: Path) -> UpgradeReport:
@@ -186,7 +204,7 @@ def _convert(src: h5py.File, out: Path) -> UpgradeReport:
         now = datetime.now(UTC).isoformat(timespec="seconds")
         f.attrs["schema"] = SCHEMA
         f.attrs["schema_version"] = SCHEMA_VERSION
-        f.attrs["Conventions"] = "CF-1.10"
+        f.attrs["Conventions"] = CONVENTIONS
         f.attrs["title"] = f"fptmpc study {f.attrs.get('study_name', '')}"
         f.attrs["history"] = (f"{f.attrs.get('created', '')} created by fptmpc "
                               f"{f.attrs.get('fptmpc_version', '?')} (schema 1); {now} "
@@ -258,7 +276,8 @@ def _copy_group(src: h5py.File, arrays: h5py.Group, g: int, rows: list[int],
         t_h = np.arange(shapes["t_horizon"][0], dtype=np.float64) * span * cfg["dt"]
     grp = create_group(arrays, g, names=[names[i] for i in rows], indices=rows, dims=dims,
                        dt=float(cfg["dt"]), t_horizon=t_h, level="full", float32=False,
-                       nominal_per_row=nominal_per_row, compression="auto")
+                       nominal_per_row=nominal_per_row, compression="auto",
+                       omit=OPTIONAL_ARRAYS)  # schema 1 had no certificate: NaN
     if done:
         t = old["t"][int(old_row[done[0]])]
         if np.isfinite(t).all():
@@ -266,10 +285,121 @@ def _copy_group(src: h5py.File, arrays: h5py.Group, g: int, rows: list[int],
     if shared_xn is not None:
         grp["x_nominal"][:] = shared_xn
     for spec in row_variables("full", False, nominal_per_row):
+        if spec.name not in grp:
+            continue
         dst = grp[spec.name]
         # schema 1 had no actuator limits: the force requested is the force applied
         source = spec.source if spec.source in old else _V1_SOURCES.get(spec.source)
         if source is None:  # new in schema 2 with no schema 1 counterpart: stays NaN
             continue
         for j, i in enumerate(rows):
-            dst[j] = old[source][int(old_row[i])]
+            dst[j] = to_stored(spec, old[source][int(old_row[i])])
+
+
+# ------------------------------------------------------------------ schema 2 -> 3
+
+
+def _v2_params(grp: h5py.Group) -> list[ParamColumn]:
+    out = []
+    for key, ds in grp.items():
+        if not isinstance(ds, h5py.Dataset) or key == "scenario" or is_strlen(key):
+            continue
+        if h5py.check_string_dtype(ds.dtype):
+            values = np.array([str(v) for v in ds.asstr()[:]], dtype=object)
+        else:
+            values = ds[:]
+        units = ds.attrs.get("units")
+        is_bool = str(ds.attrs.get("flag_meanings", "")) == "false true"
+        out.append(ParamColumn(key, values, None if units is None else str(units),
+                               str(ds.attrs.get("long_name", key)), is_bool))
+    return out
+
+
+def _convert_v2(src: h5py.File, out: Path) -> UpgradeReport:
+    """Schema 2 -> 3: the same objects and values, text as char arrays, integer arrays as
+    integers, the certificate arrays of groups without ``solver.certificate`` left out."""
+    sc = src["scenarios"]
+    names = _text(sc["name"])
+    S = len(names)
+    configs = _text(sc["config_json"])
+    with h5py.File(out, "w", libver=LIBVER) as f:
+        for k, v in src.attrs.items():
+            f.attrs[k] = v
+        now = datetime.now(UTC).isoformat(timespec="seconds")
+        f.attrs["schema_version"] = SCHEMA_VERSION
+        f.attrs["Conventions"] = CONVENTIONS
+        f.attrs["history"] = (f"{src.attrs.get('history', '')}; {now} upgraded from schema 2 "
+                              f"to schema {SCHEMA_VERSION}")
+        if "upgraded_from_schema" not in src.attrs:
+            f.attrs["upgraded_from_schema"] = 2
+        metric_names = [m for m in sc["metrics"] if m != "scenario"]
+        table = create_table(
+            f, names=names, ids=_text(sc["id"]), config_jsons=configs,
+            repeats=sc["repeat"][:], group=sc["group"][:], row=sc["row"][:],
+            status=_text(sc["status"]), reasons=_text(sc["reason"]),
+            params=_v2_params(sc["params"]), metric_names=metric_names)
+        for col in ("diverged_step", "wall_time_s"):
+            table[col][:] = sc[col][:]
+        for m in metric_names:
+            table[f"metrics/{m}"][:] = sc[f"metrics/{m}"][:]
+            _copy_units(sc[f"metrics/{m}"], table[f"metrics/{m}"])
+        if "arrays" in src:
+            arrays = f.create_group("arrays")
+            for gname in sorted(src["arrays"], key=lambda n: int(n[1:])):
+                _copy_group_v2(src["arrays"][gname], arrays, int(gname[1:]), configs)
+        _copy_runs(src["runs"], create_runs(f))
+    n_groups = len(src["arrays"]) if "arrays" in src else 0
+    return UpgradeReport(rows=S, groups_before=n_groups, groups_after=n_groups)
+
+
+def _copy_units(old: h5py.Dataset, new: h5py.Dataset) -> None:
+    """The plant's units the old variable was written in (CF spelling)."""
+    if "units" in old.attrs:
+        new.attrs["units"] = cf_units(str(old.attrs["units"]))
+
+
+def _copy_group_v2(old: h5py.Group, arrays: h5py.Group, g: int, configs: list[str]) -> None:
+    a = old.attrs
+    level, float32 = str(a["level"]), bool(a["float32"])
+    per_row_nominal = bool(a["nominal_per_row"])
+    index = old["scenario_index"][:]
+    size = {d: int(old[d].shape[0]) if d in old else 0
+            for d in ("time", "step", "horizon", "grid_point", "control", "iteration",
+                      "eigen_index")}
+    dims = GroupDims(**size, k=int(a["k"]))
+    certificate = any(json.loads(configs[int(i)]).get("solver.certificate", False)
+                      for i in index)
+    grp = create_group(arrays, g, names=_text(old["scenario"]), indices=index, dims=dims,
+                       dt=float(a["dt"]), t_horizon=old["t_horizon"][:], level=level,
+                       float32=float32, nominal_per_row=per_row_nominal,
+                       compression="auto", omit=() if certificate else OPTIONAL_ARRAYS)
+    grp["time"][:] = old["time"][:]
+    for spec in group_variables(level, float32, per_row_nominal):
+        grp[spec.name][:] = old[spec.name][:]
+        _copy_units(old[spec.name], grp[spec.name])
+    n = int(a["n_rows"])
+    for spec in row_variables(level, float32, per_row_nominal):
+        if spec.name not in grp:
+            continue
+        src, dst = old[spec.name], grp[spec.name]
+        _copy_units(src, dst)
+        row_bytes = max(1, src.dtype.itemsize * int(np.prod(src.shape[1:], dtype=np.int64)))
+        step = max(1, (64 << 20) // row_bytes)
+        for lo in range(0, n, step):
+            dst[lo:lo + step] = to_stored(spec, src[lo:lo + step])
+
+
+def _copy_runs(old: h5py.Group, new: h5py.Group) -> None:
+    n = int(old["run"].shape[0])
+    for name in (*RUN_FIELDS, "run"):
+        new[name].resize(n, axis=0)
+    if not n:
+        return
+    new["run"][:] = old["run"][:]
+    for name, (kind, _, _) in RUN_FIELDS.items():
+        if name not in old:
+            continue
+        if isinstance(kind, Text):
+            new[name][:] = encode_text(_text(old[name]), kind.width)
+        else:
+            new[name][:] = old[name][:]

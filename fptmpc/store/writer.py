@@ -1,6 +1,6 @@
 """The HDF5 study file: one file per study, written only by the client process.
 
-Layout and meaning of every object: ``docs/hdf5-schema.md`` (schema version 2; what each
+Layout and meaning of every object: ``docs/hdf5-schema.md`` (schema version 3; what each
 store level keeps: fptmpc/store/format.py).  The file follows the netCDF-4 data model
 (dimension scales with coordinate variables, CF ``units`` and ``long_name``), uses the
 HDF5 1.10 format (``libver=("v110", "v110")``) and only the deflate and shuffle filters,
@@ -20,7 +20,7 @@ import os
 import platform
 import socket
 import subprocess
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from importlib import metadata
@@ -34,6 +34,7 @@ from fptmpc.engine.config import config_to_flat, field_info
 from fptmpc.engine.result import METRIC_NAMES, ScenarioResult, horizon_count, result_shapes
 from fptmpc.store.format import (
     FINISHED,
+    OPTIONAL_ARRAYS,
     REASON_BYTES,
     SCHEMA,
     SCHEMA_VERSION,
@@ -41,11 +42,14 @@ from fptmpc.store.format import (
     GroupDims,
     VarSpec,
     decimation,
+    decode_text,
+    encode_text,
     group_dims,
     group_variables,
     reduce_array,
     reduce_block,
     row_variables,
+    to_stored,
     var_bytes,
     var_shape,
 )
@@ -61,9 +65,11 @@ from fptmpc.store.health import (
 )
 from fptmpc.store.inputs import ScenarioInput, StoreOptions, StudyInput, study_fingerprint
 from fptmpc.store.layout import (
+    CONVENTIONS,
     LIBVER,
     RUN_FIELDS,
     ParamColumn,
+    Text,
     create_group,
     create_runs,
     create_table,
@@ -231,7 +237,8 @@ class StudyStore:
         level = str(grp.attrs["level"])
         k = int(grp.attrs["k"])
         per_row_nominal = bool(grp.attrs["nominal_per_row"])
-        rows = row_variables(level, bool(grp.attrs["float32"]), per_row_nominal)
+        rows = [v for v in row_variables(level, bool(grp.attrs["float32"]), per_row_nominal)
+                if v.name in grp or v.name not in OPTIONAL_ARRAYS]  # optional: left out
         shared = group_variables(level, bool(grp.attrs["float32"]), per_row_nominal)
         dims = group_dims(shapes, level, k)
         nominal = None
@@ -312,14 +319,14 @@ class StudyStore:
         n = runs["start"].shape[0]
         pending = len(self.pending())
         for k in range(n):  # runs that died without closing (SIGKILL, power loss)
-            if runs["outcome"][k].decode(errors="replace").rstrip("\x00") == "running":
+            if decode_text(runs["outcome"][k]) == "running":
                 # this process holds the writer lock, so that run has ended; it finished
                 # what was pending at its start and no longer was at the next run's start
                 after = int(runs["pending_at_start"][k + 1]) if k + 1 < n else pending
-                runs["outcome"][k] = b"killed"
+                runs["outcome"][k] = encode_text(["killed"], runs["outcome"].shape[1])[0]
                 runs["completed"][k] = max(0, int(runs["pending_at_start"][k]) - after)
         for name in (*RUN_FIELDS, "run"):
-            runs[name].resize((n + 1,))
+            runs[name].resize(n + 1, axis=0)
         rec = reproducibility_record()
         values = {"start": _now(), "end": "", "mode": "fresh" if self.created else "resumed",
                   "outcome": "running", "pending_at_start": pending,
@@ -327,16 +334,17 @@ class StudyStore:
                   "command": command[:250], **{k: rec[k] for k in rec if k in RUN_FIELDS}}
         runs["run"][n] = n
         for name, value in values.items():
-            info = h5py.check_string_dtype(np.dtype(RUN_FIELDS[name][0]))
-            runs[name][n] = str(value).encode()[:info.length] if info else value
+            kind = RUN_FIELDS[name][0]
+            runs[name][n] = encode_text([value], kind.width)[0] if isinstance(kind, Text) \
+                else value
         self._run_row = n
 
     def _end_run(self, f: h5py.File, outcome: str) -> None:
         if self._run_row < 0:
             return
         runs = f["runs"]
-        runs["end"][self._run_row] = _now().encode()
-        runs["outcome"][self._run_row] = outcome.encode()[:16]
+        runs["end"][self._run_row] = encode_text([_now()], runs["end"].shape[1])[0]
+        runs["outcome"][self._run_row] = encode_text([outcome], runs["outcome"].shape[1])[0]
         runs["completed"][self._run_row] = self.rows_written
 
     def close(self, outcome: str = "finished") -> None:
@@ -384,7 +392,7 @@ class StudyStore:
     # ------------------------------------------------------------------ queries
     def statuses(self) -> np.ndarray:
         """(S,) str array of row statuses."""
-        return self._f["scenarios/status"].asstr()[:].astype(str)
+        return decode_text(self._f["scenarios/status"][:]).astype(str)
 
     def pending(self) -> list[int]:
         """Row indices that are not finished (status ``pending``)."""
@@ -446,7 +454,8 @@ class StudyStore:
                                             len(chunk))
                         for j, (_, res) in enumerate(chunk):
                             block[j] = res.arrays[spec.name] if res.stored_as is not None \
-                                else reduce_array(spec, res.arrays[spec.source], grp.dims.k)
+                                else to_stored(spec, reduce_array(spec, res.arrays[spec.source],
+                                                                  grp.dims.k))
                     elif spec.reduce == "all" and spec.dtype == "float64":
                         block = self._block(spec.name, src_shape, "float64", len(chunk))
                         for j, (_, res) in enumerate(chunk):
@@ -463,14 +472,14 @@ class StudyStore:
             if f"metrics/{m}" in cols:
                 self._put(cols[f"metrics/{m}"], table, np.array(
                     [float(res.metrics.get(m, np.nan)) for _, res, _ in checked]))
-        self._put(cols["reason"], table, _enc([_clip(res.reason or "") for _, res, _ in checked],
-                                              REASON_BYTES))
+        self._put(cols["reason"], table, encode_text(
+            [_clip(res.reason or "") for _, res, _ in checked], REASON_BYTES))
         self._put(cols["diverged_step"], table, np.array(
             [int(res.diverged_step) for _, res, _ in checked], dtype=np.int64))
         self._put(cols["wall_time_s"], table, np.array([float(w) for _, _, w in checked]))
         f.flush()
-        self._put(cols["status"], table, _enc([res.status for _, res, _ in checked],
-                                              STATUS_BYTES))
+        self._put(cols["status"], table, encode_text([res.status for _, res, _ in checked],
+                                                     STATUS_BYTES))
         f.flush()
         self.rows_written += len(checked)
         return refused
@@ -609,12 +618,6 @@ def _is_disk_full(exc: BaseException) -> bool:
         "errno = 28" in str(exc)
 
 
-def _enc(values: Iterable[str], length: int) -> np.ndarray:
-    """UTF-8 fixed-length bytes (what SWMR can write in place)."""
-    return np.array([v.encode()[:length] for v in values],
-                    dtype=h5py.string_dtype("utf-8", length))
-
-
 def _clip(text: str, limit: int = REASON_BYTES) -> str:
     raw = text.encode()
     if len(raw) <= limit:
@@ -709,7 +712,7 @@ def _check_existing(path: Path, real: Path, study: StudyInput, fingerprint: str,
             version = schema_version(f, path)
             old_name = f.attrs.get("study_name", "?")
             old_fp = f.attrs.get("study_fingerprint", "")
-            upgraded = "upgraded_from_schema" in f.attrs
+            upgraded = _upgraded_from(f) == 1
             level = file_level(f)
             kept = _stored_options(f)
     except DamagedFile as exc:
@@ -725,7 +728,7 @@ def _check_existing(path: Path, real: Path, study: StudyInput, fingerprint: str,
                          f"output file with -o, or move that file away")
     if version != SCHEMA_VERSION:
         raise StoreError(f"{path}: written with schema version {version}; convert it with "
-                         f"`fptmpc upgrade {path}` to read it with this fptmpc")
+                         f"`fptmpc upgrade {path}`, then rerun to resume it")
     if old_fp != fingerprint and upgraded:
         raise StoreError(
             f"{path}: was upgraded from schema 1; its scenarios were expanded by an older "
@@ -860,7 +863,7 @@ def _create(path: Path, study: StudyInput, scenarios: Sequence[ScenarioInput], f
     try:
         with h5py.File(tmp, "w", libver=LIBVER) as f:
             a = f.attrs
-            a["Conventions"] = "CF-1.10"
+            a["Conventions"] = CONVENTIONS
             a["title"] = f"fptmpc study {study.name}"
             a["source"] = f"fptmpc {rec['fptmpc_version']}"
             a["history"] = f"{created} created by fptmpc {rec['fptmpc_version']}"
@@ -899,7 +902,7 @@ def _create(path: Path, study: StudyInput, scenarios: Sequence[ScenarioInput], f
                                  t_horizon=np.arange(H, dtype=np.float64) * _span(cfg) * cfg.dt,
                                  level=options.level, float32=options.float32,
                                  nominal_per_row=_nominal_varies(ms), compression=compression,
-                                 units=_plant_units(cfg))
+                                 units=_plant_units(cfg), omit=_never_filled(ms))
             create_runs(f)
         os.replace(tmp, path)
     finally:
@@ -915,4 +918,21 @@ def _plant_units(cfg: Any) -> dict[str, str]:
 
 def _nominal_varies(members: Sequence[ScenarioInput]) -> bool:
     return len({m.config.nominal for m in members}) > 1
+
+
+def _never_filled(members: Sequence[ScenarioInput]) -> tuple[str, ...]:
+    """Optional arrays that are NaN by construction for every member of a group: the
+    certificate arrays when no member has ``solver.certificate`` on."""
+    if any(bool(m.config.solver.certificate) for m in members):
+        return ()
+    return OPTIONAL_ARRAYS
+
+
+def _upgraded_from(f: h5py.File) -> int:
+    """The schema a file was first written in if ``fptmpc upgrade`` converted it
+    (``upgraded_from_schema``), else 0."""
+    try:
+        return int(f.attrs.get("upgraded_from_schema", 0))
+    except (TypeError, ValueError):
+        return -1
 
