@@ -39,6 +39,7 @@ from fptmpc.store.format import (
     STATUSES,
     absent_optional,
     from_stored,
+    reader_units,
 )
 from fptmpc.store.health import DamagedFile
 from fptmpc.store.layout import is_strlen
@@ -296,7 +297,7 @@ class Study:
 
     def units(self, column: str) -> str:
         """CF units of a table column ("" for text columns)."""
-        return _attr_str(self._dataset(column).attrs.get("units", ""))
+        return reader_units(_attr_str(self._dataset(column).attrs.get("units", "")))
 
     def to_dataframe(self):
         """The scenario table as a :class:`pandas.DataFrame`: one row per scenario,
@@ -517,7 +518,10 @@ class Study:
 
 
 def _cf_attrs(ds: h5py.Dataset) -> dict[str, str]:
-    return {k: _attr_str(ds.attrs[k]) for k in ("units", "long_name") if k in ds.attrs}
+    out = {k: _attr_str(ds.attrs[k]) for k in ("units", "long_name") if k in ds.attrs}
+    if "units" in out:
+        out["units"] = reader_units(out["units"])
+    return out
 
 
 def _same(a: Any, b: Any) -> bool:
@@ -612,7 +616,7 @@ class _LazyArrays(Mapping):
         ds = self._dataset(name)
         if ds is None:
             return "1" if self._left_out(name) else ""
-        return _attr_str(ds.attrs.get("units", ""))
+        return reader_units(_attr_str(ds.attrs.get("units", "")))
 
     def long_name(self, name: str) -> str:
         ds = self._dataset(name)

@@ -34,7 +34,8 @@ __all__ = ["SCHEMA", "SCHEMA_VERSION", "READABLE_VERSIONS", "LEVELS", "FINISHED"
            "coordinate_values", "decimation", "TRAJECTORIES", "LEVEL_OF_ARRAY",
            "cf_units", "plant_units", "var_shape", "reduce_result", "var_bytes",
            "reduce_array", "reduce_block", "INTEGER_ARRAYS", "to_stored", "from_stored",
-           "absent_optional", "decode_text", "encode_text", "cf_unit_comment"]
+           "absent_optional", "decode_text", "encode_text", "cf_unit_comment", "TIME_UNITS",
+           "TIME_CALENDAR", "reader_units"]
 
 SCHEMA = "fptmpc-study"
 SCHEMA_VERSION = 3
@@ -151,6 +152,21 @@ def cf_units(unit: str) -> str:
     term) is the first one, the tracking term's (see :func:`cf_unit_comment`)."""
     unit = unit.split(" or ")[0].strip() if unit else unit
     return unit if unit and unit not in ("-", "–") else "1"
+
+
+#: CF units of the time coordinates (``time``, ``step``, ``t_horizon``): seconds from the
+#: start of the scenario.  CF wants a reference date for a variable of standard_name
+#: "time"; a scenario has none, so its start is written as the epoch (xarray decodes the
+#: coordinates to datetime64 from 1970-01-01 unless ``decode_times=False``)
+TIME_UNITS = "s since 1970-01-01 00:00:00"
+#: the calendar attribute written with TIME_UNITS
+TIME_CALENDAR = "proleptic_gregorian"
+
+
+def reader_units(units: str) -> str:
+    """The units fptmpc's readers report for a stored ``units`` attribute: a time
+    coordinate's :data:`TIME_UNITS` as plain seconds ("s"), as schema 2 stored it."""
+    return "s" if units.startswith("s since ") else units
 
 
 def cf_unit_comment(unit: str | None) -> str:

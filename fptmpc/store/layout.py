@@ -32,6 +32,8 @@ from fptmpc.store.format import (
     METRIC_META,
     REASON_BYTES,
     STATUS_BYTES,
+    TIME_CALENDAR,
+    TIME_UNITS,
     GroupDims,
     cf_unit_comment,
     cf_units,
@@ -172,6 +174,10 @@ _TIME_COORDS = ("time", "step")
 
 
 def _time_attrs(ds: h5py.Dataset, axis: bool = True) -> None:
+    """CF time: seconds from the scenario's start (format.TIME_UNITS), standard_name and,
+    for a dimension's coordinate, axis T."""
+    ds.attrs["units"] = TIME_UNITS
+    ds.attrs["calendar"] = TIME_CALENDAR
     ds.attrs["standard_name"] = "time"
     if axis:
         ds.attrs["axis"] = "T"

@@ -376,7 +376,8 @@ def _copy_group_v2(old: h5py.Group, arrays: h5py.Group, g: int, configs: list[st
     grp["time"][:] = old["time"][:]
     for spec in group_variables(level, float32, per_row_nominal):
         grp[spec.name][:] = old[spec.name][:]
-        _copy_units(old[spec.name], grp[spec.name])
+        if spec.name != "t_horizon":  # a time: CF units of its own
+            _copy_units(old[spec.name], grp[spec.name])
     n = int(a["n_rows"])
     for spec in row_variables(level, float32, per_row_nominal):
         if spec.name not in grp:
