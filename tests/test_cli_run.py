@@ -18,7 +18,7 @@ from fptmpc.analysis.reader import open_study
 from fptmpc.analysis.tables import summary_markdown
 from fptmpc.cli import build_parser, main
 from fptmpc.engine.presets import PAPER_SCENARIOS
-from fptmpc.store.read import open_reader, read_status
+from fptmpc.store.read import open_reader, read_status, text
 from fptmpc.store.writer import StudyStore
 from fptmpc.studies.spec import parse_study
 
@@ -167,7 +167,7 @@ def test_killed_run_keeps_finished_rows_and_resumes(tmp_path):
 
     with open_reader(out) as f:  # the killed run's file opens and its finished rows are intact
         t = f["scenarios"]
-        status = t["status"].asstr()[:]
+        status = text(t["status"])
         finished = np.flatnonzero(status != "pending")
         walls = t["wall_time_s"][:]
         g0 = f["arrays/g0/x_realized"]
@@ -189,8 +189,8 @@ def test_killed_run_keeps_finished_rows_and_resumes(tmp_path):
 
     with open_reader(out) as f:
         t = f["scenarios"]
-        status = t["status"].asstr()[:]
-        names = t["name"].asstr()[:]
+        status = text(t["status"])
+        names = text(t["name"])
         assert (status != "pending").all()
         np.testing.assert_array_equal(t["wall_time_s"][finished], walls[finished])  # kept
         assert ((status == "diverged") == np.char.startswith(names.astype(str),

@@ -23,7 +23,7 @@ from numba import njit
 from fptmpc.cli import main
 from fptmpc.engine import Param, Plant, registry
 from fptmpc.engine.closed_loop import run_scenario
-from fptmpc.store.read import open_reader, read_status
+from fptmpc.store.read import open_reader, read_status, text
 from fptmpc.store.writer import StudyStore
 from fptmpc.studies import cluster
 from fptmpc.studies.cluster import (
@@ -118,7 +118,7 @@ def stored(path: Path) -> dict[str, np.ndarray]:
                     and not name.startswith("runs"):
                 out[name] = obj[()]
         f.visititems(visit)
-        out["status"] = f["scenarios/status"].asstr()[:]
+        out["status"] = text(f["scenarios/status"])
     return out
 
 

@@ -31,6 +31,7 @@ from fptmpc.analysis.tables import plot_metric_grid, summary_markdown, write_sum
 from fptmpc.cli import main
 from fptmpc.cli.analysis import add_analysis_parsers, write_figures, write_paper_outputs
 from fptmpc.engine.result import METRIC_NAMES
+from fptmpc.store.read import text
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +60,7 @@ def stored(h5: Path, name: str, array: str) -> np.ndarray:
     per-row arrays at the scenario's row; in schema 2, ``t`` is the group's ``time``
     coordinate and ``t_horizon`` (and a shared ``x_nominal``) group variables."""
     with h5py.File(h5, "r") as f:
-        i = list(f["scenarios/name"].asstr()[:]).index(name)
+        i = list(text(f["scenarios/name"])).index(name)
         g, r = int(f["scenarios/group"][i]), int(f["scenarios/row"][i])
         grp = f[f"arrays/g{g}"]
         if f.attrs["schema_version"] >= 2 and array == "t":
@@ -285,7 +286,7 @@ def test_real_file_figures_and_summary(real, tmp_path):
             assert scn.params["T"] == 0.5
             assert scn["t"].shape == (501,) and scn["grad_norm"].shape[1] == 101
             check_artists_equal_stored(scn, real)
-        cfg = json.loads(st.file["scenarios/config_json"].asstr()[3])
+        cfg = json.loads(text(st.file["scenarios/config_json"], 3))
         assert st.at(3).config == cfg
     paths = write_paper_outputs(real, tmp_path / "out")
     names = sorted(p.name for p in paths)

@@ -11,6 +11,8 @@ import pytest
 from helpers import PAPER, write_real_paper_study
 from nbclient import NotebookClient
 
+from fptmpc.store.read import text as stored_text
+
 NOTEBOOK = Path(__file__).parents[1] / "analysis" / "notebooks" / "paper_figures.ipynb"
 
 pytestmark = [pytest.mark.slow, pytest.mark.subprocess]
@@ -32,7 +34,7 @@ def test_paper_notebook_executes(tmp_path, monkeypatch):
     assert len(images) == 3 * len(PAPER) + 1  # Figs. 2-25 and the small multiples
     text = "\n".join(o.get("text", "") for o in outputs if o.output_type == "stream")
     with h5py.File(h5, "r") as f:
-        status = list(f["scenarios/status"].asstr()[:])
+        status = list(stored_text(f["scenarios/status"]))
     counts = {s: status.count(s) for s in dict.fromkeys(status)}
     assert str(h5) in text and f"status: {counts}" in text
     assert "store level: full | runs: [('fresh', 'finished')]" in text

@@ -16,6 +16,7 @@ from helpers import PORT_TEXT
 
 from fptmpc.analysis.reader import LevelError, open_study
 from fptmpc.engine.result import METRIC_NAMES
+from fptmpc.store.read import text
 
 
 @pytest.mark.slow
@@ -25,17 +26,17 @@ def test_dataframe_equals_the_stored_columns(port_files):
         df = st.to_dataframe()
     with h5py.File(path, "r") as f:
         sc = f["scenarios"]
-        names = list(sc["name"].asstr()[:])
+        names = list(text(sc["name"]))
         assert list(df.index) == names and df.index.name == "scenario"
         assert isinstance(df["status"].dtype, pd.CategoricalDtype)
         assert list(df["status"].cat.categories) == ["pending", "ok", "diverged", "failed"]
-        assert df["status"].astype(str).tolist() == list(sc["status"].asstr()[:])
-        assert df["reason"].tolist() == list(sc["reason"].asstr()[:])
+        assert df["status"].astype(str).tolist() == list(text(sc["status"]))
+        assert df["reason"].tolist() == list(text(sc["reason"]))
         for p, ds in sc["params"].items():
             if p in ("scenario", "name"):  # the coordinate; the config name = the index
                 continue
             col = df[p].to_numpy()
-            want = ds.asstr()[:] if h5py.check_string_dtype(ds.dtype) else ds[:]
+            want = text(ds) if h5py.check_string_dtype(ds.dtype) else ds[:]
             if "flag_meanings" in ds.attrs:
                 want = want.astype(bool)
             np.testing.assert_array_equal(col, want, err_msg=p)

@@ -17,7 +17,7 @@ import pytest
 from fptmpc.analysis.reader import open_study
 from fptmpc.cli import main
 from fptmpc.engine.closed_loop import run_scenario
-from fptmpc.store.read import open_reader
+from fptmpc.store.read import open_reader, text
 from fptmpc.store.writer import StudyStore
 from fptmpc.studies.runner import open_client, run_batch, run_study
 from fptmpc.studies.spec import load_study, parse_study
@@ -47,12 +47,12 @@ def stored_equals_direct(path: Path, scenarios) -> int:
     """Assert every stored row equals run_scenario run here; return the number checked."""
     with open_reader(path) as f:
         t = f["scenarios"]
-        status = t["status"].asstr()[:]
+        status = text(t["status"])
         for s in scenarios:
             res = run_scenario(s.config)
             i = s.index
             assert status[i] == res.status, s.name
-            assert t["reason"].asstr()[i] == res.reason
+            assert text(t["reason"], i) == res.reason
             assert t["diverged_step"][i] == res.diverged_step
             with open_study(path) as st:  # maps t, t_horizon, x_nominal (stored per group)
                 scn = st.at(i)
@@ -80,12 +80,12 @@ def test_local_cluster_study_equals_direct_runs(client, tmp_path):
     assert stored_equals_direct(path, sc) == 24
     with open_reader(path) as f:
         t = f["scenarios"]
-        status = t["status"].asstr()[:]
+        status = text(t["status"])
         bound = t["params/bound_x"][:]
         # every diverging row is the tiny-bound one, with its reason and NaN padding
         assert ((status == "diverged") == (bound == 0.05)).all()
         for i in np.flatnonzero(status == "diverged"):
-            assert "bound_x = 0.05" in t["reason"].asstr()[i]
+            assert "bound_x = 0.05" in text(t["reason"], i)
             g, r = int(t["group"][i]), int(t["row"][i])
             assert np.isnan(f[f"arrays/g{g}/x_realized"][r][-1])
         for i in np.flatnonzero(status == "ok"):

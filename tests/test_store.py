@@ -17,14 +17,18 @@ import h5py
 import numpy as np
 import pytest
 
+from fptmpc.analysis.reader import open_study
 from fptmpc.engine.closed_loop import run_scenario
 from fptmpc.engine.config import config_to_flat
 from fptmpc.engine.result import METRIC_NAMES, result_shapes
 from fptmpc.store.format import (
     ARRAY_META,
+    INTEGER_ARRAYS,
+    OPTIONAL_ARRAYS,
     SCHEMA,
     SCHEMA_VERSION,
     cf_units,
+    from_stored,
     reduce_array,
     reduce_block,
     reduce_result,
@@ -33,7 +37,7 @@ from fptmpc.store.format import (
 from fptmpc.store.health import StoreError, clear_open_flags, lock_path
 from fptmpc.store.health import lookup3 as _lookup3
 from fptmpc.store.inputs import study_fingerprint
-from fptmpc.store.read import check_study, open_reader, read_status
+from fptmpc.store.read import check_study, open_reader, read_status, text
 from fptmpc.store.writer import StudyStore, estimate_scenario_bytes
 from fptmpc.studies.spec import parse_study
 
@@ -74,8 +78,8 @@ def test_created_file_follows_the_schema(tmp_path, study):
     assert not lock_path(path).exists()  # removed at the end of the run
     with h5py.File(path, "r") as f:  # closed cleanly: any reader opens it
         a = f.attrs
-        assert a["schema"] == SCHEMA and a["schema_version"] == SCHEMA_VERSION == 2
-        assert a["Conventions"] == "CF-1.10" and a["store_level"] == "full"
+        assert a["schema"] == SCHEMA and a["schema_version"] == SCHEMA_VERSION == 3
+        assert a["Conventions"] == "CF-1.8" and a["store_level"] == "full"
         assert a["study_name"] == "st" and a["study_text"] == TEXT
         assert a["study_fingerprint"] == study_fingerprint(sc)
         assert json.loads(a["axes"]) == ["N", "controller.A", "bound_x"]
@@ -89,12 +93,12 @@ def test_created_file_follows_the_schema(tmp_path, study):
         assert a["created"].endswith("+00:00")
         t = f["scenarios"]
         S = len(sc)
-        assert list(t["scenario"].asstr()[:]) == [s.name for s in sc]  # the coordinate
+        assert list(text(t["scenario"])) == [s.name for s in sc]  # the coordinate
         assert t["scenario"].is_scale and t["status"].dims[0][0] == t["scenario"]
-        assert list(t["id"].asstr()[:]) == [s.id for s in sc]
-        assert list(t["name"].asstr()[:]) == [s.name for s in sc]
-        assert set(t["status"].asstr()[:]) == {"pending"}
-        assert json.loads(t["config_json"].asstr()[3]) == config_to_flat(sc[3].config)
+        assert list(text(t["id"])) == [s.id for s in sc]
+        assert list(text(t["name"])) == [s.name for s in sc]
+        assert set(text(t["status"])) == {"pending"}
+        assert json.loads(text(t["config_json"], 3)) == config_to_flat(sc[3].config)
         for p in config_to_flat(sc[0].config):
             ds = t[f"params/{p}"]
             assert ds.shape == (S,) and "long_name" in ds.attrs
@@ -102,8 +106,8 @@ def test_created_file_follows_the_schema(tmp_path, study):
         assert t["params/exact.params.k"].attrs["units"] == "N/m"
         assert t["params/T"].attrs["units"] == "s" and t["params/N"].attrs["units"] == "1"
         np.testing.assert_array_equal(t["params/N"][:], [s.config.N for s in sc])
-        assert list(t["params/solver.method"].asstr()[:]) == ["fpt"] * S
-        assert t["params/nominal.values"].asstr()[0] == "[]"
+        assert list(text(t["params/solver.method"])) == ["fpt"] * S
+        assert text(t["params/nominal.values"], 0) == "[]"
         for m in METRIC_NAMES:
             assert np.isnan(t[f"metrics/{m}"][:]).all()
             assert t[f"metrics/{m}"].attrs["units"] and t[f"metrics/{m}"].attrs["long_name"]
@@ -113,7 +117,7 @@ def test_created_file_follows_the_schema(tmp_path, study):
             g, r = int(t["group"][s.index]), int(t["row"][s.index])
             grp = f[f"arrays/g{g}"]
             assert grp["scenario_index"][r] == s.index
-            assert grp["scenario"].asstr()[r] == s.name
+            assert text(grp["scenario"], r) == s.name
             shapes = result_shapes(s.config)
             np.testing.assert_array_equal(grp["time"][:],
                                           np.arange(shapes["t"][0]) * s.config.dt)
@@ -123,16 +127,20 @@ def test_created_file_follows_the_schema(tmp_path, study):
             for name, shape in shapes.items():
                 if name in ("t", "t_horizon", "x_nominal"):
                     continue
+                if name in OPTIONAL_ARRAYS:  # no solver.certificate: NaN, left out
+                    assert name not in grp
+                    continue
                 ds = grp[name]
-                assert ds.shape[1:] == shape and ds.dtype == np.float64
+                want = INTEGER_ARRAYS[name][0] if name in INTEGER_ARRAYS else np.float64
+                assert ds.shape[1:] == shape and ds.dtype == want
                 assert ds.attrs["units"] == cf_units(ARRAY_META[name][0])
                 assert [ds.dims[d].label for d in range(ds.ndim)] == [
                     "scenario", *ARRAY_META[name][2]]
                 assert ds.compression in (None, "gzip")
-                assert np.isnan(ds[r]).all()  # fill value NaN until written
+                assert np.isnan(from_stored(name, ds[r])).all()  # NaN until written
         assert f["arrays/g0/x_realized"].chunks == (4, 301)  # small rows share a chunk
-        assert f["runs/mode"].asstr()[:].tolist() == ["fresh"]
-        assert f["runs/outcome"].asstr()[0] == "finished"
+        assert text(f["runs/mode"]).tolist() == ["fresh"]
+        assert text(f["runs/outcome"], 0) == "finished"
 
 
 @pytest.mark.parametrize("level", ["full", "summary"])
@@ -151,20 +159,24 @@ def test_rows_round_trip_exactly_and_status_is_written(tmp_path, study, results,
             k = int(grp.attrs["k"])
             assert k == (1 if level == "full" else 50)
             for spec in row_variables(level):
-                np.testing.assert_array_equal(
-                    grp[spec.name][r], reduce_array(spec, res.arrays[spec.source], k))
+                want = reduce_array(spec, res.arrays[spec.source], k)
+                if spec.name in OPTIONAL_ARRAYS:  # no solver.certificate: left out
+                    assert spec.name not in grp and np.isnan(want).all()
+                    continue
+                assert grp[spec.name].dtype == spec.dtype  # integer codes as integers
+                np.testing.assert_array_equal(from_stored(spec.name, grp[spec.name][r]), want)
             np.testing.assert_array_equal(grp["time"][:], res.arrays["t"][::k])
             np.testing.assert_array_equal(grp["x_nominal"][:], res.arrays["x_nominal"][::k])
             np.testing.assert_array_equal(grp["t_horizon"][:], res.arrays["t_horizon"])
-            assert t["status"].asstr()[i] == res.status
-            assert t["reason"].asstr()[i] == res.reason
+            assert text(t["status"], i) == res.status
+            assert text(t["reason"], i) == res.reason
             assert t["diverged_step"][i] == res.diverged_step
             assert t["wall_time_s"][i] == pytest.approx(0.01 * i)
             for m in METRIC_NAMES:
                 np.testing.assert_array_equal(t[f"metrics/{m}"][i], res.metrics[m])
         # the zipped bound_x = 0.001 rows diverge, the others are ok
-        assert [t["status"].asstr()[i] for i in (0, 1, 5)] == ["ok", "diverged", "diverged"]
-        assert "bound_x" in t["reason"].asstr()[1]
+        assert [text(t["status"], i) for i in (0, 1, 5)] == ["ok", "diverged", "diverged"]
+        assert "bound_x" in text(t["reason"], 1)
         assert np.isnan(f[f"arrays/g{int(t['group'][2])}/x_realized"][int(t["row"][2])]).all()
     s = read_status(path)
     assert s.to_json() == {"total": 8, "ok": 1, "diverged": 2, "failed": 0, "pending": 5}
@@ -226,7 +238,8 @@ def test_summary_reductions_are_the_documented_ones(study, results):
         rows = [results[i].arrays[spec.source] for i in (0, 1, 2)]
         block = reduce_block(spec, np.stack(rows), 50)
         for j, row in enumerate(rows):
-            np.testing.assert_array_equal(block[j], reduce_array(spec, row, 50))
+            np.testing.assert_array_equal(from_stored(spec.name, block[j]),
+                                          reduce_array(spec, row, 50))
 
 
 def test_metrics_level_and_float32(tmp_path, study, results):
@@ -301,7 +314,7 @@ def test_shared_values_are_rewritten_until_a_row_of_the_group_is_finished(tmp_pa
     with StudyStore.open(path, st, sc, options=opts(st, "full")) as store:
         assert store.write([(0, good, 0.1), (1, good, 0.1)]) == []
     with open_reader(path) as f:
-        assert f["scenarios/status"].asstr()[:2].tolist() == ["ok", "ok"]
+        assert text(f["scenarios/status"], slice(0, 2)).tolist() == ["ok", "ok"]
         np.testing.assert_array_equal(f["arrays/g0/x_nominal"][:], good.arrays["x_nominal"])
         np.testing.assert_array_equal(f["arrays/g0/time"][:], good.arrays["t"])
         np.testing.assert_array_equal(f["arrays/g0/t_horizon"][:], good.arrays["t_horizon"])
@@ -349,7 +362,7 @@ def test_resume_same_study_refuse_other_study_or_level_overwrite(tmp_path, study
     with h5py.File(path, "r") as f:
         assert f["scenarios/params/T"][0] == 0.4
     with h5py.File(path, "r") as f:
-        assert f["runs/mode"].asstr()[:].tolist() == ["fresh"]  # the overwrite's history
+        assert text(f["runs/mode"]).tolist() == ["fresh"]  # the overwrite's history
 
 
 def test_run_history_records_fresh_and_resumed_runs(tmp_path, study, results):
@@ -363,13 +376,13 @@ def test_run_history_records_fresh_and_resumed_runs(tmp_path, study, results):
             raise RuntimeError("the run failed")
     with open_reader(path) as f:
         r = f["runs"]
-        assert r["mode"].asstr()[:].tolist() == ["fresh", "resumed"]
-        assert r["outcome"].asstr()[:].tolist() == ["finished", "failed"]
+        assert text(r["mode"]).tolist() == ["fresh", "resumed"]
+        assert text(r["outcome"]).tolist() == ["finished", "failed"]
         assert r["completed"][:].tolist() == [2, 1]
         assert r["pending_at_start"][:].tolist() == [8, 6]
-        assert r["command"].asstr()[:].tolist() == ["first", "second"]
-        assert all(r["end"].asstr()[:]) and all(r["start"].asstr()[:])
-        assert r["pid"][0] == os.getpid() and r["python_version"].asstr()[0]
+        assert text(r["command"]).tolist() == ["first", "second"]
+        assert all(text(r["end"])) and all(text(r["start"]))
+        assert r["pid"][0] == os.getpid() and text(r["python_version"], 0)
 
 
 def test_non_study_or_garbage_file_is_refused_without_advising_overwrite(tmp_path, study):
@@ -418,8 +431,8 @@ def test_shape_mismatch_is_recorded_as_failed(tmp_path, study, results):
     with StudyStore.open(path, st, sc) as store:
         store.write([(0, bad, 0.1)])
     with open_reader(path) as f:
-        assert f["scenarios/status"].asstr()[0] == "failed"
-        assert "x_plan" in f["scenarios/reason"].asstr()[0]
+        assert text(f["scenarios/status"], 0) == "failed"
+        assert "x_plan" in text(f["scenarios/reason"], 0)
 
 
 def test_scenario_too_large_to_store_is_failed_at_creation(tmp_path):
@@ -459,7 +472,8 @@ def test_estimate_scenario_bytes_per_level(study):
     summ = estimate_scenario_bytes(cfg, opts(st, "summary"))
     met = estimate_scenario_bytes(cfg, opts(st, "metrics"))
     shapes = result_shapes(cfg)
-    per_row = sum(8 * int(np.prod(s)) for n, s in shapes.items()
+    size = {n: np.dtype(d).itemsize for n, (d, _) in INTEGER_ARRAYS.items()}
+    per_row = sum(size.get(n, 8) * int(np.prod(s)) for n, s in shapes.items()
                   if n not in ("t", "t_horizon", "x_nominal"))
     assert full - met == per_row
     assert met < summ < full
@@ -526,14 +540,14 @@ def test_killed_writer_leaves_a_readable_file_that_resumes(tmp_path, study, resu
     time.sleep(0.1)
     assert lock_path(path).exists()  # the dead writer's record stays behind
     with open_reader(path) as f:
-        assert list(f["scenarios/status"].asstr()[:3]) == ["ok", "pending", "ok"]
+        assert list(text(f["scenarios/status"], slice(0, 3))) == ["ok", "pending", "ok"]
     with StudyStore.open(path, st, sc, options=opts(st, "full")) as store:
         assert store.pending() == [1, 3, 4, 5, 6, 7]
     with h5py.File(path, "r") as f:  # closed by us: plain readers work again
         g, r = int(f["scenarios/group"][2]), int(f["scenarios/row"][2])
         np.testing.assert_array_equal(f[f"arrays/g{g}/force"][r], results[2].arrays["force"])
         # the killed run is marked so by the next one, with the 2 rows it finished
-        assert f["runs/outcome"].asstr()[:].tolist() == ["finished", "killed", "finished"]
+        assert text(f["runs/outcome"]).tolist() == ["finished", "killed", "finished"]
         assert f["runs/completed"][1] == 2
 
 
@@ -566,3 +580,40 @@ def test_resume_refuses_other_store_options_instead_of_failing_every_row(tmp_pat
     assert f"was written with [store] {word}" in msg and "--overwrite" not in msg
     with StudyStore.open(path, st, sc, options=opts(st, "summary")) as store:
         assert store.pending() == list(range(1, len(sc)))  # the same options resume
+
+
+CERT_TEXT = ('[study]\nname = "cert"\n[base]\nT = 0.3\n[zip]\nN = [6, 8]\n'
+             '"solver.certificate" = [true, false]\n')
+
+
+@pytest.mark.slow
+def test_integer_codes_and_left_out_certificate_arrays_read_as_before(tmp_path):
+    """solver_status/solver_iterations are integers in the file and float64 (NaN where not
+    solved) through the reader; a group without solver.certificate has no certificate
+    arrays, which every reader returns as NaN of shape (H,)."""
+    st = parse_study(CERT_TEXT, source="cert.toml")
+    sc = st.expand()
+    res = [run_scenario(s.config) for s in sc]
+    path = tmp_path / "cert.h5"
+    with StudyStore.open(path, st, sc, options=opts(st, "full")) as store:
+        store.write([(s.index, r, 0.1) for s, r in zip(sc, res, strict=True)])
+    with h5py.File(path, "r") as f:
+        g0, g1 = f["arrays/g0"], f["arrays/g1"]  # N = 6 with the certificate, N = 8 without
+        assert g0["solver_status"].dtype == np.int8 and g0["solver_iterations"].dtype == np.int32
+        assert "contraction_predicted" in g0 and np.isfinite(g0["contraction_predicted"][0]).any()
+        assert "contraction_predicted" not in g1 and "iterations_to_tol" not in g1
+    assert check_study(path).ok
+    with open_study(path) as study:
+        for s, r in zip(sc, res, strict=True):
+            scn = study[s.index]
+            assert set(scn.keys()) >= set(OPTIONAL_ARRAYS)
+            for name in ("solver_status", "solver_iterations", *OPTIONAL_ARRAYS):
+                got = scn[name]
+                assert got.dtype == np.float64, name
+                np.testing.assert_array_equal(got, r.arrays[name], err_msg=name)
+        assert np.isnan(r.arrays["contraction_predicted"]).all()  # the N = 8 row: off
+        x = study.to_xarray(group=1)
+        assert x["contraction_predicted"].shape == (1, r.arrays["solver_status"].size)
+        assert np.isnan(x["contraction_predicted"].values).all()
+        np.testing.assert_array_equal(x["solver_iterations"].values[0],
+                                      r.arrays["solver_iterations"])
