@@ -8,7 +8,7 @@
 * :mod:`fptmpc.store.health` — checks before HDF5 sees a file, and the writer's lock;
 * :mod:`fptmpc.store.read` — opening for reading, status counts, ``fptmpc check``;
 * :mod:`fptmpc.store.writer` — :class:`~fptmpc.store.writer.StudyStore`, the writer;
-* :mod:`fptmpc.store.upgrade` — converting a schema 1 file to schema 2.
+* :mod:`fptmpc.store.upgrade` — converting schema 1 and 2 files to schema 3.
 
 The store imports only :mod:`fptmpc.engine` and itself; the reading modules import
 neither numba nor the engine.  Nothing is imported here, so that a reader loads only
