@@ -4,13 +4,14 @@ certificate arrays against schema 2).
 
     python benchmarks/bench_netcdf.py --results /tmp/results.pkl
 
-computes the results once (the 8 paper scenarios of 10 s, ``studies/paper.toml``, and a
+computes the results once (the 8 paper scenarios of 10 s, ``studies/paper.toml``, a
 100-scenario grid of 10 s paper-size scenarios: 10 controller.A x 5 cost.A_x x 2
-cost.alpha_x) and keeps them in the pickle; a later run with the same ``--results`` only
+cost.alpha_x, and the 200 scenarios of 2 s of ``benchmarks/study200.toml``) and keeps
+them in the pickle; a later run with the same ``--results`` only
 writes the files, so the same results can be written by another checkout of fptmpc
 (``PYTHONPATH=OLD_CHECKOUT python OLD_CHECKOUT/benchmarks/...`` or this script run from
 there).  Writes the paper study at the levels metrics, summary and full and the
-100-scenario study at the summary level through ``StudyStore`` (as ``fptmpc run``
+two grids at the summary level through ``StudyStore`` (as ``fptmpc run``
 does), each in 8 / 20-row writes, and prints bytes per scenario (file size over its
 scenarios, table and metadata included) and a JSON line.  benchmarks/RESULTS.md
 ("Outputs: schema 3") quotes it.
@@ -45,17 +46,21 @@ def _studies():
     from fptmpc.studies.spec import parse_study
 
     paper = parse_study((ROOT / "studies" / "paper.toml").read_text(), source="paper.toml")
-    return {"paper": paper, "grid100": parse_study(GRID100, source="grid100.toml")}
+    s200 = parse_study((ROOT / "benchmarks" / "study200.toml").read_text(),
+                       source="study200.toml")
+    return {"paper": paper, "grid100": parse_study(GRID100, source="grid100.toml"),
+            "study200": s200}
 
 
 def _results(path: Path) -> dict[str, list]:
-    if path.exists():
-        return pickle.loads(path.read_bytes())
-    from fptmpc.engine.closed_loop import run_scenario
+    out = pickle.loads(path.read_bytes()) if path.exists() else {}
+    missing = {name: st for name, st in _studies().items() if name not in out}
+    if missing:
+        from fptmpc.engine.closed_loop import run_scenario
 
-    out = {name: [run_scenario(s.config) for s in st.expand()]
-           for name, st in _studies().items()}
-    path.write_bytes(pickle.dumps(out))
+        out.update({name: [run_scenario(s.config) for s in st.expand()]
+                    for name, st in missing.items()})
+        path.write_bytes(pickle.dumps(out))
     return out
 
 
@@ -81,7 +86,7 @@ def main() -> None:
     out: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         cases = [("paper", level, 8) for level in ("metrics", "summary", "full")]
-        cases.append(("grid100", "summary", 20))
+        cases += [("grid100", "summary", 20), ("study200", "summary", 20)]
         for name, level, per_write in cases:
             n = len(results[name])
             size = _write(Path(tmp) / f"{name}-{level}.h5", studies[name], results[name],
