@@ -208,15 +208,15 @@ def absent_optional(name: str, horizons: int) -> np.ndarray:
 
 
 def encode_text(values: Any, width: int) -> np.ndarray:
-    """UTF-8 text as a netCDF char array: (n, width) of dtype S1, each value clipped to
-    ``width`` bytes and NUL-padded."""
+    """UTF-8 text as a netCDF char array: (n, width) of one-byte chars (numpy dtype
+    "c"), each value clipped to ``width`` bytes and NUL-padded."""
     raw = np.array([str(v).encode()[:width] for v in values], dtype=f"S{max(width, 1)}")
     return raw.view("S1").reshape(len(raw), max(width, 1))
 
 
 def decode_text(values: np.ndarray) -> Any:
-    """Text from a char array (..., width) of dtype S1 (trailing NULs dropped): a str for
-    one row, else an object array of str; other arrays (fixed or variable length
+    """Text from a char array (..., width) of one-byte chars (trailing NULs dropped): a
+    str for one row, else an object array of str; other arrays (fixed or variable length
     strings) are decoded element by element."""
     a = np.asarray(values)
     if a.dtype == np.dtype("S1") and a.ndim >= 1:

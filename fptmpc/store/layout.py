@@ -5,8 +5,8 @@ upgrade (fptmpc/store/upgrade.py).  Every variable gets CF ``units`` (numeric on
 and ``long_name``, and its dimensions as HDF5 dimension scales, which netCDF-4 reads as
 named dimensions with coordinate variables.
 
-Text columns of the scenario table and the run record are netCDF char arrays: dtype
-``S1`` of shape (rows, width) with a string-length dimension ``strlen<width>`` (a
+Text columns of the scenario table and the run record are netCDF char arrays: one-byte
+chars (numpy dtype "c") of shape (rows, width) with a string-length dimension ``strlen<width>`` (a
 dimension without a coordinate variable) and ``_Encoding = "utf-8"``, the string
 convention every netCDF reader knows.  They are fixed-size, so the columns rewritten
 during an SWMR run (``status``, ``reason``, the run record) are written in place, which

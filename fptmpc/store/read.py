@@ -223,7 +223,7 @@ def file_level(f: h5py.File) -> str:
 
 
 def _is_char(ds: h5py.Dataset) -> bool:
-    """A netCDF char array (schema 3 text columns): dtype S1, (rows, width)."""
+    """A netCDF char array (schema 3 text columns): one-byte chars, (rows, width)."""
     return ds.dtype == np.dtype("S1") and ds.ndim == 2
 
 
