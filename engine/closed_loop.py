@@ -36,9 +36,13 @@ from typing import Protocol
 import numpy as np
 
 from fptmpc.engine.adaptive import ACCEL_MODEL, ACCEL_SECOND_DIFFERENCE, controller_params
-from fptmpc.engine.config import NominalConfig, ScenarioConfig, config_replace
+from fptmpc.engine.config import (
+    NominalConfig,
+    ScenarioConfig,
+    config_replace,
+    plant_coordinates,
+)
 from fptmpc.engine.costs import cost_from_config
-from fptmpc.engine.fields import ConfigError
 from fptmpc.engine.kernels import loop_kernels
 from fptmpc.engine.linalg import norm2
 from fptmpc.engine.loop_common import N_METRICS, LoopScalars
@@ -47,6 +51,7 @@ from fptmpc.engine.result import (
     METRIC_NAMES,
     ResultArrays,
     ScenarioResult,
+    metric_names,
     result_arrays,
     result_shapes,
 )
@@ -197,16 +202,6 @@ def _eigs_after(inp: LoopInputs, z_hist: np.ndarray, solved: int) -> None:
 # ----------------------------------------------------------------------------- kernel path
 
 
-def require_one_coordinate(cfg: ScenarioConfig) -> None:
-    """ConfigError naming ``exact.kind`` unless the scenario's plants have one coordinate:
-    the closed loop runs d = 1 plants.  Plants with d > 1 coordinates already have their
-    plant layer, per-coordinate fields and vector controller (engine.vector_plants,
-    engine.adaptive_vec); the loop that plans and tracks them is not built yet."""
-    if cfg.d != 1:
-        raise ConfigError("exact.kind", f"{cfg.exact.kind!r} has {cfg.d} coordinates; "
-                          f"closed-loop scenarios run plants with one coordinate only so far")
-
-
 def run_scenario(cfg: ScenarioConfig) -> ScenarioResult:
     """Run one closed-loop scenario end to end on one core in the compiled kernel; never
     raises for a diverging or failing scenario (see the module docstring).  Raises
@@ -216,10 +211,10 @@ def run_scenario(cfg: ScenarioConfig) -> ScenarioResult:
                          f"{type(cfg).__name__}")
     t0 = time.perf_counter()
     try:
-        require_one_coordinate(cfg)
-    except ConfigError as exc:
+        vector = cfg.d > 1
+    except Exception as exc:  # noqa: BLE001 - recorded, never raised into a batch
         return _failed(cfg, exc, time.perf_counter() - t0)
-    if cfg.solver.method == "ipopt":
+    if vector or cfg.solver.method == "ipopt":
         return _run_python_loop(cfg, t0)
     try:
         inp = loop_inputs(cfg)
@@ -293,6 +288,8 @@ def compile_kernels(configs) -> KernelReport:
         except ValueError:
             short = config_replace(cfg, {"T": changes["T"]})
         run_scenario(short)
+        if short.d > 1:  # the vector kernels are compiled per process, not cached on disk
+            continue
         inp = loop_inputs(short)
         for module in {loop_kernels(inp.gen.derivs, inp.approx.derivs, inp.exact.derivs)}:
             h, m = _stats(module)
@@ -301,8 +298,9 @@ def compile_kernels(configs) -> KernelReport:
 
 
 def _run_python_loop(cfg: ScenarioConfig, t0: float) -> ScenarioResult:
-    """A scenario whose planner cannot run in numba (solver.method = "ipopt"): the
-    reference loop :func:`simulate` with an :class:`EnginePlanner`; never raises."""
+    """A scenario whose planner cannot run in numba (solver.method = "ipopt"), or of a
+    plant with d > 1 coordinates (the Python loop around compiled pieces of
+    fptmpc.engine.closed_loop_vec): the reference loop :func:`simulate`; never raises."""
     try:
         return simulate(cfg)
     except Exception as exc:  # noqa: BLE001 - recorded, never raised into a batch
@@ -417,8 +415,12 @@ def simulate(cfg: ScenarioConfig, planner: Planner | None = None,
     """The receding-horizon loop in Python around ``planner`` (default: an
     :class:`EnginePlanner`); the readable reference of :func:`run_scenario`.  Raises on
     unexpected errors.  ``timings`` (if given) accumulates the controller time under
-    "controller"."""
-    require_one_coordinate(cfg)
+    "controller".  A plant with d > 1 coordinates runs
+    fptmpc.engine.closed_loop_vec.simulate_vec (``planner`` then plans (d,) starts)."""
+    if cfg.d > 1:
+        from fptmpc.engine.closed_loop_vec import simulate_vec
+
+        return simulate_vec(cfg, planner, timings)  # type: ignore[arg-type]
     t_start = time.perf_counter()
     timings = timings if timings is not None else {}
     timings.setdefault("controller", 0.0)
@@ -540,7 +542,11 @@ def _failed(cfg: ScenarioConfig, exc: BaseException, wall: float) -> ScenarioRes
         arrays = {name: np.full(shape, np.nan) for name, shape in shapes.items()}
     except Exception:  # noqa: BLE001 - a config the shapes cannot even be computed for
         arrays = {}
-    metrics = {name: math.nan for name in METRIC_NAMES}
+    try:
+        names = metric_names(*plant_coordinates(cfg))
+    except Exception:  # noqa: BLE001 - a config whose plants cannot even be built
+        names = METRIC_NAMES
+    metrics = {name: math.nan for name in names}
     metrics["wall_time_s"] = wall
     return ScenarioResult(status="failed", reason=reason, diverged_step=-1, arrays=arrays,
                           metrics=metrics)
