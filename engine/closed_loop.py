@@ -287,9 +287,14 @@ def compile_kernels(configs) -> KernelReport:
             short = config_replace(cfg, changes)
         except ValueError:
             short = config_replace(cfg, {"T": changes["T"]})
-        run_scenario(short)
-        if short.d > 1:  # the vector kernels are compiled per process, not cached on disk
+        if short.d > 1:  # the vector controller is compiled per process, not cached on disk
+            from fptmpc.engine.closed_loop_vec import _TRACK
+
+            before = len(_TRACK)
+            run_scenario(short)
+            misses += len(_TRACK) - before
             continue
+        run_scenario(short)
         inp = loop_inputs(short)
         for module in {loop_kernels(inp.gen.derivs, inp.approx.derivs, inp.exact.derivs)}:
             h, m = _stats(module)

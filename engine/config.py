@@ -261,8 +261,21 @@ class PlantConfig:
         object.__setattr__(self, "params", full)
 
     def units_of(self) -> dict[str, str]:
-        """Units of x, v, u and every parameter of this plant."""
-        return _built_plant(registry.plant_class(self.kind), self)[0].units
+        """Units of x, v, u and every parameter of this plant.  A plant with d > 1
+        coordinates gives its own names' units, and under "x" and "u" the unit of a
+        coordinate and of an input (what the norm metrics are in): the one they share,
+        else their units listed per name ("q1: m, q2: rad")."""
+        plant = _built_plant(registry.plant_class(self.kind), self)[0]
+        units = plant.units
+        if int(getattr(plant, "d", 1)) == 1:
+            return units
+        out = dict(units)
+        for key, names in (("x", plant.coords), ("u", plant.inputs)):
+            if key not in names:
+                seen = [units.get(n, "") for n in names]
+                out[key] = seen[0] if len(set(seen)) == 1 else \
+                    ", ".join(f"{n}: {u}" for n, u in zip(names, seen, strict=True))
+        return out
 
 
 #: plants already built from a config, keyed by (plant class, params with their types, f,

@@ -50,7 +50,7 @@ from fptmpc.studies.cluster import (
     package_fingerprint,
     version_mismatch,
 )
-from fptmpc.studies.spec import ScenarioSpec, load_study
+from fptmpc.studies.spec import ScenarioSpec, check_store_level, load_study
 
 __all__ = ["open_client", "run_study", "run_study_file", "run_batch", "warm_up", "RunReport",
            "Progress", "InProcess", "cost_units", "estimate_seconds", "study_plants",
@@ -657,6 +657,7 @@ def run_study_file(study_file: str | Path, output: str | Path, client: Client | 
     Python route for users who build their own ``Client`` (e.g. on a dask-jobqueue
     cluster).  ``options`` go to :func:`run_study`."""
     study = load_study(study_file)
+    check_store_level(study)
     scenarios = study.expand()
     with StudyStore.open(output, study, scenarios) as store:
         return run_study(scenarios, store, client, **options)

@@ -63,6 +63,7 @@ from fptmpc.engine.expression_tree import parse_expression
 from fptmpc.store.inputs import StoreOptions, scenario_id
 
 __all__ = ["StudySpec", "ScenarioSpec", "StudyError", "load_study", "parse_study",
+           "check_store_level",
            "MAX_STUDY_BYTES"]
 
 #: largest study file load_study reads [bytes] (1 MiB; the paper study is about 3 kB)
@@ -577,12 +578,7 @@ def _describe(changes: dict[str, Any]) -> str:
 def _apply(cfg: ScenarioConfig, changes: dict[str, Any], source: str,
            where: str) -> ScenarioConfig:
     try:
-        out = config_replace(cfg, changes)
-        if out.d != 1:  # refused before any work, not scenario by scenario
-            raise ConfigError("exact.kind", f"{out.exact.kind!r} has {out.d} coordinates; "
-                              f"closed-loop scenarios run plants with one coordinate only "
-                              f"so far")
-        return out
+        return config_replace(cfg, changes)
     except (ValueError, OverflowError) as exc:  # OverflowError: a number beyond float
         msg = str(exc)
         field = exc.path if isinstance(exc, ConfigError) else ""
@@ -591,3 +587,28 @@ def _apply(cfg: ScenarioConfig, changes: dict[str, Any], source: str,
             listing = ", ".join(f"{k} = {v!r}" for k, v in list(changes.items())[:6])
             msg += f" ({where} sets {listing}{', ...' if len(changes) > 6 else ''})"
         raise StudyError(f"{source}: {where}: {msg}") from None
+
+
+#: config paths whose sweep may change the plants' number of coordinates
+_SHAPE_KEYS = ("kind", "f", "coords", "inputs")
+
+
+def check_store_level(study: StudySpec, options: StoreOptions | None = None) -> None:
+    """Refuse (StudyError naming ``[store] level``) a study of plants with d > 1
+    coordinates at a store level that keeps arrays ("summary", "full"): the study file has
+    no coordinate/input dimensions yet, only its scenario table ("metrics") holds such a
+    study.  ``options`` (default: the study's own [store]) is what the file will use."""
+    level = (options or study.store).level
+    if level == "metrics":
+        return
+    swept = any(k.rsplit(".", 1)[-1] in _SHAPE_KEYS for k in study.axes)
+    if swept:
+        configs = (sc.config for sc in study.iter_scenarios())
+    else:
+        configs = (study._named_config(i) for i in range(max(1, len(study.named))))
+    for cfg in configs:
+        if cfg.d > 1:
+            raise StudyError(f"{study.source}: [store] level = {level!r}: the "
+                             f"{cfg.exact.kind} plant has {cfg.d} coordinates, and a study "
+                             f"file keeps the arrays of one-coordinate plants only so far; set "
+                             f"[store] level = \"metrics\" (or run with --store metrics)")

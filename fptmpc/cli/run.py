@@ -129,7 +129,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from fptmpc.studies.cluster import ClusterError, open_client
     from fptmpc.studies.limits import LimitError, check_limits, limits_from_args
     from fptmpc.studies.runner import WARMUP_SHOWN_S, run_study
-    from fptmpc.studies.spec import StudyError, load_study
+    from fptmpc.studies.spec import StudyError, check_store_level, load_study
 
     try:
         study = load_study(args.study)
@@ -145,6 +145,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         dataclasses.replace(study.store, level=args.store)
     limits = limits_from_args(args)
     try:  # before expanding the study and before any cluster starts
+        check_store_level(study, options)
         check_limits(study, out, options, limits)
         scenarios = study.expand()
     except (StudyError, LimitError) as exc:
