@@ -299,22 +299,21 @@ def test_a_second_process_loads_the_kernels_without_sympy(tmp_path):
     assert first[:-1] == second[:-1]
 
 
-def test_a_scenario_refuses_a_plant_with_several_coordinates_for_now(tmp_path):
-    """A d = 2 config is a valid config, but the closed loop runs d = 1 only so far: a
-    study file is refused before any work, run_scenario records a failed scenario with
-    the reason and simulate raises it."""
-    from fptmpc.studies.spec import StudyError, parse_study
+def test_a_scenario_and_a_study_of_a_plant_with_several_coordinates_run():
+    """A d = 2 config runs end to end: run_scenario and simulate give the d > 1 result
+    layout, and a study file of it expands (its scenarios run as any other)."""
+    from fptmpc.studies.spec import parse_study
 
     arm = {f"{role}.kind": "arm2" for role in ("exact", "approximate", "generator")}
     cfg = engine.config_replace(engine.ScenarioConfig(), {**arm, "q0": [0.0, 0.0],
-                                                          "v0": [0.0, 0.0]})
+                                                          "v0": [0.0, 0.0], "T": 0.1})
     assert cfg.d == 2
     res = engine.run_scenario(cfg)
-    assert res.status == "failed" and "'arm2' has 2 coordinates" in res.reason
-    with pytest.raises(ConfigError, match="'arm2' has 2 coordinates") as err:
-        engine.simulate(cfg)
-    assert err.value.path == "exact.kind"
-    text = "[study]\nname = 'a'\n[base]\n" + "".join(
+    assert res.status == "ok", res.reason
+    assert res.arrays["x_realized"].shape == (101, 2)
+    assert engine.simulate(cfg).status == "ok"
+    text = "[study]\nname = 'a'\n[base]\nT = 0.1\n" + "".join(
         f"{k} = \"arm2\"\n" for k in arm)
-    with pytest.raises(StudyError, match="exact.kind: 'arm2' has 2 coordinates"):
-        parse_study(text, source="arm.toml").expand()
+    scenarios = parse_study(text, source="arm.toml").expand()
+    assert [s.config.d for s in scenarios] == [2]
+    assert engine.run_scenario(scenarios[0].config).status == "ok"
