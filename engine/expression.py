@@ -59,6 +59,7 @@ from fptmpc.engine.expression_tree import (
     VARIABLES,
     ExpressionTree,
     allowed_text,
+    check_derivative_size,
     evaluate_partials,
     parse_expression,
 )
@@ -265,6 +266,7 @@ def _validate(f: Any, params: Any, units: Any) -> tuple[type, tuple, tuple]:
         raise ConfigError("f", f"expected the expression as a string, got {f!r}")
     expr = parse_expression(f)
     names = _check_names(expr, params)
+    check_derivative_size((expr.tree,), frozenset(VARIABLES))  # before SymPy ever runs
     values = tuple((n, Param(n, 0.0).check(n, params[n])) for n in names)
     unit_items = tuple(_check_units(units, names).items())
     return _expression_class(expr, names), values, unit_items

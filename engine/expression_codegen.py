@@ -18,6 +18,14 @@ written by :func:`fptmpc.engine.codegen.load_module` under the name
 process.  A small index file per (expression, parameter names, generator
 version) names that module, so a second process loads it without SymPy.
 
+SymPy's work is bounded (:class:`SympyBudget`): before any of it the tree's derivative size
+is estimated (:func:`fptmpc.engine.expression_tree.check_derivative_size`, refused beyond
+``MAX_DERIVATIVE_SIZE``); while the partials are built their real size is counted
+(refused beyond :data:`MAX_BUILT_NODES`) and the wall clock is checked between steps (each
+derivative, each simplification, the common sub-expressions), refused after
+:data:`SYMPY_SECONDS`.  The checks are cooperative: one SymPy call is not interrupted, the
+size limits keep each call short.  A RecursionError inside SymPy becomes a ConfigError.
+
 At the kinks of abs/sign/min/max the generated partials use abs' = sign,
 sign' = 0 (the Dirac terms are dropped) and a min/max tie weighs both sides
 1/2 (SymPy's Heaviside(0) = 1/2).  ``error_model="numpy"``: a division by zero
@@ -27,18 +35,28 @@ gives inf/NaN (caught by the loop's divergence checks) instead of raising.
 from __future__ import annotations
 
 import math
+import os
 import threading
+import time
+from collections.abc import Callable, Iterable
 from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 from fptmpc.engine import codegen
-from fptmpc.engine.expression_tree import VARIABLES, ExpressionTree
+from fptmpc.engine.expression_tree import (
+    MAX_DEPTH,
+    VARIABLES,
+    ExpressionTree,
+    check_derivative_size,
+    tree_depth,
+)
 from fptmpc.engine.fields import ConfigError
 
-__all__ = ["GENERATOR_VERSION", "SIMPLIFY_MAX_OPS", "generate_source", "load_derivs", "module_for",
-           "to_sympy", "tree_source"]
+__all__ = ["GENERATOR_VERSION", "SIMPLIFY_MAX_OPS", "SYMPY_SECONDS", "MAX_BUILT_NODES",
+           "SympyBudget", "generate_source", "load_derivs", "module_for", "to_sympy",
+           "tree_source"]
 
 #: bump when the generated text changes for the same expression
 GENERATOR_VERSION = "1"
@@ -78,6 +96,64 @@ def to_sympy(expr: ExpressionTree) -> tuple[Any, dict[str, Any]]:
             (a / b if tag == "/" else a ** b)
 
     return build(expr.tree), symbols
+
+
+#: wall-clock budget of one plant's SymPy work [s]; the environment variable
+#: FPTMPC_SYMPY_SECONDS overrides it (a last resort: the size limits refuse first)
+SYMPY_SECONDS = 300.0
+#: largest summed size (SymPy tree nodes) of the partials as they are built
+MAX_BUILT_NODES = 400_000
+
+
+class SympyBudget:
+    """Cooperative limits of one plant's SymPy work: :meth:`tick` between steps refuses
+    after ``seconds`` of wall-clock time, :meth:`count` refuses partials whose summed size
+    grows beyond :data:`MAX_BUILT_NODES`; both raise ConfigError (path ``f``)."""
+
+    def __init__(self, seconds: float | None = None) -> None:
+        if seconds is None:
+            try:
+                seconds = float(os.environ.get("FPTMPC_SYMPY_SECONDS", SYMPY_SECONDS))
+            except ValueError:
+                seconds = SYMPY_SECONDS
+        self.seconds = seconds
+        self.deadline = time.monotonic() + seconds
+        self.nodes = 0
+
+    def tick(self, step: str) -> None:
+        """Refuse if the budget's time is spent (``step``: what was just done)."""
+        if time.monotonic() > self.deadline:
+            raise ConfigError("f", f"deriving the partials of f took more than "
+                              f"{self.seconds:g} s (stopped after {step}); write f with "
+                              f"fewer factors or nested functions, or raise the budget with "
+                              f"the environment variable FPTMPC_SYMPY_SECONDS")
+
+    def count(self, exprs: Iterable[Any], step: str) -> None:
+        """Add the tree sizes of ``exprs`` (SymPy expressions) and refuse beyond the limit."""
+        import sympy as sp
+
+        for e in exprs:
+            for _ in sp.preorder_traversal(e):
+                self.nodes += 1
+                if self.nodes > MAX_BUILT_NODES:
+                    raise ConfigError("f", f"the partials of f grew beyond "
+                                      f"{MAX_BUILT_NODES:,} nodes while SymPy built them "
+                                      f"({step}); multiply out products of many factors "
+                                      f"or use fewer factors, nest fewer functions and "
+                                      f"fractions")
+        self.tick(step)
+
+
+def guarded(expr_depth: int, work: Callable[[], Any]) -> Any:
+    """``work()`` with a RecursionError inside SymPy turned into a ConfigError (path ``f``)
+    naming the expression's nesting depth."""
+    try:
+        return work()
+    except RecursionError:
+        raise ConfigError("f", f"SymPy ran out of recursion depth on f (nested {expr_depth} "
+                          f"levels; at most {MAX_DEPTH} are accepted, deeply nested fractions "
+                          f"or functions may need fewer): nest fewer functions and fractions, "
+                          f"or multiply out") from None
 
 
 #: partials with more operations than this skip sympy.simplify (whose time can grow
@@ -177,27 +253,47 @@ def tree_source(node: tuple) -> str:
     return f"({tree_source(node[1])} {tag} {tree_source(node[2])})"
 
 
-def _partials(sp: Any, expr: ExpressionTree) -> list[Any]:
+def _partials(sp: Any, expr: ExpressionTree, budget: SympyBudget) -> list[Any]:
     """The 9 first and second partials (f_x ... f_uu) as SymPy expressions."""
     f, sym = to_sympy(expr)
     x, v, u = (sym[n] for n in VARIABLES)
     first = [sp.diff(f, s) for s in (x, v, u)]
-    second = [sp.diff(first[i], s) for i, s in ((0, x), (0, v), (0, u), (1, v), (1, u),
-                                                 (2, u))]
-    return [_shortest(sp, e) for e in first + second]
+    budget.count(first, "the first partials")
+    second = []
+    for i, s in ((0, x), (0, v), (0, u), (1, v), (1, u), (2, u)):
+        second.append(sp.diff(first[i], s))
+        budget.count(second[-1:], "a second partial")
+    out = []
+    for e in first + second:
+        out.append(_shortest(sp, e))
+        budget.tick("simplifying a partial")
+    return out
 
 
-def generate_source(expr: ExpressionTree, param_names: tuple[str, ...]) -> str:
-    """The module text of ``derivs`` for ``expr`` with ``th`` ordered as ``param_names``."""
+def generate_source(expr: ExpressionTree, param_names: tuple[str, ...],
+                    budget: SympyBudget | None = None) -> str:
+    """The module text of ``derivs`` for ``expr`` with ``th`` ordered as ``param_names``.
+
+    ConfigError (path ``f``) if the derivatives are too big to derive (estimated before
+    SymPy starts, counted while it works), take longer than the budget (:class:`SympyBudget`,
+    default :data:`SYMPY_SECONDS`), exhaust the recursion limit or are complex."""
+    check_derivative_size((expr.tree,), frozenset(VARIABLES))
+    budget = SympyBudget() if budget is None else budget
+    return guarded(tree_depth(expr.tree), lambda: _generate_source(expr, param_names, budget))
+
+
+def _generate_source(expr: ExpressionTree, param_names: tuple[str, ...],
+                     budget: SympyBudget) -> str:
     import sympy as sp
 
-    partials = _partials(sp, expr)
+    partials = _partials(sp, expr, budget)
     if any(e.has(sp.I) for e in partials):
         raise ConfigError("f", f"the derivatives of {expr.canonical!r} are complex (a square "
                          f"root or logarithm of a negative number, a power of a negative "
                          f"base?); write f so that it is real for real x, v, u")
     replacements, reduced = sp.cse(partials, symbols=sp.numbered_symbols("_t"),
                                    order="canonical")
+    budget.tick("sharing common sub-expressions")
     # a reciprocal 1/p stays a division where it is used (rounds like hand-written code)
     keep, inline = [], {}
     for s, e in replacements:

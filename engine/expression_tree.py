@@ -46,11 +46,17 @@ __all__ = [
     "CONSTANTS",
     "RESERVED",
     "MAX_LENGTH",
+    "MAX_DEPTH",
+    "MAX_DERIVATIVE_SIZE",
     "PARTIAL_NAMES",
     "ExpressionTree",
     "parse_expression",
     "evaluate_partials",
     "allowed_text",
+    "tree_depth",
+    "tree_size",
+    "derivative_size",
+    "check_derivative_size",
 ]
 
 #: allowed functions -> number of arguments
@@ -71,6 +77,15 @@ PARTIAL_NAMES = ("f", "f_x", "f_v", "f_u", "f_xx", "f_xv", "f_xu", "f_vv", "f_vu
 MAX_LENGTH = 4000
 #: largest constant exponent |c| of a ** c (SymPy's work on (x + v)**c grows with c)
 MAX_EXPONENT = 1000
+#: deepest accepted nesting: every operator and function call inside another counts one
+#: level (a sum of n terms written in one chain has n - 1).  The generated kernel writes f
+#: fully parenthesised (Python's parser stops at 200 nested parentheses) and SymPy recurses
+#: a few frames per level (a sin nested 150 deep exhausts Python's recursion limit)
+MAX_DEPTH = 100
+#: largest accepted estimate of the first and second derivatives' size (tree nodes, see
+#: :func:`derivative_size`): SymPy's time grows faster than this size, about 15 s at the
+#: limit on the development machine (a product of 250 factors would be ~10^8 and hours)
+MAX_DERIVATIVE_SIZE = 50_000
 
 _BINARY = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.Pow: "**"}
 _REFUSED_OPS = {ast.Mod: "%", ast.FloorDiv: "//", ast.BitXor: "^", ast.BitAnd: "&",
@@ -150,8 +165,50 @@ def parse_expression(text: str) -> ExpressionTree:
         raise _fail("the expression is nested too deeply for the parser (about 1000 "
                     "operations in one chain, e.g. a sum of 1000 terms); split it with "
                     "parentheses or fewer terms") from None
+    depth = tree_depth(tree)
+    if depth > MAX_DEPTH:
+        raise ConfigError("f", f"the expression ({tree_size(tree)} nodes) is nested {depth} "
+                          f"levels deep; at most {MAX_DEPTH} (every operator or function call "
+                          f"inside another counts one, a sum of n terms in one chain n - 1): "
+                          f"group long sums with parentheses, e.g. (a + b + c) + (d + e + f), "
+                          f"multiply out long products, or nest fewer functions and fractions")
     return ExpressionTree(text=text, canonical=ast.unparse(module.body), tree=tree,
                           params=tuple(sorted(params)), variables=frozenset(variables))
+
+
+def _children(node: tuple) -> tuple:
+    tag = node[0]
+    if tag in ("n", "var", "par"):
+        return ()
+    if tag == "neg":
+        return (node[1],)
+    if tag == "fn":
+        return node[2]
+    return (node[1], node[2])
+
+
+def tree_depth(tree: tuple) -> int:
+    """Levels of nesting of a tree (a number or name is 0, ``x + u`` 1); iterative, so any
+    tree the parser built can be measured."""
+    deepest, stack = 0, [(tree, 0)]
+    while stack:
+        node, depth = stack.pop()
+        kids = _children(node)
+        if kids:
+            stack.extend((k, depth + 1) for k in kids)
+        elif depth > deepest:
+            deepest = depth
+    return deepest
+
+
+def tree_size(tree: tuple) -> int:
+    """Nodes of a tree (numbers, names, operators and calls each count one)."""
+    count, stack = 0, [tree]
+    while stack:
+        node = stack.pop()
+        count += 1
+        stack.extend(_children(node))
+    return count
 
 
 def _build(node: ast.AST, src: str, params: set[str], variables: set[str]) -> tuple:
@@ -236,6 +293,84 @@ def _fold(node: tuple, src: str, at: ast.AST) -> tuple:
     if not math.isfinite(value):
         raise _fail(f"the constant part {_segment(src, at)} is not a finite number")
     return ("n", value)
+
+
+# ------------------------------------------------------------------- derivative size
+#
+# SymPy differentiates without expanding: d(a·b) = da·b + a·db, dφ(a) = φ'(a)·da.  The sizes
+# below follow these rules on the tree, in one direction along which every varying leaf
+# moves, so D1 is about the summed size of all first partials and D2 of all second ones.
+# A product of n factors has D2 ~ n³, a sin nested k deep D2 ~ k³: the cost SymPy would pay.
+
+
+def _prod(p: int, q: int) -> int:
+    """Size of p·q for sub-expressions of sizes p and q (0: identically zero)."""
+    return p + q + 1 if p and q else 0
+
+
+def _add(*sizes: int) -> int:
+    """Size of the sum of sub-expressions (zero terms dropped)."""
+    nonzero = [s for s in sizes if s]
+    return sum(nonzero) + len(nonzero) - 1 if nonzero else 0
+
+
+def _sizes(node: tuple, varying: frozenset[str]) -> tuple[int, int, int]:
+    """(S, D1, D2): tree sizes of ``node``, its first and its second directional derivative
+    (0: identically zero)."""
+    tag = node[0]
+    if tag == "n":
+        return 1, 0, 0
+    if tag in ("var", "par"):
+        return (1, 1, 0) if node[1] in varying else (1, 0, 0)
+    if tag == "neg":
+        s, d1, d2 = _sizes(node[1], varying)
+        return s + 1, d1 + (d1 > 0), d2 + (d2 > 0)
+    if tag in ("+", "-"):
+        (sa, a1, a2), (sb, b1, b2) = _sizes(node[1], varying), _sizes(node[2], varying)
+        return sa + sb + 1, _add(a1, b1), _add(a2, b2)
+    if tag in ("*", "/"):
+        (sa, a1, a2), (sb, b1, b2) = _sizes(node[1], varying), _sizes(node[2], varying)
+        if tag == "/":  # a/b = a·r, r = b**-1: dr = -r²·db, d²r = 2r³·db² - r²·d²b
+            sr = sb + 2
+            r1 = _prod(2 * sr + 2, b1)
+            r2 = _add(_prod(3 * sr + 3, 2 * b1 + 1) if b1 else 0, _prod(2 * sr + 2, b2))
+            sb, b1, b2 = sr, r1, r2
+        d1 = _add(_prod(a1, sb), _prod(sa, b1))
+        d2 = _add(_prod(a2, sb), 2 * _prod(a1, b1) + (1 if a1 and b1 else 0), _prod(sa, b2))
+        return sa + sb + 1, d1, d2
+    args = [_sizes(a, varying) for a in (node[2] if tag == "fn" else node[1:])]
+    s = 1 + sum(a[0] for a in args)   # a function, or ** (a function of two arguments)
+    p1 = s + 2                        # a first partial of φ, e.g. cos(a), c*a**(c - 1)
+    p2 = 2 * s + 3                    # a second partial of φ
+    d1 = _add(*(_prod(p1, a[1]) for a in args))
+    d2 = _add(*(_prod(p2, _prod(a[1], b[1])) for a in args for b in args),
+              *(_prod(p1, a[2]) for a in args))
+    return s, d1, d2
+
+
+@lru_cache(maxsize=4096)
+def derivative_size(tree: tuple, varying: frozenset[str]) -> int:
+    """Estimated size (tree nodes) of all first and second partials of ``tree`` over the
+    names in ``varying`` as SymPy builds them, before any simplification (cached)."""
+    _, d1, d2 = _sizes(tree, varying)
+    return d1 + d2
+
+
+def check_derivative_size(trees: tuple[tuple, ...], varying: frozenset[str],
+                          field: str = "f") -> int:
+    """The summed :func:`derivative_size` of ``trees``; ConfigError (path ``field``) naming
+    the expression's size, the estimate and the limit if it is beyond
+    :data:`MAX_DERIVATIVE_SIZE` (checked before any SymPy work)."""
+    total = sum(derivative_size(t, varying) for t in trees)
+    if total > MAX_DERIVATIVE_SIZE:
+        nodes = sum(tree_size(t) for t in trees)
+        raise ConfigError(field, f"the expression has {nodes} nodes and its first and second "
+                          f"derivatives would have about {total:.3g}, beyond the limit of "
+                          f"{MAX_DERIVATIVE_SIZE:,} (SymPy would take minutes or hours to "
+                          f"derive them): multiply out products of many factors or use fewer "
+                          f"factors, nest fewer functions and fractions, or write the plant "
+                          f"as a hand-written kernel (docs/plants.md, section 2)")
+    return total
 
 
 # --------------------------------------------------------------------------- partials

@@ -23,6 +23,11 @@ The module is cached exactly like a scalar expression plant's: written by
 numba's disk cache serves later processes), with an index file per (expressions, names,
 generator version, SymPy version) in the same ``plant_index`` folder, so a second
 process loads it without SymPy.
+
+SymPy's work is bounded like a scalar plant's (:class:`expression_codegen.SympyBudget`):
+the summed derivative size of all f_i is estimated before SymPy starts, the partials are
+counted as they are built, the wall clock is checked between steps, and a RecursionError
+becomes a ConfigError (path ``f``).
 """
 
 from __future__ import annotations
@@ -37,14 +42,16 @@ from typing import Any
 
 from fptmpc.engine import codegen
 from fptmpc.engine.expression_codegen import (
+    SympyBudget,
     _from_index,
     _printer,
     _shortest,
     _sympy_functions,
     _write_index,
+    guarded,
     tree_source,
 )
-from fptmpc.engine.expression_tree import ExpressionTree
+from fptmpc.engine.expression_tree import ExpressionTree, check_derivative_size, tree_depth
 from fptmpc.engine.fields import ConfigError
 
 __all__ = ["VECTOR_GENERATOR_VERSION", "BLOCKS", "generate_vector_source", "vector_module"]
@@ -129,12 +136,25 @@ def _cse_lines(sp: Any, pr: Any, exprs: list[Any], indent: str = "    ") -> tupl
 
 def generate_vector_source(trees: Sequence[tuple], coords: Sequence[str],
                            velocities: Sequence[str], inputs: Sequence[str],
-                           param_names: Sequence[str], title: str = "") -> str:
+                           param_names: Sequence[str], title: str = "",
+                           budget: SympyBudget | None = None) -> str:
     """The module text of ``vf``/``vderivs``/``affine`` for f_i = ``trees[i]``.
 
     ``trees``: expression trees whose leaves name the coordinates, velocities, inputs and
     parameters; ``th`` is ordered as ``param_names``.  ConfigError (path ``f``) if a
-    derivative is complex."""
+    derivative is complex, or too big or too slow to derive (see the module docstring)."""
+    check_derivative_size(tuple(trees), frozenset(coords) | frozenset(velocities)
+                          | frozenset(inputs))
+    budget = SympyBudget() if budget is None else budget
+    depth = max((tree_depth(t) for t in trees), default=0)
+    return guarded(depth, lambda: _generate_vector_source(
+        trees, coords, velocities, inputs, param_names, title, budget))
+
+
+def _generate_vector_source(trees: Sequence[tuple], coords: Sequence[str],
+                            velocities: Sequence[str], inputs: Sequence[str],
+                            param_names: Sequence[str], title: str,
+                            budget: SympyBudget) -> str:
     import sympy as sp
 
     d = len(trees)
@@ -152,10 +172,21 @@ def generate_vector_source(trees: Sequence[tuple], coords: Sequence[str],
     groups = {"q": qs, "v": vs, "u": us}
     # first partials: jac[g][i][j] = ∂f_i/∂g_j; affinity before any Dirac term is dropped
     raw_fu = [[sp.diff(f, s) for s in us] for f in fs]
+    for row in raw_fu:
+        budget.count(row, "the input partials")
     uset = set(us)
     is_affine = all(not (e.free_symbols & uset) for row in raw_fu for e in row)
-    jac = {g: [[_shortest(sp, sp.diff(f, s)) for s in groups[g]] for f in fs] for g in "qv"}
+
+    def first(f: Any, s: Any) -> Any:
+        e = sp.diff(f, s)
+        budget.count((e,), "a first partial")
+        e = _shortest(sp, e)
+        budget.tick("simplifying a first partial")
+        return e
+
+    jac = {g: [[first(f, s) for s in groups[g]] for f in fs] for g in "qv"}
     jac["u"] = [[_shortest(sp, e) for e in row] for row in raw_fu]
+    budget.tick("simplifying the input partials")
     hess: dict[str, list[list[Any]]] = {}
     for block in BLOCKS:
         a, b = block[0], block[1]
@@ -168,7 +199,10 @@ def generate_vector_source(trees: Sequence[tuple], coords: Sequence[str],
                     e = jac[a][i][j]
                     if e == 0:
                         continue
-                    s = _shortest(sp, sp.diff(e, groups[b][k]))
+                    s = sp.diff(e, groups[b][k])
+                    budget.count((s,), "a second partial")
+                    s = _shortest(sp, s)
+                    budget.tick("simplifying a second partial")
                     if s != 0:
                         terms.append(lams[i] * s)
                 h[j][k] = sp.Add(*terms)
@@ -256,6 +290,7 @@ def generate_vector_source(trees: Sequence[tuple], coords: Sequence[str],
                     mirrors.append(f"    {name}[{k}, {j}] = {name}[{j}, {k}]")
     nonzero = [(t, e) for t, e in outputs if e != 0]
     temps, printed = _cse_lines(sp, pr, [e for _, e in nonzero])
+    budget.tick("sharing common sub-expressions")
     lines += temps
     lines += [f"    {t} = {p}" for (t, _), p in zip(nonzero, printed, strict=True)]
     lines += [f"    {t} = 0.0" for t, e in outputs if e == 0]

@@ -36,7 +36,13 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from fptmpc.engine.expression_tree import CONSTANTS, FUNCTIONS, ExpressionTree, parse_expression
+from fptmpc.engine.expression_tree import (
+    CONSTANTS,
+    FUNCTIONS,
+    ExpressionTree,
+    check_derivative_size,
+    parse_expression,
+)
 from fptmpc.engine.fields import ConfigError
 from fptmpc.engine.models import Plant
 from fptmpc.engine.registry import Param
@@ -445,6 +451,7 @@ def _validate_vector(f: Any, params: Any, units: Any, coords: Any, inputs: Any
         if n not in used:
             raise ConfigError("inputs", f"the input {n!r} is used by no expression; every "
                               f"input must act on the plant (the controller inverts ∂f/∂u)")
+    check_derivative_size(tuple(t.tree for t in trees), frozenset(known - set(params)))
     values = tuple((n, Param(n, 0.0).check(n, params[n])) for n in names)
     unit_items = tuple(_check_vector_units(units, coords_t, inputs_t, names).items())
     return _vector_class(tuple(trees), coords_t, inputs_t, names), values, unit_items
