@@ -22,6 +22,13 @@ A study file has these tables (nothing in it is evaluated as code)::
     name = "fast-loose-sharp"
     controller.A = -3.0
 
+    [plants.pendulum]            # optional: a plant defined once, used by several roles
+    kind = "expression"          # the keys a role takes: kind, f, coords, inputs,
+    f = "-(g/l)*sin(x) - c*v + u/(m*l**2)"   # params.<name>, units.<name>
+    params = { g = 9.81, l = 0.5, c = 0.2, m = 1.0 }
+    # used as  exact.plant = "pendulum"  (in [base] or a [[scenario]]), with the role's
+    # own params/units on top:  approximate.plant = "pendulum"  approximate.params.m = 1.2
+
     [store]                      # optional: what the HDF5 file keeps
                                  # (fptmpc.store.inputs.StoreOptions)
     level = "summary"            # "metrics" | "summary" (default) | "full"
@@ -29,6 +36,14 @@ A study file has these tables (nothing in it is evaluated as code)::
     float32 = false              # store trajectories as float32
 
 Expansion order: named scenarios (outermost), grid (product in file order), zip, repeat.
+
+Plant references are resolved when the study is parsed: ``<role>.plant = "NAME"`` stands
+for the keys of ``[plants.NAME]`` written in that table under ``<role>.`` (the role's own
+``params``/``units`` keys win), so the expanded scenarios, their config JSON and ids are
+those of the same study written without ``[plants]``.  A role that references a plant may
+not set kind, f, coords or inputs itself.  Axes: ``exact.params.X`` varies one role, as
+always; ``plants.NAME.params.X`` varies the shared definition: every role referencing NAME
+that does not set params.X itself.
 Every error is a ``StudyError`` (a ``ValueError``) whose text names the file, the key
 and the fix.
 """
@@ -68,7 +83,9 @@ __all__ = ["StudySpec", "ScenarioSpec", "StudyError", "load_study", "parse_study
 #: largest study file load_study reads [bytes] (1 MiB; the paper study is about 3 kB)
 MAX_STUDY_BYTES = 1 << 20
 
-_TABLES = ("study", "base", "grid", "zip", "scenario", "store")
+_TABLES = ("study", "base", "grid", "zip", "scenario", "store", "plants")
+#: keys of a [plants.NAME] table besides params.<name> and units.<name>
+_PLANT_KEYS = ("kind", "f", "coords", "inputs")
 _STORE_KEYS = ("level", "trajectory_step", "float32")
 _STUDY_KEYS = ("name", "description", "repeats")
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
@@ -131,11 +148,22 @@ class StudySpec:
     zip: dict[str, list[Any]] = field(default_factory=dict)
     named: tuple[tuple[str, dict[str, Any]], ...] = ()
     store: StoreOptions = field(default_factory=StoreOptions)
+    #: [plants.NAME] definitions (flat keys: kind, f, params.<name>, ...)
+    plants: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: per named scenario (one entry without them): role -> the plant it references
+    plant_refs: tuple[dict[str, str], ...] = ()
+    #: per named scenario: a plants.NAME.params.X axis -> the role paths it sets
+    plant_axes: tuple[dict[str, tuple[str, ...]], ...] = ()
 
     @property
     def axes(self) -> list[str]:
-        """Dotted config paths that vary across the study (grid, zip, named overrides)."""
-        out = list(self.grid) + list(self.zip)
+        """Dotted config paths that vary across the study (grid, zip, named overrides; a
+        ``plants.NAME.params.X`` axis as the role paths it sets)."""
+        out: list[str] = []
+        for k in list(self.grid) + list(self.zip):
+            targets = [t for per in self.plant_axes for t in per.get(k, ())] \
+                if k.startswith("plants.") else [k]
+            out += [t for t in targets if t not in out]
         for _, over in self.named:
             out += [k for k in over if k not in out]
         return out
@@ -193,6 +221,7 @@ class StudySpec:
         else:
             label = f"{sname}-{j:05d}"
         where = f"scenario {label} ({_describe(changes)})" if changes else label
+        changes = _plant_axis_changes(changes, self.plant_axes, i_named)
         changes["name"] = label
         cfg = _apply(self._named_config(i_named), changes, self.source, where)
         cjson = json.dumps(config_to_flat(cfg), sort_keys=True)
@@ -281,9 +310,11 @@ def parse_study(text: str, source: str = "<study>") -> StudySpec:
         raise StudyError(f"{source}: [study] repeats: must be a whole number >= 1, "
                          f"got {repeats!r}")
 
-    base = _fields(data.get("base", {}), source, "[base]")
-    grid = _axes(data.get("grid", {}), source, "[grid]")
-    zipped = _axes(data.get("zip", {}), source, "[zip]")
+    plants = _plants(data.get("plants", {}), source)
+    base_refs: dict[str, tuple[str, frozenset[str]]] = {}
+    base = _fields(data.get("base", {}), source, "[base]", plants, base_refs)
+    grid = _axes(data.get("grid", {}), source, "[grid]", plants)
+    zipped = _axes(data.get("zip", {}), source, "[zip]", plants)
     lengths = {k: len(v) for k, v in zipped.items()}
     if len(set(lengths.values())) > 1:
         listing = ", ".join(f"{k} has {n}" for k, n in lengths.items())
@@ -295,16 +326,21 @@ def parse_study(text: str, source: str = "<study>") -> StudySpec:
             raise StudyError(f"{source}: [zip] {k}: also a [grid] axis; list it in one only")
 
     store = _store_options(data.get("store", {}), source)
-    named = _named(data.get("scenario", []), source)
-    for sname, over in named:
-        for k in over:
+    named_refs: list[tuple[dict[str, tuple[str, frozenset[str]]], set[str]]] = []
+    named = _named(data.get("scenario", []), source, plants, named_refs)
+    for (sname, _), (_, written) in zip(named, named_refs, strict=True):
+        for k in written:  # the keys written there (not those a plant reference wrote)
             if k in grid or k in zipped:
                 table = "[grid]" if k in grid else "[zip]"
                 raise StudyError(f"{source}: [[scenario]] {sname}: {k} is also a {table} axis; "
                                  f"set it in one place only")
+    refs = _effective_refs(base_refs, named_refs)
+    plant_axes = _plant_axes(plants, refs, grid, zipped, named, source)
     study = StudySpec(name=name, description=description, source=source, text=text,
                       repeats=repeats, base=base, grid=grid, zip=zipped, named=named,
-                      store=store)
+                      store=store, plants=plants,
+                      plant_refs=tuple({r: n for r, (n, _) in e.items()} for e in refs),
+                      plant_axes=plant_axes if any(plant_axes) else ())
     _check_sweeps(study)
     return study
 
@@ -452,8 +488,8 @@ def _check_value(key: str, value: Any, typ: type, source: str, where: str) -> An
                 raise StudyError(f"{source}: {where} {key}: a {len(str(abs(v)))}-digit number "
                                  f"is beyond the largest float (about 1.8e308); write a "
                                  f"finite number in the field's range")
-    if key.endswith(".f") and key.split(".")[0] in PLANT_ROLES and isinstance(value, str) \
-            and value.strip():
+    if key.endswith(".f") and key.split(".")[0] in PLANT_ROLES + ("plants",) \
+            and isinstance(value, str) and value.strip():
         try:  # the expression's syntax and whitelist; its names need the plant's params
             parse_expression(value)
         except ConfigError as exc:
@@ -478,23 +514,28 @@ def _fits_float(v: int) -> bool:
     return True
 
 
-def _fields(table: Any, source: str, where: str) -> dict[str, Any]:
+def _fields(table: Any, source: str, where: str, plants: dict[str, dict[str, Any]] | None = None,
+            refs: dict[str, tuple[str, frozenset[str]]] | None = None) -> dict[str, Any]:
+    """The validated flat fields of ``table``, plant references resolved (``refs`` gets
+    role -> (plant name, the role's own keys))."""
     if not isinstance(table, dict):
         raise StudyError(f"{source}: {where} must be a table of scenario fields")
     flat = _flatten(table, source, where)
+    flat = _resolve_plants(flat, plants or {}, source, where, {} if refs is None else refs)
     for key, value in flat.items():
         typ = _check_path(key, source, where)
         _check_value(key, value, typ, source, where)
     return flat
 
 
-def _axes(table: Any, source: str, where: str) -> dict[str, list[Any]]:
+def _axes(table: Any, source: str, where: str,
+          plants: dict[str, dict[str, Any]] | None = None) -> dict[str, list[Any]]:
     if not isinstance(table, dict):
         raise StudyError(f"{source}: {where} must be a table of axes, e.g. "
                          f'"controller.A" = [-3.0, -0.3]')
     out: dict[str, list[Any]] = {}
     for key, values in _flatten(table, source, where).items():
-        typ = _check_path(key, source, where)
+        typ = _plant_axis_type(key, plants or {}, source, where)
         if not isinstance(values, list) or (typ is tuple and values and
                                             not all(isinstance(v, list) for v in values)):
             raise StudyError(f"{source}: {where} {key}: an axis is a list of values, "
@@ -533,7 +574,8 @@ def _example(typ: type) -> str:
             NameList: '["q1", "q2"]', TextOrList: '"(-k*x + u)/m"'}[typ]
 
 
-def _named(entries: Any, source: str) -> tuple[tuple[str, dict[str, Any]], ...]:
+def _named(entries: Any, source: str, plants: dict[str, dict[str, Any]] | None = None,
+           refs: list | None = None) -> tuple[tuple[str, dict[str, Any]], ...]:
     if not isinstance(entries, list):
         raise StudyError(f"{source}: scenario: write named scenarios as [[scenario]] tables")
     out: list[tuple[str, dict[str, Any]]] = []
@@ -553,7 +595,10 @@ def _named(entries: Any, source: str) -> tuple[tuple[str, dict[str, Any]], ...]:
                              f"give each scenario its own name")
         names.add(sname)
         over = {k: v for k, v in entry.items() if k != "name"}
-        out.append((sname, _fields(over, source, f"[[scenario]] {sname}")))
+        mine: dict[str, tuple[str, frozenset[str]]] = {}
+        out.append((sname, _fields(over, source, f"[[scenario]] {sname}", plants, mine)))
+        if refs is not None:
+            refs.append((mine, set(_flatten(over, source, f"[[scenario]] {sname}"))))
     return tuple(out)
 
 
@@ -568,6 +613,178 @@ def _store_options(table: Any, source: str) -> StoreOptions:
         return StoreOptions(**table)
     except ValueError as exc:
         raise StudyError(f"{source}: [store] {exc}") from None
+
+
+# ----------------------------------------------------------------------------- [plants]
+
+
+def _plants(table: Any, source: str) -> dict[str, dict[str, Any]]:
+    """The validated [plants.NAME] definitions as flat dicts (kind, f, params.<name>, ...)."""
+    if not isinstance(table, dict):
+        raise StudyError(f"{source}: [plants] must hold one table per plant, e.g. "
+                         f'[plants.pendulum] with kind = "expression" and f = "..."')
+    out: dict[str, dict[str, Any]] = {}
+    for name, defn in table.items():
+        where = f"[plants.{name}]"
+        if not _NAME_RE.match(name):
+            raise StudyError(f"{source}: {where}: a plant name is letters, digits, '-', '_' "
+                             f"or '.' (starting with a letter or digit); rename the table")
+        if not isinstance(defn, dict):
+            raise StudyError(f"{source}: plants.{name}: expected a table of plant keys (kind, "
+                             f"f, params, units, ...), got {defn!r}; write [plants.{name}]")
+        flat = _flatten(defn, source, where)
+        for key, value in flat.items():
+            head = key.split(".")[0]
+            if key in ("integrator", "u_min", "u_max"):
+                raise StudyError(f"{source}: {where} {key}: belongs to the exact role, not to "
+                                 f"the plant; set exact.{key} next to exact.plant = \"{name}\"")
+            if key == "plant":
+                raise StudyError(f"{source}: {where} plant: a plant definition cannot "
+                                 f"reference another plant; write its keys here")
+            if key not in _PLANT_KEYS and not (head in ("params", "units")
+                                               and key.count(".") == 1):
+                raise StudyError(f"{source}: {where} {key}: not a plant key; a plant takes "
+                                 f"the keys a role takes: {', '.join(_PLANT_KEYS)}, "
+                                 f"params.<name>, units.<name>{_suggest(key, _PLANT_KEYS)}")
+            typ = _check_path(f"generator.{key}", source, where)
+            _check_value(f"plants.{name}.{key}", value, typ, source, where)
+        if "kind" not in flat:
+            raise StudyError(f'{source}: {where} kind: missing; add kind = "expression" '
+                             f"(or the kind of a built-in or registered plant)")
+        out[name] = flat
+    return out
+
+
+def _resolve_plants(flat: dict[str, Any], plants: dict[str, dict[str, Any]], source: str,
+                    where: str, refs: dict[str, tuple[str, frozenset[str]]]) -> dict[str, Any]:
+    """``flat`` with each ``<role>.plant = "NAME"`` replaced by [plants.NAME]'s keys under
+    ``<role>.`` (keys the role sets itself win); ``refs`` gets role -> (NAME, own keys)."""
+    for role in PLANT_ROLES:
+        key = f"{role}.plant"
+        if key not in flat:
+            continue
+        name = flat[key]
+        if not isinstance(name, str):
+            raise StudyError(f"{source}: {where} {key}: expected the name of a [plants.NAME] "
+                             f"table as a quoted string, got {name!r}")
+        if name not in plants:
+            known = (f"the study defines {', '.join(f'[plants.{n}]' for n in plants)}"
+                     if plants else "the study defines no [plants] tables")
+            raise StudyError(f"{source}: {where} {key}: no plant {name!r}"
+                             f"{_suggest(name, plants)}; {known}: define [plants.{name}] "
+                             f"or name one of them")
+        own = frozenset(k[len(role) + 1:] for k in flat if k.startswith(role + ".")
+                        and k != key)
+        for k in _PLANT_KEYS:
+            if k in own:
+                raise StudyError(f"{source}: {where} {role}.{k}: {role} takes its {k} from "
+                                 f'[plants.{name}] ({key} = "{name}"); remove {role}.{k}, or '
+                                 f"remove {key} and write the whole plant in this table")
+        refs[role] = (name, own)
+    if not refs:
+        return flat
+    out: dict[str, Any] = {}
+    for k, v in flat.items():
+        role = k.split(".")[0]
+        if role in refs and k == f"{role}.plant":
+            for pk, pv in plants[refs[role][0]].items():
+                if pk not in refs[role][1]:
+                    out[f"{role}.{pk}"] = pv
+        else:
+            out[k] = v
+    return out
+
+
+def _effective_refs(base: dict[str, tuple[str, frozenset[str]]],
+                    named: list[tuple[dict[str, tuple[str, frozenset[str]]], set[str]]]
+                    ) -> list[dict[str, tuple[str, frozenset[str]]]]:
+    """Per named scenario (one entry without them): role -> (plant, the role's own keys),
+    [base]'s references updated by the scenario's (one that sets kind or f drops it)."""
+    if not named:
+        return [dict(base)]
+    out = []
+    for refs, keys in named:
+        eff = {}
+        for role in PLANT_ROLES:
+            if role in refs:
+                eff[role] = refs[role]
+            elif role in base and not any(f"{role}.{k}" in keys for k in _PLANT_KEYS):
+                own = {k[len(role) + 1:] for k in keys if k.startswith(role + ".")}
+                eff[role] = (base[role][0], base[role][1] | own)
+        out.append(eff)
+    return out
+
+
+def _plant_axis_type(key: str, plants: dict[str, dict[str, Any]], source: str,
+                     where: str) -> type:
+    """The value type of an axis: ``plants.NAME.params.X`` (float) or a scenario field."""
+    parts = key.split(".")
+    if len(parts) == 2 and parts[0] in PLANT_ROLES and parts[1] == "plant":
+        raise StudyError(f"{source}: {where} {key}: a plant reference cannot be an axis; "
+                         f"write one [[scenario]] per plant ({key} = \"a\" in one, \"b\" in "
+                         f"the other)")
+    if parts[0] != "plants":
+        return _check_path(key, source, where)
+    if len(parts) != 4 or parts[2] != "params" or not parts[3]:
+        raise StudyError(f"{source}: {where} {key}: an axis over a shared plant is "
+                         f"plants.NAME.params.X (a parameter); to vary one role only, use "
+                         f"<role>.params.X")
+    if parts[1] not in plants:
+        known = ", ".join(plants) or "none"
+        raise StudyError(f"{source}: {where} {key}: no [plants.{parts[1]}] table"
+                         f"{_suggest(parts[1], plants)}; the study's plants: {known}")
+    return float
+
+
+def _plant_axes(plants: dict[str, dict[str, Any]],
+                refs: list[dict[str, tuple[str, frozenset[str]]]], grid: dict[str, list[Any]],
+                zipped: dict[str, list[Any]], named: tuple[tuple[str, dict[str, Any]], ...],
+                source: str) -> tuple[dict[str, tuple[str, ...]], ...]:
+    """Per named scenario: each plants.NAME.params.X axis -> the role paths it sets (the
+    roles referencing NAME that do not set params.X themselves); refused if it would
+    change nothing or a role path it sets is also set elsewhere."""
+    out: list[dict[str, tuple[str, ...]]] = [{} for _ in refs]
+    for table, axes in (("[grid]", grid), ("[zip]", zipped)):
+        for key in axes:
+            if not key.startswith("plants."):
+                continue
+            _, name, _, param = key.split(".")
+            defn = plants[name]
+            if defn.get("kind") == "expression" and isinstance(defn.get("f"), str) and \
+                    defn["f"].strip() and param not in parse_expression(defn["f"]).params:
+                raise StudyError(f"{source}: {table} {key}: plants.{name}.f uses no "
+                                 f"parameter {param!r}, so this axis would change nothing")
+            for i, eff in enumerate(refs):
+                targets = tuple(f"{role}.params.{param}" for role, (n, own) in eff.items()
+                                if n == name and f"params.{param}" not in own)
+                for t in targets:
+                    if t in grid or t in zipped:
+                        raise StudyError(f"{source}: {table} {key}: also sets {t}, which is "
+                                         f"set elsewhere in the study; set it in one place")
+                if targets:
+                    out[i][key] = targets
+            if not any(key in per for per in out):
+                raise StudyError(f"{source}: {table} {key}: no role uses [plants.{name}] "
+                                 f"without setting params.{param} itself, so this axis would "
+                                 f'change nothing; reference it (exact.plant = "{name}") or '
+                                 f"sweep <role>.params.{param}")
+    return tuple(out)
+
+
+def _plant_axis_changes(changes: dict[str, Any],
+                        plant_axes: tuple[dict[str, tuple[str, ...]], ...],
+                        i_named: int) -> dict[str, Any]:
+    """``changes`` with each plants.NAME.params.X axis replaced by the role paths it sets."""
+    if not plant_axes:
+        return dict(changes)
+    targets = plant_axes[i_named]
+    out: dict[str, Any] = {}
+    for k, v in changes.items():
+        if k.startswith("plants."):
+            out.update({t: v for t in targets.get(k, ())})
+        else:
+            out[k] = v
+    return out
 
 
 def _describe(changes: dict[str, Any]) -> str:

@@ -108,6 +108,11 @@ def study_overview(study: Any, *, configs: int = 3, workers: int = 2,
         "scenarios": n, "configurations": n_configs, "repeats": study.repeats,
         "named": [name for name, _ in study.named], "axes": axes,
         "named_overrides": sorted({k for _, over in study.named for k in over}),
+        "plants": {name: {"kind": defn.get("kind"), "f": defn.get("f"),
+                          "used_by": [r for r in ("exact", "approximate", "generator")
+                                      if any(refs.get(r) == name
+                                             for refs in getattr(study, "plant_refs", ()))]}
+                   for name, defn in getattr(study, "plants", {}).items()},
         "store": {"level": study.store.level, "trajectory_step": study.store.trajectory_step,
                   "float32": study.store.float32},
         "configs": shown,
@@ -167,6 +172,10 @@ def _render(o: dict[str, Any]) -> str:
         lines.append(f"named scenarios ({len(o['named'])}): {', '.join(o['named'])}")
         if o["named_overrides"]:
             lines.append(f"  they set: {', '.join(o['named_overrides'])}")
+    for name, pl in o.get("plants", {}).items():
+        f = f" f = {json.dumps(pl['f'])}" if pl["f"] else ""
+        used = ", ".join(pl["used_by"]) or "no role"
+        lines.append(f"plant {name}: kind {pl['kind']}{f}; used by {used}")
     st = o["store"]
     step = "dt_h" if st["trajectory_step"] is None else f"{st['trajectory_step']:g} s"
     lines.append(f"store: level {st['level']}, trajectory step {step}, "
