@@ -135,3 +135,156 @@ def test_normal_plants_generate_the_same_code():
                                     ("q1_dot", "q2_dot"), TwoLinkArm.INPUTS,
                                     tuple(p.name for p in TwoLinkArm.PARAMS), title=title)
     assert hashlib.sha256(src.encode()).hexdigest()[:16] == "a6b8fd3d934a1f96"
+
+
+# ----------------------------------------------------------------------------- [plants]
+
+PEND = '"-(g/l)*sin(x) - c*v + u/(m*l**2)"'
+UNITS = '{ x = "rad", u = "N m", g = "m/s^2", l = "m", c = "1/s", m = "kg" }'
+OLD_WAY = f"""
+[study]
+name = "p"
+[base]
+T = 1.0
+[base.exact]
+kind = "expression"
+f = {PEND}
+params = {{ g = 9.81, l = 0.5, c = 0.2, m = 1.0 }}
+units = {UNITS}
+[base.approximate]
+kind = "expression"
+f = {PEND}
+params = {{ g = 9.81, l = 0.6, c = 0.3, m = 1.25 }}
+units = {UNITS}
+[base.generator]
+kind = "expression"
+f = {PEND}
+params = {{ g = 9.81, l = 0.5, c = 0.2, m = 1.0 }}
+units = {UNITS}
+[grid]
+"exact.params.c" = [0.1, 0.4]
+"""
+SHARED = f"""
+[study]
+name = "p"
+[plants.pendulum]
+kind = "expression"
+f = {PEND}
+params = {{ g = 9.81, l = 0.5, c = 0.2, m = 1.0 }}
+units = {UNITS}
+[base]
+T = 1.0
+exact.plant = "pendulum"
+generator.plant = "pendulum"
+[base.approximate]
+plant = "pendulum"
+params = {{ l = 0.6, c = 0.3, m = 1.25 }}
+[grid]
+"exact.params.c" = [0.1, 0.4]
+"""
+
+
+def _one_line(text: str, *needles: str) -> str:
+    with pytest.raises(StudyError) as info:
+        parse_study(text, source="s.toml").expand()
+    msg = str(info.value)
+    assert "\n" not in msg, msg
+    for n in needles:
+        assert n in msg, msg
+    return msg
+
+
+def test_a_shared_plant_gives_the_configs_and_ids_of_the_study_written_out():
+    old, new = parse_study(OLD_WAY).expand(), parse_study(SHARED).expand()
+    assert [s.config_json for s in old] == [s.config_json for s in new]
+    assert [s.id for s in old] == [s.id for s in new]
+    assert parse_study(SHARED).axes == parse_study(OLD_WAY).axes == ["exact.params.c"]
+    assert new[1].config.exact.params["c"] == 0.4 and new[1].config.approximate.params["m"] == 1.25
+
+
+def test_the_pendulum_study_file_is_the_old_one():
+    from pathlib import Path
+
+    from fptmpc.studies.spec import load_study
+
+    root = Path(__file__).resolve().parents[1]
+    new = load_study(root / "studies" / "pendulum.toml")
+    assert set(new.plants) == {"pendulum"}
+    assert new.plant_refs == ({"exact": "pendulum", "approximate": "pendulum",
+                               "generator": "pendulum"},)
+    cfg = new.expand()[0].config
+    assert (cfg.approximate.params["l"], cfg.generator.params["l"], cfg.exact.params["l"]) == \
+        (0.6, 0.55, 0.5)
+
+
+def test_an_axis_over_the_shared_plant_sets_every_role_that_does_not_set_it_itself():
+    text = SHARED.replace('"exact.params.c" = [0.1, 0.4]',
+                          '"plants.pendulum.params.c" = [0.1, 0.4]')
+    study = parse_study(text)
+    assert study.axes == ["exact.params.c", "generator.params.c"]
+    s = study.expand()
+    assert [(x.config.exact.params["c"], x.config.generator.params["c"],
+             x.config.approximate.params["c"]) for x in s] == [(0.1, 0.1, 0.3), (0.4, 0.4, 0.3)]
+    _one_line(text.replace('params.c" = [0.1', 'params.k" = [0.1'),
+              "[grid] plants.pendulum.params.k: plants.pendulum.f uses no parameter 'k'")
+    _one_line(text + '"exact.params.c" = [1.0, 2.0]\n', "also sets exact.params.c")
+    _one_line(text.replace('"plants.pendulum.params.c"', '"plants.pendel.params.c"'),
+              "no [plants.pendel] table (did you mean pendulum?)")
+    _one_line(text.replace('"plants.pendulum.params.c"', '"exact.plant"').replace(
+        "[0.1, 0.4]", '["pendulum", "other"]'), "exact.plant: a plant reference cannot be an axis")
+
+
+def test_a_named_scenario_may_reference_a_plant_and_a_grid_sweep_its_role():
+    text = SHARED + """
+[plants.duff]
+kind = "expression"
+f = "(-k*x - b*v + u)/m"
+params = { k = 100.0, b = 1.0, m = 1.0 }
+[[scenario]]
+name = "pend"
+[[scenario]]
+name = "duff"
+exact.plant = "duff"
+exact.params.b = 2.0
+"""
+    study = parse_study(text)
+    s = study.expand()
+    assert len(s) == 4 and s[2].config.exact.f == "(-k*x - b*v + u)/m"
+    assert s[3].config.exact.params["b"] == 2.0 and s[3].config.exact.params["c"] == 0.4
+    assert study.plant_refs[1]["exact"] == "duff"
+
+
+@pytest.mark.parametrize("edit,needles", [
+    (lambda t: t.replace('exact.plant = "pendulum"', 'exact.plant = "pendel"'),
+     ("[base] exact.plant: no plant 'pendel' (did you mean pendulum?)", "[plants.pendulum]")),
+    (lambda t: t.replace('exact.plant = "pendulum"', 'exact.plant = "pendulum"\nexact.f = "u"'),
+     ('[base] exact.f: exact takes its f from [plants.pendulum]', "remove exact.f")),
+    (lambda t: t.replace('exact.plant = "pendulum"',
+                         'exact.plant = "pendulum"\nexact.kind = "duffing"'),
+     ("[base] exact.kind: exact takes its kind from [plants.pendulum]",)),
+    (lambda t: t.replace("[plants.pendulum]\n", "[plants.pendulum]\nintegrator = \"rk4\"\n"),
+     ("[plants.pendulum] integrator: belongs to the exact role", "set exact.integrator")),
+    (lambda t: t.replace("[plants.pendulum]\n", "[plants.pendulum]\nmass = 1.0\n"),
+     ("[plants.pendulum] mass: not a plant key", "params.<name>")),
+    (lambda t: t.replace('kind = "expression"\nf = ', 'f = '),
+     ('[plants.pendulum] kind: missing; add kind = "expression"',)),
+    (lambda t: t.replace(PEND, '"u + x[0]"', 1),
+     ("[plants.pendulum] plants.pendulum.f: ", "a subscript")),
+    (lambda t: t.replace('exact.plant = "pendulum"', "exact.plant = 3"),
+     ("[base] exact.plant: expected the name of a [plants.NAME] table",)),
+])
+def test_bad_plant_definitions_and_references_are_one_line(edit, needles):
+    _one_line(edit(SHARED), *needles)
+
+
+def test_a_reference_without_any_plants_table_says_so():
+    _one_line(OLD_WAY.replace('[base.exact]\nkind = "expression"', '[base.exact]\nplant = "p"'),
+              "no plant 'p'", "the study defines no [plants] tables")
+
+
+def test_show_lists_the_plants():
+    from fptmpc.cli.show import _render, study_overview
+
+    o = study_overview(parse_study(SHARED))
+    assert o["plants"]["pendulum"]["used_by"] == ["exact", "approximate", "generator"]
+    assert "plant pendulum: kind expression f = " in _render(o)
