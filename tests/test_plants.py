@@ -15,6 +15,7 @@ import pytest
 
 from fptmpc import engine
 from fptmpc.engine.closed_loop import run_scenario
+from fptmpc.store.read import text
 from fptmpc.studies.spec import StudyError, parse_study
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -156,12 +157,12 @@ def test_the_pendulum_study_runs_end_to_end_through_the_cli(tmp_path):
         for role in ("exact", "approximate", "generator"):
             for name, unit in expected.items():
                 assert params[f"{role}.params.{name}"].attrs["units"] == unit
-            assert params[f"{role}.f"][0].decode() == PENDULUM
+            assert text(params[f"{role}.f"], 0) == PENDULUM
             assert not any(k.startswith(f"{role}.params.") and k.split(".")[-1] in "kb"
                            for k in params)   # no Duffing names for a pendulum
         assert params["cost.A_x"].attrs["units"] == "rad"
         assert params["solver.u_ini"].attrs["units"] == "N m"
-        status = [s.decode() for s in f["scenarios/status"][:]]
+        status = list(text(f["scenarios/status"]))
         assert status == ["ok"] * 6
         rms = f["scenarios/metrics/rms_realized_nominal"][:]
         assert np.all(np.isfinite(rms)) and np.all(rms < 0.1)
