@@ -28,6 +28,8 @@ import numpy as np
 
 from fptmpc.store.format import (
     ARRAY_META,
+    COORD_METRICS,
+    INPUT_METRICS,
     INTEGER_ARRAYS,
     LEVEL_OF_ARRAY,
     LEVELS,
@@ -38,7 +40,10 @@ from fptmpc.store.format import (
     SCHEMA_VERSION,
     STATUSES,
     absent_optional,
+    cf_units,
     from_stored,
+    per_coord_metric,
+    plant_units,
     reader_units,
 )
 from fptmpc.store.health import DamagedFile
@@ -53,7 +58,10 @@ _ROW_FIELDS = ("id", "name", "status", "reason", "repeat", "diverged_step", "wal
                "group", "row")
 #: datasets of an /arrays/g{g} group that are bookkeeping or coordinates, not results
 _GROUP_META = ("scenario_index", "scenario", "time", "step", "horizon", "grid_point",
-               "control", "iteration", "eigen_index")
+               "control", "iteration", "eigen_index", "coord", "input", "coord_units",
+               "input_units")
+#: d > 1: the coordinate variables along ``coord``/``input`` and their unit variables
+_AXIS_META = ("coord", "input", "coord_units", "input_units")
 #: schema 1 plant parameters were <role>.<name>; schema 2 (and the config) <role>.params.<name>
 _V1_PLANT_PARAMS = ("m", "k", "l", "b", "mu")
 #: schema 1 dimension labels -> schema 2 dimension names
@@ -125,6 +133,7 @@ class Study:
         self.version = schema_version(self._file, self.path or "file object")
         self.level = file_level(self._file)
         self._columns: dict[str, np.ndarray] = {}
+        self._per_coord_cache: dict[str, tuple[str, int]] | None = None
         self._table_checked = False
         self._name_index: dict[str, int] | None = None
         self._id_index: dict[str, int] | None = None
@@ -227,9 +236,53 @@ class Study:
     def metric_names(self) -> list[str]:
         """Metric names stored under /scenarios/metrics, in engine.result.METRIC_NAMES
         order (unknown ones last, sorted)."""
-        names = [m for m in self._file["scenarios/metrics"].keys() if m != "scenario"]
+        mgrp = self._file["scenarios/metrics"]
+        names = [m for m in mgrp.keys() if m != "scenario" and m not in _AXIS_META
+                 and m not in self._per_coord_stored()]
         rank = {m: i for i, m in enumerate(METRIC_META)}
-        return sorted(names, key=lambda m: (rank.get(m, len(rank)), m))
+        return sorted(names, key=lambda m: (rank.get(m, len(rank)), m)) + \
+            list(self._per_coord_columns())
+
+    @property
+    def coords(self) -> list[str]:
+        """The plant's coordinate names of a d > 1 study (the ``coord`` dimension),
+        ``[]`` for a d = 1 study (its files have no such dimension)."""
+        mgrp = self._file["scenarios/metrics"]
+        if "coord" in mgrp:
+            return [_label(v) for v in mgrp["coord"][:]]
+        for grp in self._file.get("arrays", {}).values():
+            if "coord" in grp:
+                return [_label(v) for v in grp["coord"][:]]
+        return []
+
+    def _per_coord_stored(self) -> dict[str, tuple[str, str]]:
+        """d > 1: stored per-coordinate metric variable -> (metric, its dimension)."""
+        mgrp = self._file["scenarios/metrics"]
+        out = {}
+        for m in (*COORD_METRICS, *INPUT_METRICS):
+            name, dim = per_coord_metric(m)
+            if name in mgrp and dim in mgrp:
+                out[name] = (m, dim)
+        return out
+
+    def _per_coord_columns(self) -> dict[str, tuple[str, int]]:
+        """d > 1: table column ``<metric>[<coord>]`` -> (stored variable, index along its
+        ``coord``/``input`` dimension), coordinate by coordinate as
+        engine.result.metric_names orders them."""
+        if self._per_coord_cache is None:
+            mgrp = self._file["scenarios/metrics"]
+            stored = self._per_coord_stored()
+            out: dict[str, tuple[str, int]] = {}
+            for dim in ("coord", "input"):
+                if dim not in mgrp:
+                    continue
+                labels = [_label(v) for v in mgrp[dim][:]]
+                for j, c in enumerate(labels):
+                    for name, (m, d) in stored.items():
+                        if d == dim:
+                            out[f"{m}[{c}]"] = (name, j)
+            self._per_coord_cache = out
+        return self._per_coord_cache
 
     # ------------------------------------------------------------------ table
     def column(self, key: str) -> np.ndarray:
@@ -237,6 +290,15 @@ class Study:
         dotted path (``"cost.A_x"``) or a metric (``"rms_realized_nominal"``); prefix
         ``"params/"`` or ``"metrics/"`` to be explicit (``"metrics/wall_time_s"``).
         Read once and cached; strings come back as ``str`` objects."""
+        per = self._per_coord_columns().get(key[len("metrics/"):] if
+                                            key.startswith("metrics/") else key)
+        if per is not None and key not in self._columns:
+            ds = self._file[f"scenarios/metrics/{per[0]}"]
+            if ds.ndim != 2 or ds.shape[0] != len(self) or per[1] >= ds.shape[1]:
+                where = self.path or "file object"
+                raise DamagedFile(f"{where} is damaged: {ds.name} has shape {ds.shape}; "
+                                  f"`fptmpc check {where}` reports what is readable")
+            self._columns[key] = np.asarray(ds[:, per[1]], dtype=np.float64)
         if key not in self._columns:
             ds = self._dataset(key)
             if not self._table_checked:  # once, at the first column read (the open stays
@@ -296,7 +358,15 @@ class Study:
         return self.column(f"metrics/{metric}")
 
     def units(self, column: str) -> str:
-        """CF units of a table column ("" for text columns)."""
+        """CF units of a table column ("" for text columns; a per-coordinate metric
+        ``m[q1]`` in the unit of its coordinate or input)."""
+        per = self._per_coord_columns().get(column.removeprefix("metrics/"))
+        if per is not None:
+            m, dim = self._per_coord_stored()[per[0]]
+            mgrp = self._file["scenarios/metrics"]
+            unit = _label(mgrp[f"{dim}_units"][per[1]]) if f"{dim}_units" in mgrp else ""
+            return cf_units(plant_units(METRIC_META[m][0], {"x": unit, "u": unit}
+                                        if unit else None))
         return reader_units(_attr_str(self._dataset(column).attrs.get("units", "")))
 
     def to_dataframe(self):
@@ -353,13 +423,22 @@ class Study:
             for key, values in self.table.items():
                 if key == "name":
                     continue
-                ds = self._dataset(key)
                 variables[key.replace("metrics/", "metrics.")] = xr.Variable(
-                    ("scenario",), values, attrs=_cf_attrs(ds))
+                    ("scenario",), values, attrs=self._column_attrs(key))
             out = xr.Dataset(variables, coords={"scenario": ("scenario", names)})
             out.attrs.update(self._dataset_attrs())
             return out
         return self._group_xarray(int(group))
+
+    def _column_attrs(self, key: str) -> dict[str, str]:
+        """units/long_name of a table column (a per-coordinate metric: its own unit)."""
+        name = key.removeprefix("metrics/")
+        per = self._per_coord_columns().get(name)
+        if per is None:
+            return _cf_attrs(self._dataset(key))
+        ds = self._file[f"scenarios/metrics/{per[0]}"]
+        return {"units": self.units(key),
+                "long_name": f"{_attr_str(ds.attrs.get('long_name', name))} {name}"}
 
     def _dataset_attrs(self) -> dict[str, Any]:
         keep = ("study_name", "schema", "schema_version", "store_level", "created",
@@ -385,6 +464,11 @@ class Study:
         variables: dict[str, Any] = {}
         for name, ds in grp.items():
             if not isinstance(ds, h5py.Dataset) or name in ("scenario", "scenario_index"):
+                continue
+            if name in _AXIS_META:  # d > 1: the coordinate/input names and units (text)
+                dim = name.removesuffix("_units")
+                coords[name] = ((dim,), np.array([_label(v) for v in ds[:]], dtype=object),
+                                _cf_attrs(ds))
                 continue
             if ds.is_scale:
                 coords[name] = ((name,), ds[:], _cf_attrs(ds))
@@ -414,7 +498,7 @@ class Study:
                                          attrs=_cf_attrs(self._dataset(key)))
         for m in self.metric_names:
             variables[f"metrics.{m}"] = xr.Variable(("scenario",), self.metric_column(m)[index],
-                                                    attrs=_cf_attrs(self._dataset(f"metrics/{m}")))
+                                                    attrs=self._column_attrs(f"metrics/{m}"))
         out = xr.Dataset(variables, coords=coords)
         out.attrs.update(self._dataset_attrs())
         out.attrs.update({k: _scalar(v) for k, v in grp.attrs.items()})
@@ -515,6 +599,11 @@ class Study:
     def __repr__(self) -> str:
         return (f"Study({self.path or '<file object>'}, name={self.name!r}, {len(self)} "
                 f"scenarios, store level {self.level})")
+
+
+def _label(v: Any) -> str:
+    """A coordinate/input name or unit read from a text coordinate."""
+    return v.decode() if isinstance(v, bytes) else str(v)
 
 
 def _cf_attrs(ds: h5py.Dataset) -> dict[str, str]:

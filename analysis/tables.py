@@ -202,6 +202,8 @@ def figure_metrics(study: Study) -> tuple[list[str], list[str]]:
     scenario (e.g. a saturation share of 0 without actuator limits)."""
     shown, timing, constant = [], [], []
     for m in study.metric_names:
+        if "[" in m:  # d > 1: per-coordinate copies stay in the table, not the figure
+            continue
         v = study.metric_column(m).astype(float)
         v = v[np.isfinite(v)]
         if m in TIMING_METRICS:
@@ -280,7 +282,8 @@ def plot_metric_grid(study: Study, metrics: list[str] | None = None, *,
     if metrics is None:
         metrics, notes = figure_metrics(study)
         if not metrics:  # every metric constant or timing: draw them anyway
-            metrics = [m for m in study.metric_names if m not in TIMING_METRICS] or \
+            metrics = [m for m in study.metric_names
+                       if m not in TIMING_METRICS and "[" not in m] or \
                 study.metric_names
     for m in metrics:
         if m not in study.metric_names:

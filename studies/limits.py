@@ -199,7 +199,8 @@ def _file_bytes(shapes: dict, values: dict, options: Any, table: int) -> int:
         if options.level == "summary" else 1
     dims = group_dims(shapes, options.level, k)
     return table + sum(var_bytes(v, dims) for v in row_variables(options.level,
-                                                                  options.float32))
+                                                                  options.float32,
+                                                                  d=dims.d))
 
 
 def study_size(study: Any, options: Any = None) -> StudySize:

@@ -58,6 +58,7 @@ from fptmpc.engine.config import (
     field_declaration,
     field_paths,
     is_plant_path,
+    plant_coordinates,
 )
 from fptmpc.engine.expression_tree import parse_expression
 from fptmpc.store.inputs import StoreOptions, scenario_id
@@ -594,21 +595,23 @@ _SHAPE_KEYS = ("kind", "f", "coords", "inputs")
 
 
 def check_store_level(study: StudySpec, options: StoreOptions | None = None) -> None:
-    """Refuse (StudyError naming ``[store] level``) a study of plants with d > 1
-    coordinates at a store level that keeps arrays ("summary", "full"): the study file has
-    no coordinate/input dimensions yet, only its scenario table ("metrics") holds such a
-    study.  ``options`` (default: the study's own [store]) is what the file will use."""
+    """Refuse (StudyError naming ``[store] level``) a study whose scenarios have plants of
+    different coordinates (names or number) with one of them d > 1, at a store level that
+    keeps arrays ("summary", "full"): a study file labels its ``coord``/``input``
+    dimensions once.  ``options`` (default: the study's own [store]) is what the file will
+    use."""
     level = (options or study.store).level
     if level == "metrics":
         return
     swept = any(k.rsplit(".", 1)[-1] in _SHAPE_KEYS for k in study.axes)
-    if swept:
-        configs = (sc.config for sc in study.iter_scenarios())
-    else:
-        configs = (study._named_config(i) for i in range(max(1, len(study.named))))
+    configs = (sc.config for sc in study.iter_scenarios()) if swept else \
+        (study._named_config(i) for i in range(max(1, len(study.named))))
+    seen: dict[tuple, str] = {}
     for cfg in configs:
-        if cfg.d > 1:
-            raise StudyError(f"{study.source}: [store] level = {level!r}: the "
-                             f"{cfg.exact.kind} plant has {cfg.d} coordinates, and a study "
-                             f"file keeps the arrays of one-coordinate plants only so far; set "
-                             f"[store] level = \"metrics\" (or run with --store metrics)")
+        seen.setdefault(plant_coordinates(cfg), cfg.exact.kind)
+    if len(seen) > 1 and any(len(c) > 1 for c, _ in seen):
+        listing = "; ".join(f"{kind}: {', '.join(c)}" for (c, _), kind in seen.items())
+        raise StudyError(f"{study.source}: [store] level = {level!r}: the scenarios' plants "
+                         f"have different coordinates ({listing}), and a study file names "
+                         f"its coordinates once; split the study by plant, or set [store] "
+                         f"level = \"metrics\" (or run with --store metrics)")

@@ -35,7 +35,8 @@ __all__ = ["SCHEMA", "SCHEMA_VERSION", "READABLE_VERSIONS", "LEVELS", "FINISHED"
            "cf_units", "plant_units", "var_shape", "reduce_result", "var_bytes",
            "reduce_array", "reduce_block", "INTEGER_ARRAYS", "to_stored", "from_stored",
            "absent_optional", "decode_text", "encode_text", "cf_unit_comment", "TIME_UNITS",
-           "TIME_CALENDAR", "reader_units"]
+           "TIME_CALENDAR", "reader_units", "COORD_AXIS", "INPUT_AXIS", "COORD_METRICS",
+           "INPUT_METRICS", "per_coord_metric", "var_dims"]
 
 SCHEMA = "fptmpc-study"
 SCHEMA_VERSION = 3
@@ -128,7 +129,41 @@ DIM_META: dict[str, tuple[str, str]] = {
     "iteration": ("1", "solver iterate number (0 = starting point)"),
     "eigen_index": ("1", "eigenvalue index (1 = smallest)"),
     "run": ("1", "run number (0 = the run that created the file)"),
+    "coord": ("", "plant coordinate name (d > 1 only)"),
+    "input": ("", "plant input name (d > 1 only)"),
 }
+
+#: arrays that get a trailing ``coord`` dimension for a plant of d > 1 coordinates
+#: (engine.result.COORD_ARRAYS); a d = 1 file has no ``coord`` dimension
+COORD_AXIS = ("x_nominal", "x_optimized", "x_realized", "v_realized", "acc_desired",
+              "acc_deformed", "acc_realized", "x_plan")
+#: arrays that get a trailing ``input`` dimension for d > 1 (engine.result.INPUT_ARRAYS)
+INPUT_AXIS = ("force", "force_requested", "u_plan")
+#: metrics with a per-coordinate copy for d > 1 (engine.result.COORD_METRICS), stored in
+#: /scenarios/metrics as ``<metric>_per_coord`` of dimensions (scenario, coord)
+COORD_METRICS = ("rms_realized_nominal", "rms_optimized_nominal", "rms_realized_optimized",
+                 "max_abs_realized_nominal", "max_abs_optimized_nominal",
+                 "max_abs_realized_optimized")
+#: metrics with a per-input copy (engine.result.INPUT_METRICS): ``<metric>_per_input``,
+#: dimensions (scenario, input)
+INPUT_METRICS = ("max_abs_force", "rms_force")
+
+
+def per_coord_metric(metric: str) -> tuple[str, str]:
+    """(stored variable name, its second dimension) of the per-coordinate copies of
+    ``metric`` (one of COORD_METRICS or INPUT_METRICS)."""
+    return (f"{metric}_per_coord", "coord") if metric in COORD_METRICS else \
+        (f"{metric}_per_input", "input")
+
+
+def var_dims(name: str, dims: tuple[str, ...], d: int) -> tuple[str, ...]:
+    """``dims`` of array ``name`` (ARRAY_META) for a plant of ``d`` coordinates: a
+    trailing ``coord``/``input`` dimension for d > 1, unchanged for d = 1."""
+    if d > 1 and name in COORD_AXIS:
+        return (*dims, "coord")
+    if d > 1 and name in INPUT_AXIS:
+        return (*dims, "input")
+    return dims
 
 #: the lowest level at which each result array (or its reduction) is stored
 LEVEL_OF_ARRAY: dict[str, str] = {
@@ -267,6 +302,14 @@ class GroupDims:
     iteration: int
     eigen_index: int
     k: int
+    #: number of plant coordinates / inputs for d > 1 (0: a d = 1 group, no such dimension)
+    coord: int = 0
+    input: int = 0
+
+    @property
+    def d(self) -> int:
+        """Number of plant coordinates (1 for a group without a ``coord`` dimension)."""
+        return self.coord or 1
 
     def size(self, dim: str) -> int:
         return int(getattr(self, dim))
@@ -283,23 +326,26 @@ def group_dims(shapes: dict[str, tuple[int, ...]], level: str, k: int) -> GroupD
     """Dimension sizes from engine.result.result_shapes(cfg) at ``level`` (sampling k)."""
     S1 = shapes["t"][0]
     S = shapes["force"][0]
-    H, N = shapes["x_plan"]
+    H, N = shapes["x_plan"][:2]
     if level == "summary":
         S1, S = -(-S1 // k), -(-S // k)
+    xr, force = shapes["x_realized"], shapes["force"]
     return GroupDims(time=S1, step=S, horizon=H, grid_point=N, control=shapes["u_plan"][1],
                      iteration=shapes["grad_norm"][1], eigen_index=shapes["jtj_eigenvalues"][1],
-                     k=k if level == "summary" else 1)
+                     k=k if level == "summary" else 1,
+                     coord=xr[1] if len(xr) > 1 else 0, input=force[1] if len(force) > 1 else 0)
 
 
 def _traj_dtype(float32: bool) -> str:
     return "float32" if float32 else "float64"
 
 
-def row_variables(level: str, float32: bool = False, nominal_per_row: bool = False
-                  ) -> list[VarSpec]:
+def row_variables(level: str, float32: bool = False, nominal_per_row: bool = False,
+                  d: int = 1) -> list[VarSpec]:
     """Variables stored per scenario row in an /arrays group at ``level`` (empty for
     "metrics").  ``nominal_per_row``: the group's scenarios differ in their nominal, so
-    x_nominal is stored per row instead of once per group."""
+    x_nominal is stored per row instead of once per group.  ``d``: the plant's number of
+    coordinates (d > 1: a trailing ``coord``/``input`` dimension, see :func:`var_dims`)."""
     if level == "metrics":
         return []
     out: list[VarSpec] = []
@@ -308,6 +354,7 @@ def row_variables(level: str, float32: bool = False, nominal_per_row: bool = Fal
         if name == "x_nominal" and not nominal_per_row:
             continue
         units, long_name, dims = ARRAY_META[name]
+        dims = var_dims(name, dims, d)
         if level == "summary":
             out.append(VarSpec(name, dims, units, f"{long_name}, sampled", traj, name, "sample"))
         else:
@@ -315,7 +362,8 @@ def row_variables(level: str, float32: bool = False, nominal_per_row: bool = Fal
     if level == "full":
         for name in ("x_plan", "u_plan", "grad_norm", "jtj_eigenvalues", *HORIZON_SCALARS):
             units, long_name, dims = ARRAY_META[name]
-            out.append(VarSpec(name, dims, units, long_name, _stored_dtype(name), name))
+            out.append(VarSpec(name, var_dims(name, dims, d), units, long_name,
+                               _stored_dtype(name), name))
         return out
     out += [
         VarSpec("final_grad_norm", ("horizon",), "1",
@@ -338,16 +386,17 @@ def _stored_dtype(name: str) -> str:
     return INTEGER_ARRAYS[name][0] if name in INTEGER_ARRAYS else "float64"
 
 
-def group_variables(level: str, float32: bool = False, nominal_per_row: bool = False
-                    ) -> list[VarSpec]:
-    """Variables stored once per /arrays group (no scenario dimension)."""
+def group_variables(level: str, float32: bool = False, nominal_per_row: bool = False,
+                    d: int = 1) -> list[VarSpec]:
+    """Variables stored once per /arrays group (no scenario dimension); ``d`` as for
+    :func:`row_variables`."""
     if level == "metrics":
         return []
     out = [VarSpec("t_horizon", ("horizon",), *ARRAY_META["t_horizon"][:2], "float64",
                    "t_horizon", per_row=False)]
     if not nominal_per_row:
         units, long_name, dims = ARRAY_META["x_nominal"]
-        out.append(VarSpec("x_nominal", dims, units,
+        out.append(VarSpec("x_nominal", var_dims("x_nominal", dims, d), units,
                            f"{long_name}, equal for every scenario of the group"
                            + (", sampled" if level == "summary" else ""),
                            _traj_dtype(float32), "x_nominal",
@@ -421,7 +470,8 @@ def reduce_result(res: Any, cfg: Any, options: Any) -> Any:
         return res
     k = decimation(cfg.dt, options.trajectory_step, cfg.dt_h)
     arrays = {spec.name: to_stored(spec, reduce_array(spec, res.arrays[spec.source], k))
-              for spec in row_variables(options.level, options.float32, nominal_per_row=True)}
+              for spec in row_variables(options.level, options.float32, nominal_per_row=True,
+                                        d=int(getattr(cfg, "d", 1)))}
     arrays["t"] = np.asarray(res.arrays["t"], dtype=np.float64)[::k].copy()
     arrays["t_horizon"] = np.asarray(res.arrays["t_horizon"], dtype=np.float64).copy()
     return ScenarioResult(res.status, res.reason, res.diverged_step, arrays, dict(res.metrics),

@@ -27,7 +27,9 @@ import h5py
 import numpy as np
 
 from fptmpc.store.format import (
+    COORD_METRICS,
     DIM_META,
+    INPUT_METRICS,
     INTEGER_ARRAYS,
     METRIC_META,
     REASON_BYTES,
@@ -40,6 +42,7 @@ from fptmpc.store.format import (
     coordinate_values,
     encode_text,
     group_variables,
+    per_coord_metric,
     plant_units,
     row_variables,
     var_shape,
@@ -47,7 +50,8 @@ from fptmpc.store.format import (
 
 __all__ = ["LIBVER", "GZIP", "CHUNK_TARGET", "CHUNK_MAX", "AUTO_COMPRESSED", "VLEN",
            "CONVENTIONS", "Text", "ParamColumn", "RUN_FIELDS", "create_table", "create_group",
-           "create_runs", "chunks_for", "is_strlen", "text_column"]
+           "create_runs", "chunks_for", "is_strlen", "text_column", "PlantAxes",
+           "plant_axes"]
 
 #: the root attribute ``Conventions``
 CONVENTIONS = "CF-1.8"
@@ -220,10 +224,14 @@ def create_table(f: h5py.File, *, names: Sequence[str], ids: Sequence[str],
                  config_jsons: Sequence[str], repeats: Sequence[int], group: np.ndarray,
                  row: np.ndarray, status: Sequence[str], reasons: Sequence[str],
                  params: Sequence[ParamColumn], metric_names: Sequence[str],
-                 units: dict[str, str] | None = None) -> h5py.Group:
+                 units: dict[str, str] | None = None,
+                 plant: PlantAxes | None = None) -> h5py.Group:
     """Create /scenarios (the table), /scenarios/params and /scenarios/metrics, each
     group with its own ``scenario`` coordinate (the scenario names).  ``units``: the
-    plant's {"x", "u"} units the position and force metrics are in (None: m and N)."""
+    plant's {"x", "u"} units the position and force metrics are in (None: m and N).
+    ``plant`` (d > 1 only): the coordinate/input names; /scenarios/metrics then also
+    holds the per-coordinate metrics ``<metric>_per_coord`` (scenario, coord) and
+    ``<metric>_per_input`` (scenario, input)."""
     S = len(names)
     sc = f.create_group("scenarios")
     sc.attrs["long_name"] = "the scenario table: one row per scenario"
@@ -284,22 +292,67 @@ def create_table(f: h5py.File, *, names: Sequence[str], ids: Sequence[str],
         unit, long_name = METRIC_META.get(m, ("1", m))
         col(mgrp, mscale, m, np.full(S, np.nan), np.float64, plant_units(unit, units),
             long_name, fill=np.nan, compress=False)
+    if plant is not None and plant.d > 1:
+        axes = plant_axes(mgrp, plant)
+        for m in (*COORD_METRICS, *INPUT_METRICS):
+            name, dim = per_coord_metric(m)
+            unit, long_name = METRIC_META[m]
+            n = len(plant.coords if dim == "coord" else plant.inputs)
+            ds = mgrp.create_dataset(name, shape=(S, n), dtype=np.float64, fillvalue=np.nan,
+                                     chunks=(max(1, min(S, 4096)), n) if S else None)
+            _attach(ds, [mscale, axes[dim]], ("scenario", dim))
+            _describe(ds, plant_units(unit, units), f"{long_name}, per {dim}")
     return sc
+
+
+@dataclass(frozen=True)
+class PlantAxes:
+    """Names and units of a d > 1 plant's coordinates and inputs (the ``coord`` and
+    ``input`` dimensions of a study file)."""
+
+    coords: tuple[str, ...]
+    inputs: tuple[str, ...]
+    coord_units: tuple[str, ...]
+    input_units: tuple[str, ...]
+
+    @property
+    def d(self) -> int:
+        return len(self.coords)
+
+
+def plant_axes(grp: h5py.Group, plant: PlantAxes) -> dict[str, h5py.Dataset]:
+    """The ``coord`` and ``input`` coordinate variables of ``grp`` (the names, strings),
+    each with a ``units`` text variable along it (``coord_units``, ``input_units``: the
+    plant's unit of each coordinate / input; a variable's own ``units`` attribute cannot
+    vary along a dimension)."""
+    out = {}
+    for dim, names, units in (("coord", plant.coords, plant.coord_units),
+                              ("input", plant.inputs, plant.input_units)):
+        scale = _scale(grp, dim, names, text=True)
+        ds = grp.create_dataset(f"{dim}_units", data=np.array(list(units), dtype=object),
+                                dtype=VLEN)
+        _attach(ds, [scale], (dim,))
+        ds.attrs["long_name"] = f"unit of each plant {dim} (udunits spelling)"
+        out[dim] = scale
+    return out
 
 
 def create_group(arrays: h5py.Group, g: int, *, names: Sequence[str], indices: Sequence[int],
                  dims: GroupDims, dt: float, t_horizon: np.ndarray, level: str,
                  float32: bool, nominal_per_row: bool, compression: str,
                  units: dict[str, str] | None = None,
-                 omit: Collection[str] = ()) -> h5py.Group:
+                 omit: Collection[str] = (), plant: PlantAxes | None = None) -> h5py.Group:
     """Create /arrays/g<g>: coordinates, ``scenario_index``, the group-level variables
     (``t_horizon`` filled in, a shared ``x_nominal`` NaN until the first result) and the
     per-row variables at ``level`` (NaN until written; integer arrays their NaN value),
     in the plant's ``units`` ({"x", "u"}; None: m and N).  ``omit``: optional arrays
-    (format.OPTIONAL_ARRAYS) left out because they are NaN by construction."""
+    (format.OPTIONAL_ARRAYS) left out because they are NaN by construction.  ``plant``
+    (d > 1 only): the coordinate/input names and units of the ``coord``/``input``
+    dimensions (:func:`plant_axes`)."""
     n_g = len(names)
-    rows = [v for v in row_variables(level, float32, nominal_per_row) if v.name not in omit]
-    shared = group_variables(level, float32, nominal_per_row)
+    d = plant.d if plant is not None else 1
+    rows = [v for v in row_variables(level, float32, nominal_per_row, d) if v.name not in omit]
+    shared = group_variables(level, float32, nominal_per_row, d)
     grp = arrays.create_group(f"g{g}")
     grp.attrs.update(n_rows=n_g, level=level, k=dims.k, dt=float(dt),
                      trajectory_step=float(dims.k * dt), float32=int(float32),
@@ -313,6 +366,8 @@ def create_group(arrays: h5py.Group, g: int, *, names: Sequence[str], indices: S
     for d in ("time", "step", "horizon", "grid_point", "control", "iteration", "eigen_index"):
         if d in used:
             scales[d] = _scale(grp, d, coords[d])
+    if plant is not None and "coord" in used:
+        scales.update(plant_axes(grp, plant))
     idx = grp.create_dataset("scenario_index", data=np.asarray(indices, dtype=np.int64))
     _attach(idx, [scales["scenario"]], ("scenario",))
     _describe(idx, "1", "row of the scenario in /scenarios")

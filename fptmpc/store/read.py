@@ -50,7 +50,7 @@ from fptmpc.store.health import (
 __all__ = ["open_reader", "read_status", "text", "StatusSummary", "check_study",
            "check_study_isolated", "CheckReport", "RowProblem", "file_level",
            "per_row_datasets", "schema_version", "table_problem", "structure_problems",
-           "TABLE_COLUMNS"]
+           "TABLE_COLUMNS", "group_d"]
 
 
 def open_reader(path: str | Path, *, study_only: bool = True) -> h5py.File:
@@ -507,6 +507,13 @@ def _check(f: h5py.File, rep: CheckReport, thorough: bool) -> CheckReport:
     return rep
 
 
+def group_d(grp: h5py.Group) -> int:
+    """Number of plant coordinates of an /arrays group: the length of its ``coord``
+    coordinate (d > 1), else 1."""
+    ds = grp.get("coord")
+    return int(ds.shape[0]) if isinstance(ds, h5py.Dataset) and ds.ndim == 1 else 1
+
+
 def _coord_len(grp: h5py.Group, dim: str) -> int | None:
     """Length of the group's coordinate ``dim``, None if it is missing or its declared
     size is more than the file stores (a crafted or damaged coordinate)."""
@@ -569,8 +576,9 @@ def structure_problems(f: h5py.File, groups_used: set[int] | None = None) -> lis
         except (KeyError, TypeError, ValueError):
             out.append(f"/arrays/{name} lacks its level/float32/nominal_per_row attributes")
             continue
-        specs = [(v, True) for v in row_variables(glevel, float32, per_row_nominal)] + \
-            [(v, False) for v in group_variables(glevel, float32, per_row_nominal)]
+        d = group_d(grp)
+        specs = [(v, True) for v in row_variables(glevel, float32, per_row_nominal, d)] + \
+            [(v, False) for v in group_variables(glevel, float32, per_row_nominal, d)]
         lengths: dict[str, int | None] = {}
         for spec, per_row in specs:
             ds = grp.get(spec.name)

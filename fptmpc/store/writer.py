@@ -30,10 +30,12 @@ from typing import Any
 import h5py
 import numpy as np
 
-from fptmpc.engine.config import config_to_flat, field_info
+from fptmpc.engine.config import config_to_flat, field_info, plant_coordinates
 from fptmpc.engine.result import METRIC_NAMES, ScenarioResult, horizon_count, result_shapes
 from fptmpc.store.format import (
+    COORD_METRICS,
     FINISHED,
+    INPUT_METRICS,
     OPTIONAL_ARRAYS,
     REASON_BYTES,
     SCHEMA,
@@ -46,6 +48,7 @@ from fptmpc.store.format import (
     encode_text,
     group_dims,
     group_variables,
+    per_coord_metric,
     reduce_array,
     reduce_block,
     row_variables,
@@ -69,6 +72,7 @@ from fptmpc.store.layout import (
     LIBVER,
     RUN_FIELDS,
     ParamColumn,
+    PlantAxes,
     Text,
     create_group,
     create_runs,
@@ -172,7 +176,7 @@ def estimate_scenario_bytes(cfg: Any, options: Any = None, *,
     if options.level == "metrics":
         return int(table)
     dims = _dims_of(cfg, options)
-    rows = row_variables(options.level, options.float32, nominal_per_row)
+    rows = row_variables(options.level, options.float32, nominal_per_row, dims.d)
     return int(table + sum(var_bytes(v, dims) for v in rows))
 
 
@@ -231,16 +235,24 @@ class StudyStore:
         self._cols = {c: sc[c] for c in cols}
         self._cols.update({f"metrics/{m}": sc[f"metrics/{m}"] for m in METRIC_NAMES
                            if m in sc["metrics"]})
+        #: d > 1: stored per-coordinate metric -> (its dataset, the names along its axis)
+        self._per_coord: dict[str, tuple[h5py.Dataset, list[str]]] = {}
+        for m in (*COORD_METRICS, *INPUT_METRICS):
+            name, dim = per_coord_metric(m)
+            if name in sc["metrics"] and dim in sc["metrics"]:
+                self._per_coord[m] = (sc[f"metrics/{name}"],
+                                      [str(v) for v in _labels(sc["metrics"][dim])])
         self._staging: dict[tuple[str, tuple[int, ...], str], np.ndarray] = {}
 
     def _load_group(self, g: int, grp: h5py.Group, shapes: dict) -> _Group:
         level = str(grp.attrs["level"])
         k = int(grp.attrs["k"])
         per_row_nominal = bool(grp.attrs["nominal_per_row"])
-        rows = [v for v in row_variables(level, bool(grp.attrs["float32"]), per_row_nominal)
-                if v.name in grp or v.name not in OPTIONAL_ARRAYS]  # optional: left out
-        shared = group_variables(level, bool(grp.attrs["float32"]), per_row_nominal)
         dims = group_dims(shapes, level, k)
+        rows = [v for v in row_variables(level, bool(grp.attrs["float32"]), per_row_nominal,
+                                         dims.d)
+                if v.name in grp or v.name not in OPTIONAL_ARRAYS]  # optional: left out
+        shared = group_variables(level, bool(grp.attrs["float32"]), per_row_nominal, dims.d)
         nominal = None
         if not per_row_nominal:
             stored = grp["x_nominal"][:]
@@ -472,6 +484,10 @@ class StudyStore:
             if f"metrics/{m}" in cols:
                 self._put(cols[f"metrics/{m}"], table, np.array(
                     [float(res.metrics.get(m, np.nan)) for _, res, _ in checked]))
+        for m, (ds, labels) in self._per_coord.items():
+            self._put(ds, table, np.array(
+                [[float(res.metrics.get(f"{m}[{c}]", np.nan)) for c in labels]
+                 for _, res, _ in checked], dtype=np.float64).reshape(len(checked), len(labels)))
         self._put(cols["reason"], table, encode_text(
             [_clip(res.reason or "") for _, res, _ in checked], REASON_BYTES))
         self._put(cols["diverged_step"], table, np.array(
@@ -847,8 +863,9 @@ def _create(path: Path, study: StudyInput, scenarios: Sequence[ScenarioInput], f
             members[sig_group[sig]].append(s)
         kept = []
         for ms in members:
-            need = sum(var_bytes(v, _dims_of(ms[0].config, options)) for v in row_variables(
-                options.level, options.float32, _nominal_varies(ms)))
+            dims = _dims_of(ms[0].config, options)
+            need = sum(var_bytes(v, dims) for v in row_variables(
+                options.level, options.float32, _nominal_varies(ms), dims.d))
             if need > max_row_bytes:  # recorded as failed: never computed, never stored
                 reason = (f"too large to store: {need / 1e6:.4g} MB of arrays per scenario "
                           f"at store level {options.level!r} exceeds the limit of "
@@ -890,7 +907,8 @@ def _create(path: Path, study: StudyInput, scenarios: Sequence[ScenarioInput], f
                 status=["failed" if s.index in failed else "pending" for s in scenarios],
                 reasons=[failed.get(s.index, "") for s in scenarios],
                 params=_param_columns(flat, scenarios), metric_names=METRIC_NAMES,
-                units=_plant_units(scenarios[0].config) if scenarios else None)
+                units=_plant_units(scenarios[0].config) if scenarios else None,
+                plant=_plant_axes(scenarios))
             if options.level != "metrics":
                 arrays = f.create_group("arrays")
                 for g, ms in enumerate(members):
@@ -902,7 +920,8 @@ def _create(path: Path, study: StudyInput, scenarios: Sequence[ScenarioInput], f
                                  t_horizon=np.arange(H, dtype=np.float64) * _span(cfg) * cfg.dt,
                                  level=options.level, float32=options.float32,
                                  nominal_per_row=_nominal_varies(ms), compression=compression,
-                                 units=_plant_units(cfg), omit=_never_filled(ms))
+                                 units=_plant_units(cfg), omit=_never_filled(ms),
+                                 plant=_plant_axes(ms))
             create_runs(f)
         os.replace(tmp, path)
     finally:
@@ -914,6 +933,25 @@ def _plant_units(cfg: Any) -> dict[str, str]:
     """The exact plant's units of position and force (m and N for the paper's Duffing)."""
     units = cfg.exact.units_of()
     return {"x": units["x"], "u": units["u"]}
+
+
+def _plant_axes(scenarios: Sequence[ScenarioInput]) -> PlantAxes | None:
+    """The ``coord``/``input`` names and units of the scenarios' plant when it has d > 1
+    coordinates (the first scenario's; a study whose scenarios differ in their plant's
+    names is refused by studies.spec.check_store_level), else None."""
+    if not scenarios:
+        return None
+    cfg = scenarios[0].config
+    coords, inputs = plant_coordinates(cfg)
+    if len(coords) <= 1:
+        return None
+    units = cfg.exact.units_of()
+    return PlantAxes(tuple(coords), tuple(inputs), tuple(units.get(c, "") for c in coords),
+                     tuple(units.get(u, "") for u in inputs))
+
+
+def _labels(ds: h5py.Dataset) -> list[str]:
+    return [v.decode() if isinstance(v, bytes) else str(v) for v in ds[:]]
 
 
 def _nominal_varies(members: Sequence[ScenarioInput]) -> bool:
