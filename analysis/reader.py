@@ -797,7 +797,9 @@ class Scenario:
         """Summary metrics of this scenario (NaN until the row is done)."""
         if self._metrics is None:
             grp = self.study.file["scenarios/metrics"]
-            self._metrics = {m: float(grp[m][self.index]) for m in grp if m != "scenario"}
+            per = self.study._per_coord_columns()
+            self._metrics = {m: float(grp[per[m][0]][self.index, per[m][1]]) if m in per
+                             else float(grp[m][self.index]) for m in self.study.metric_names}
         return self._metrics
 
     @property

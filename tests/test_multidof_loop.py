@@ -232,19 +232,10 @@ def test_a_d2_study_runs_at_the_metrics_level(tmp_path):
 
 
 @pytest.mark.parametrize("level", ["summary", "full"])
-def test_a_d2_study_at_an_array_level_is_refused_naming_the_fix(tmp_path, capsys, level):
-    from fptmpc.cli import main
-    from fptmpc.studies.spec import StudyError, check_store_level, parse_study
+def test_a_d2_study_is_accepted_at_the_array_levels(level):
+    """Since issue 20 part 5 a study file keeps d > 1 arrays (tests/test_multidof_store.py);
+    only a study mixing plants of different coordinates is refused."""
+    from fptmpc.studies.spec import check_store_level, parse_study
 
     st = parse_study(ARM_STUDY, source="arm.toml")
-    with pytest.raises(StudyError, match=r"\[store\] level = .*level = \"metrics\""):
-        check_store_level(st, type(st.store)(level=level))
-    check_store_level(st, type(st.store)(level="metrics"))
-    study = tmp_path / "arm.toml"
-    study.write_text(ARM_STUDY)
-    out = tmp_path / "arm.h5"
-    assert main(["run", str(study), "--serial", "-o", str(out), "--store", level]) == 2
-    err = capsys.readouterr().err
-    assert "[store] level" in err and "--store metrics" in err and len(
-        err.strip().splitlines()) == 1
-    assert not out.exists()
+    check_store_level(st, type(st.store)(level=level))

@@ -209,10 +209,18 @@ def table_problem(f: h5py.File, path: str | Path = "", *, columns_only: bool = F
         grp = sc.get(sub)
         if not isinstance(grp, h5py.Group):
             return f"the group /scenarios/{sub} is missing"
+        axes = {a: int(grp[a].shape[0]) for a in ("coord", "input")
+                if sub == "metrics" and isinstance(grp.get(a), h5py.Dataset)}
         for name, ds in grp.items():
-            if isinstance(ds, h5py.Dataset) and ds.shape[:1] != (S,):
-                return (f"/scenarios/{sub}/{name} has shape {ds.shape}, expected ({S},) "
-                        f"(one entry per scenario)")
+            if not isinstance(ds, h5py.Dataset) or name in axes or \
+                    name.removesuffix("_units") in axes:
+                continue  # d > 1: the coord/input names and units (metrics.PlantAxes)
+            dim = next((a for a in axes if name.endswith(f"_per_{a}")), None)
+            want = (S,) if dim is None else (S, axes[dim])
+            if ds.shape[:len(want)] != want or (dim is not None and ds.ndim != 2):
+                return (f"/scenarios/{sub}/{name} has shape {ds.shape}, expected "
+                        f"{want} (one entry per scenario"
+                        + (f" and {dim})" if dim else ")"))
     return ""
 
 
