@@ -139,18 +139,19 @@ def test_per_scenario_figures_refuse_a_d2_file_in_one_line(tmp_path, capsys):
 
 @pytest.mark.subprocess
 def test_a_killed_d2_run_resumes_without_losing_finished_rows(tmp_path):
-    """Kill ``fptmpc run --store full`` mid-run (SIGKILL), resume it: every row finished
+    """Kill ``fptmpc run --store summary`` (400 scenarios) mid-run (SIGKILL), resume it: every row finished
     before the kill keeps its stored values, the rest are computed."""
     from fptmpc.analysis.reader import open_study
     from fptmpc.store.read import check_study, read_status
 
     study = tmp_path / "arm.toml"
-    study.write_text(ARM_STUDY.replace('"controller.A" = [-0.3, -1.0]',
-                                       '"controller.A" = [-0.3, -0.5, -1.0, -2.0, -3.0, '
-                                       '-4.0, -5.0, -6.0]').replace("T = 0.2", "T = 0.5"))
+    grid = ('"controller.A" = [' + ", ".join(f"{-0.1 * (i + 1):.1f}" for i in range(20))
+            + ']\n"cost.B_x" = [' + ", ".join(f"{1.0 + i:.1f}" for i in range(20)) + "]")
+    study.write_text(ARM_STUDY.replace('"controller.A" = [-0.3, -1.0]', grid)
+                     .replace("T = 0.2", "T = 1.0"))
     out = tmp_path / "arm.h5"
     cmd = [sys.executable, "-m", "fptmpc.cli", "run", str(study), "--serial", "-o", str(out),
-           "--store", "full"]
+           "--store", "summary"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             env=dict(os.environ))
     try:
