@@ -139,8 +139,8 @@ def test_per_scenario_figures_refuse_a_d2_file_in_one_line(tmp_path, capsys):
 
 @pytest.mark.subprocess
 def test_a_killed_d2_run_resumes_without_losing_finished_rows(tmp_path):
-    """Kill ``fptmpc run --store summary`` (400 scenarios) mid-run (SIGKILL), resume it: every row finished
-    before the kill keeps its stored values, the rest are computed."""
+    """Kill ``fptmpc run --store summary`` (400 scenarios) mid-run (SIGKILL), resume it:
+    every row finished before the kill keeps its stored values, the rest are computed."""
     from fptmpc.analysis.reader import open_study
     from fptmpc.store.read import check_study, read_status
 
