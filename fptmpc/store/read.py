@@ -50,7 +50,7 @@ from fptmpc.store.health import (
 __all__ = ["open_reader", "read_status", "text", "StatusSummary", "check_study",
            "check_study_isolated", "CheckReport", "RowProblem", "file_level",
            "per_row_datasets", "schema_version", "table_problem", "structure_problems",
-           "TABLE_COLUMNS"]
+           "TABLE_COLUMNS", "group_d"]
 
 
 def open_reader(path: str | Path, *, study_only: bool = True) -> h5py.File:
@@ -209,10 +209,18 @@ def table_problem(f: h5py.File, path: str | Path = "", *, columns_only: bool = F
         grp = sc.get(sub)
         if not isinstance(grp, h5py.Group):
             return f"the group /scenarios/{sub} is missing"
+        axes = {a: int(grp[a].shape[0]) for a in ("coord", "input")
+                if sub == "metrics" and isinstance(grp.get(a), h5py.Dataset)}
         for name, ds in grp.items():
-            if isinstance(ds, h5py.Dataset) and ds.shape[:1] != (S,):
-                return (f"/scenarios/{sub}/{name} has shape {ds.shape}, expected ({S},) "
-                        f"(one entry per scenario)")
+            if not isinstance(ds, h5py.Dataset) or name in axes or \
+                    name.removesuffix("_units") in axes:
+                continue  # d > 1: the coord/input names and units (metrics.PlantAxes)
+            dim = next((a for a in axes if name.endswith(f"_per_{a}")), None)
+            want = (S,) if dim is None else (S, axes[dim])
+            if ds.shape[:len(want)] != want or (dim is not None and ds.ndim != 2):
+                return (f"/scenarios/{sub}/{name} has shape {ds.shape}, expected "
+                        f"{want} (one entry per scenario"
+                        + (f" and {dim})" if dim else ")"))
     return ""
 
 
@@ -507,6 +515,13 @@ def _check(f: h5py.File, rep: CheckReport, thorough: bool) -> CheckReport:
     return rep
 
 
+def group_d(grp: h5py.Group) -> int:
+    """Number of plant coordinates of an /arrays group: the length of its ``coord``
+    coordinate (d > 1), else 1."""
+    ds = grp.get("coord")
+    return int(ds.shape[0]) if isinstance(ds, h5py.Dataset) and ds.ndim == 1 else 1
+
+
 def _coord_len(grp: h5py.Group, dim: str) -> int | None:
     """Length of the group's coordinate ``dim``, None if it is missing or its declared
     size is more than the file stores (a crafted or damaged coordinate)."""
@@ -569,8 +584,9 @@ def structure_problems(f: h5py.File, groups_used: set[int] | None = None) -> lis
         except (KeyError, TypeError, ValueError):
             out.append(f"/arrays/{name} lacks its level/float32/nominal_per_row attributes")
             continue
-        specs = [(v, True) for v in row_variables(glevel, float32, per_row_nominal)] + \
-            [(v, False) for v in group_variables(glevel, float32, per_row_nominal)]
+        d = group_d(grp)
+        specs = [(v, True) for v in row_variables(glevel, float32, per_row_nominal, d)] + \
+            [(v, False) for v in group_variables(glevel, float32, per_row_nominal, d)]
         lengths: dict[str, int | None] = {}
         for spec, per_row in specs:
             ds = grp.get(spec.name)
