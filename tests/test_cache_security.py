@@ -167,6 +167,7 @@ class _Evil:
         return (exec, (f"open({self.marker!r}, 'w').write('unpickled')",))
 
 
+@pytest.mark.slow
 def test_a_tampered_numba_cache_file_is_not_loaded(private):
     env = dict(os.environ)
 

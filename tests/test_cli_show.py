@@ -80,6 +80,7 @@ def test_show_names_what_the_paper_study_sets(capsys):
     assert "  fast-loose-soft: cost.alpha_x = 2.0, controller.phi_gain = 3.0" in text
 
 
+@pytest.mark.slow
 def test_show_a_huge_study_from_a_sample(tmp_path, capsys):
     axes = "\n".join(f'"{k}" = [{", ".join(str(0.01 * (i + 1)) for i in range(10))}]'
                      for k in ("cost.A_x", "cost.B_x", "cost.A_u", "controller.Lambda"))

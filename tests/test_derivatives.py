@@ -61,6 +61,7 @@ def test_jacobian_is_banded_with_half_bandwidth_8(N):
     assert np.max(np.abs(i - j)) == engine.BANDWIDTH  # the λ_i – x_i coupling
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model", list(MODELS))
 def test_plant_partials_match_differences(model):
     assert engine.check_derivatives(MODELS[model]) < 1e-7
@@ -164,6 +165,7 @@ def test_generated_partials_match_central_differences(name):
     assert engine.check_derivatives(plant, points) < 1e-6
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(EXPRESSIONS))
 def test_generated_partials_equal_the_tree_jets(name):
     """The SymPy kernel against the independent forward differentiation over the tree."""

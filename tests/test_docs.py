@@ -271,6 +271,7 @@ def test_every_cited_method_section_exists():
 # --------------------------------------------------------------------------- field reference
 
 
+@pytest.mark.slow
 @pytest.mark.subprocess
 def test_fields_md_is_current():
     """docs/fields.md must equal the output of `fptmpc fields --markdown`, run as a command

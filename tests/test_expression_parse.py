@@ -145,6 +145,7 @@ def test_parameter_values_must_be_finite_numbers():
         assert "finite" in str(info.value) or "number" in str(info.value)
 
 
+@pytest.mark.slow
 def test_unused_parameters_are_allowed_and_kept():
     p = engine.ExpressionPlant("u - k*x", params={"k": 1.0, "spare": 7.0})
     assert p.params == {"k": 1.0, "spare": 7.0}

@@ -121,6 +121,7 @@ _SOURCES = {
 
 @pytest.mark.skipif(not metadata.version("sympy").startswith("1.14"),
                     reason="the recorded sources are SymPy 1.14's")
+@pytest.mark.slow
 def test_normal_plants_generate_the_same_code():
     for text, (names, digest) in _SOURCES.items():
         src = ec.generate_source(parse_expression(text), names)

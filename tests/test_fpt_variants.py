@@ -97,6 +97,7 @@ def test_fpt_scaled_converges_to_newtons_point_from_its_neighbourhood():
         assert abs((1.0 - sol.contraction_observed) / (1.0 - sol.contraction) - 1.0) < 0.05
 
 
+@pytest.mark.slow
 def test_at_least_one_variant_meets_the_random_horizon_target():
     """Issue 12: random paper-like horizons (Δt_h 1–50 ms, N 6–40, the paper's start):
     ≥ 90 % reach ‖∇Φ‖ < 1e-8 within 100 iterations, ≥ 90 % of those at a minimum, and the

@@ -36,6 +36,7 @@ def convex_scenario(method, T=0.3):
         "cost.alpha_u": 2.0, "cost.A_u": 5.0, "cost.w": 1e-12, "solver.method": method})
 
 
+@pytest.mark.slow
 def test_ipopt_finds_newtons_plan_where_the_minimum_is_unique():
     prob = convex_horizon()
     nw = engine.solve_horizon(prob, "newton", tol=1e-12)

@@ -15,6 +15,8 @@ import ast
 import tomllib
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 #: layer -> the layers its modules may import (the root package is always allowed)
@@ -100,6 +102,7 @@ def violations(module: str, source: str, is_package: bool, where: str) -> list[s
     return out
 
 
+@pytest.mark.slow
 def test_no_module_imports_a_layer_above_it() -> None:
     modules = package_modules()
     assert {"fptmpc.cli", "fptmpc.store.writer", "fptmpc.studies.spec",

@@ -23,6 +23,9 @@ from fptmpc.engine.adaptive_vec import (
 )
 from fptmpc.engine.models import Duffing
 
+#: each process compiles the d > 1 kernels (not cached on disk): slow
+pytestmark = pytest.mark.slow
+
 DT = 1e-3
 EXACT = chain_theta()
 #: the approximate model: every mass +20 % (and the other parameters too), so that

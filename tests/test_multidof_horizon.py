@@ -12,6 +12,9 @@ from multidof_chain import DuffingChain, random_chain
 from fptmpc import engine
 from fptmpc.engine.reference import VectorReference
 
+#: each process compiles the d > 1 kernels (not cached on disk): slow
+pytestmark = pytest.mark.slow
+
 ca = pytest.importorskip("casadi")
 
 DT = 0.05

@@ -13,6 +13,9 @@ from fptmpc import engine
 from fptmpc.engine.config import SOLVER_METHODS, config_replace
 from fptmpc.engine.result import metric_names, result_shapes
 
+#: each process compiles the d > 1 kernels (not cached on disk): slow
+pytestmark = pytest.mark.slow
+
 #: the exact arm's masses and inertias (engine.TwoLinkArm defaults)
 EXACT = {"m1": 1.0, "m2": 1.0, "I1": 1.0 / 12.0, "I2": 1.0 / 12.0}
 

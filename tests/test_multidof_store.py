@@ -20,6 +20,9 @@ from fptmpc.engine.result import metric_names, result_shapes
 from fptmpc.store.format import reduce_result, row_variables
 from fptmpc.store.inputs import StoreOptions
 
+#: each process compiles the d > 1 kernels (not cached on disk): slow
+pytestmark = pytest.mark.slow
+
 ARM_STUDY = """
 [study]
 name = "arm"

@@ -37,6 +37,7 @@ def _zip_study(tmp_path, n: int = 64, statuses=None) -> Path:
                                  statuses=statuses)
 
 
+@pytest.mark.slow
 def test_diverged_and_failed_scenarios_are_drawn_apart(tmp_path):
     cfgs = paper_configs()
     statuses = ["ok", "diverged", "ok", "failed", "ok", "ok", "diverged", "ok"]
@@ -65,6 +66,7 @@ def test_diverged_and_failed_scenarios_are_drawn_apart(tmp_path):
     assert "2 diverged and 1 failed of 8 scenarios" in fig._suptitle.get_text()
 
 
+@pytest.mark.slow
 def test_legend_of_many_lines_becomes_a_colour_scale(tmp_path):
     path = _zip_study(tmp_path, 64, statuses=["ok"] * 60 + ["diverged"] * 4)
     with open_study(path) as st:
@@ -83,6 +85,7 @@ def test_legend_of_many_lines_becomes_a_colour_scale(tmp_path):
     assert not [a for a in fig.axes if a.get_label() == "<colorbar>"]
 
 
+@pytest.mark.slow
 def test_panels_have_names_and_units_and_leave_out_timing_and_constants(tmp_path):
     from helpers import write_real_study
 
@@ -125,6 +128,7 @@ def test_summary_trajectories_say_the_samples_are_replan_instants(summary_file):
     # is the end of the run, not a re-plan)
 
 
+@pytest.mark.slow
 def test_summary_level_draws_gradient_and_eigenvalue_summaries(summary_file, tmp_path):
     with open_study(summary_file) as st:
         scn = st.scenario("port-00000")

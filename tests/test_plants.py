@@ -196,6 +196,7 @@ def test_the_example_script_runs(tmp_path):
     assert math.isfinite(float(lines.split("largest relative error ")[1].split()[0]))
 
 
+@pytest.mark.slow
 def test_the_python_examples_of_docs_plants_md_run():
     import re
 

@@ -61,6 +61,7 @@ def test_hdf5_format_and_filters_every_build_has(port_files, level):
             assert res.returncode == 0 and "ERROR" not in res.stdout + res.stderr, tool
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("level", LEVELS)
 def test_netcdf4_library_reads_every_variable_with_dimensions_and_units(port_files, level):
     with netCDF4.Dataset(port_files[level]) as ds:
@@ -146,6 +147,7 @@ def test_xarray_opens_every_group_with_named_dims_coords_units(port_files, level
     assert float(tree["scenarios/metrics"].sel(scenario="port-00000")["rms_force"]) > 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("level, target", [("summary", 100e3), ("full", 850e3)])
 def test_size_per_real_10_s_paper_scenario(tmp_path, level, target):
     """File bytes per scenario of the 8 paper scenarios (T = 10 s, real results) stored at

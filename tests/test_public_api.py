@@ -189,6 +189,7 @@ def _exports() -> list[Ref]:
     return refs
 
 
+@pytest.mark.slow
 def test_every_export_resolves():
     missing = unresolved(_exports())
     assert not missing, "names in __all__ that do not resolve:\n" + _report(missing)
@@ -221,6 +222,7 @@ def test_engine_exports_what_the_docs_call():
         assert name in engine.__all__, name
 
 
+@pytest.mark.slow
 def test_every_documented_name_resolves():
     refs = documented_refs()
     assert len(refs) > 50, "the collection found too little; is the parser broken?"

@@ -91,6 +91,7 @@ def test_levels_say_what_they_lack(port_files):
         assert st.to_dataframe().shape[0] == 8
 
 
+@pytest.mark.slow
 @pytest.mark.subprocess
 def test_reading_the_table_and_status_import_no_numba(port_files):
     """``open_study(...).to_dataframe()`` and ``fptmpc status`` never load numba or the

@@ -121,6 +121,7 @@ def test_time_figure_plots_time_per_horizon_and_medians(study_file):
         assert [t.get_text() for t in ax.get_xticklabels()] == PLAIN
 
 
+@pytest.mark.slow
 def test_contraction_figure_plots_every_certified_horizon(study_file):
     with open_study(study_file) as study:
         rows = sf.solver_rows(study)

@@ -24,6 +24,7 @@ def dense_inertia(J):
     return int(np.sum(ev > tol)), int(np.sum(ev < -tol)), int(np.sum(np.abs(ev) <= tol))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("N", [6, 10, 40, 100])
 @pytest.mark.parametrize("alpha_x", [2.0, 6.0])
 @pytest.mark.parametrize("A_x", [0.1, 0.05])
@@ -245,6 +246,7 @@ def test_phi_fixed_points():
     assert xi == pytest.approx(3 * xi / (1 + xi)) and d == pytest.approx(1 / 3)
 
 
+@pytest.mark.slow
 def test_van_der_pol_horizon_solves():
     vdp = engine.VanDerPol(m=1.0, k=4.0, mu=1.0)
     prob = paper_problem(20, 2.0, 0.1, model=vdp)

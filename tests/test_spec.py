@@ -183,6 +183,7 @@ def test_paper_study_is_the_eight_presets_in_figure_order():
                                                              "controller.phi_gain": 3.0})
 
 
+@pytest.mark.slow
 def test_sensitivity_study_is_a_large_grid_over_controller_and_cost():
     study = load_study(STUDIES / "sensitivity.toml")
     assert study.n_scenarios() >= 1000

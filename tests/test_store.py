@@ -69,6 +69,7 @@ def opts(st, level, **kw):
     return dataclasses.replace(st.store, level=level, **kw)
 
 
+@pytest.mark.slow
 def test_created_file_follows_the_schema(tmp_path, study):
     st, sc = study
     path = tmp_path / "st.h5"
@@ -242,6 +243,7 @@ def test_summary_reductions_are_the_documented_ones(study, results):
                                           reduce_array(spec, row, 50))
 
 
+@pytest.mark.slow
 def test_metrics_level_and_float32(tmp_path, study, results):
     st, sc = study
     path = tmp_path / "m.h5"
@@ -299,6 +301,7 @@ def _nominal_shifted_per_call(cfg):
                                             "x_nominal": res.arrays["x_nominal"] + _SHIFT["n"]})
 
 
+@pytest.mark.slow
 def test_shared_values_are_rewritten_until_a_row_of_the_group_is_finished(tmp_path):
     """A run that died of ENOSPC before its first finished row can leave the group's
     shared datasets reading back as zeros: the resumed run must not fail every row
@@ -365,6 +368,7 @@ def test_resume_same_study_refuse_other_study_or_level_overwrite(tmp_path, study
         assert text(f["runs/mode"]).tolist() == ["fresh"]  # the overwrite's history
 
 
+@pytest.mark.slow
 def test_run_history_records_fresh_and_resumed_runs(tmp_path, study, results):
     st, sc = study
     path = tmp_path / "h.h5"
@@ -402,6 +406,7 @@ def test_non_study_or_garbage_file_is_refused_without_advising_overwrite(tmp_pat
         read_status(tmp_path / "missing.h5")
 
 
+@pytest.mark.slow
 def test_second_writer_is_refused_by_identity_not_path(tmp_path, study, results):
     """The first writer holds the lock of the real file: a second writer through the
     same path or a symlink is refused, naming the first writer's PID, and the first

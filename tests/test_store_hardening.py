@@ -87,6 +87,7 @@ STRUCTURE = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", sorted(STRUCTURE))
 def test_check_and_resume_see_a_missing_or_misshapen_structure(good, tmp_path, case, capsys):
     tamper, words = STRUCTURE[case]
@@ -130,6 +131,7 @@ CRAFTED = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", sorted(CRAFTED))
 def test_crafted_files_get_one_line_from_every_command(good, tmp_path, case, capsys):
     path = _copy(good, tmp_path, case, CRAFTED[case])
@@ -166,6 +168,7 @@ def test_a_file_garbled_past_its_header_is_answered_at_once(good, tmp_path):
     assert not lock_path(path).exists()
 
 
+@pytest.mark.slow
 def test_a_second_upgrade_keeps_the_first_backup(tmp_path, capsys):
     path = tmp_path / "old.h5"
     shutil.copy(FIXTURE_V1, path)
@@ -208,6 +211,7 @@ def test_output_names_the_file_system_cannot_hold(tmp_path, capsys):
     assert "cannot create a file in /proc" in err and "free space" not in err
 
 
+@pytest.mark.slow
 def test_a_lock_record_whose_pid_an_unrelated_process_has_is_stale():
     before = datetime.now(UTC).replace(microsecond=0)
     time.sleep(2.5)
@@ -228,6 +232,7 @@ def test_a_lock_record_whose_pid_an_unrelated_process_has_is_stale():
         other.wait()
 
 
+@pytest.mark.slow
 def test_sighup_stops_a_run_like_sigterm(tmp_path):
     from helpers import MESSAGE, finished, long_study, signal_run
 

@@ -189,6 +189,7 @@ class MassChain(VectorPlant):
     is_affine = True
 
 
+@pytest.mark.slow
 def test_a_hand_written_plant_registers_and_checks():
     engine.register_plant("chain2", MassChain)
     try:
@@ -283,6 +284,7 @@ def test_from_config_takes_coords_and_inputs_and_plants_pickle():
     assert err.value.path == "exact.f"
 
 
+@pytest.mark.slow
 def test_a_second_process_loads_the_kernels_without_sympy(tmp_path):
     code = textwrap.dedent("""
         import sys
@@ -299,6 +301,7 @@ def test_a_second_process_loads_the_kernels_without_sympy(tmp_path):
     assert first[:-1] == second[:-1]
 
 
+@pytest.mark.slow
 def test_a_scenario_and_a_study_of_a_plant_with_several_coordinates_run():
     """A d = 2 config runs end to end: run_scenario and simulate give the d > 1 result
     layout, and a study file of it expands (its scenarios run as any other)."""
