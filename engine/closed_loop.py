@@ -45,7 +45,8 @@ from fptmpc.engine.config import (
 from fptmpc.engine.costs import cost_from_config
 from fptmpc.engine.kernels import loop_kernels
 from fptmpc.engine.linalg import norm2
-from fptmpc.engine.loop_common import N_METRICS, LoopScalars
+from fptmpc.engine.loop_common import N_METRICS, LoopScalars, record_plan
+from fptmpc.engine.loop_common import plan_within as _within
 from fptmpc.engine.models import model_from_config
 from fptmpc.engine.result import (
     METRIC_NAMES,
@@ -411,10 +412,6 @@ class EnginePlanner:
                           contraction_observed=sol.contraction_observed)
 
 
-def _within(values: np.ndarray, bound: float) -> bool:
-    return bool(np.all(np.isfinite(values)) and np.max(np.abs(values)) <= bound)
-
-
 def simulate(cfg: ScenarioConfig, planner: Planner | None = None,
              timings: dict[str, float] | None = None) -> ScenarioResult:
     """The receding-horizon loop in Python around ``planner`` (default: an
@@ -453,18 +450,7 @@ def simulate(cfg: ScenarioConfig, planner: Planner | None = None,
         out = planner.plan(x1, x2, inp.xn_h[h], z0)
         plan_x[0], plan_x[1] = x1, x2
         plan_x[2:] = out.x
-        a["x_plan"][h] = plan_x
-        a["u_plan"][h] = out.u
-        k = min(out.grad_norm.shape[0], K)
-        a["grad_norm"][h, :k] = out.grad_norm[:k]
-        if out.eigenvalues is not None:
-            a["jtj_eigenvalues"][h] = out.eigenvalues
-        a["constraint_residual"][h] = out.g_norm
-        a["solver_status"][h] = out.status
-        a["solver_iterations"][h] = out.iterations
-        a["contraction_predicted"][h] = getattr(out, "contraction", math.nan)
-        a["iterations_to_tol"][h] = getattr(out, "iterations_to_tol", math.nan)
-        a["contraction_observed"][h] = getattr(out, "contraction_observed", math.nan)
+        record_plan(a, h, plan_x, out)
         if out.status == STATUS_NONFINITE:
             code, where = LoopStatus.SOLVER_NONFINITE, h
             break

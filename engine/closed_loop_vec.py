@@ -47,6 +47,8 @@ from fptmpc.engine.adaptive import ACCEL_MODEL, ACCEL_SECOND_DIFFERENCE, control
 from fptmpc.engine.adaptive_vec import B_COND_MAX, _cond_text, per_coordinate, vector_kernels
 from fptmpc.engine.config import NominalConfig, ScenarioConfig, plant_coordinates
 from fptmpc.engine.costs import cost_from_config
+from fptmpc.engine.loop_common import plan_within as _within
+from fptmpc.engine.loop_common import record_plan
 from fptmpc.engine.result import (
     ScenarioResult,
     error_metrics,
@@ -295,10 +297,6 @@ def vector_metrics(arrays: dict[str, np.ndarray], coords: tuple[str, ...],
     return {name: m[name] for name in metric_names(coords, inputs)}
 
 
-def _within(values: np.ndarray, bound: float) -> bool:
-    return bool(np.all(np.isfinite(values)) and np.max(np.abs(values)) <= bound)
-
-
 def simulate_vec(cfg: ScenarioConfig, planner: VectorPlannerLike | None = None,
                  timings: dict[str, float] | None = None) -> ScenarioResult:
     """The receding-horizon loop of a d > 1 scenario (module docstring) around ``planner``
@@ -339,18 +337,7 @@ def simulate_vec(cfg: ScenarioConfig, planner: VectorPlannerLike | None = None,
         out = planner.plan(x1, x2, inp.xn_h[h], z0)
         plan_x[0], plan_x[1] = x1, x2
         plan_x[2:] = out.x
-        a["x_plan"][h] = plan_x
-        a["u_plan"][h] = out.u
-        k = min(out.grad_norm.shape[0], K)
-        a["grad_norm"][h, :k] = out.grad_norm[:k]
-        if out.eigenvalues is not None:
-            a["jtj_eigenvalues"][h] = out.eigenvalues
-        a["constraint_residual"][h] = out.g_norm
-        a["solver_status"][h] = out.status
-        a["solver_iterations"][h] = out.iterations
-        a["contraction_predicted"][h] = getattr(out, "contraction", math.nan)
-        a["iterations_to_tol"][h] = getattr(out, "iterations_to_tol", math.nan)
-        a["contraction_observed"][h] = getattr(out, "contraction_observed", math.nan)
+        record_plan(a, h, plan_x, out)
         if out.status == STATUS_NONFINITE:
             code, where = LoopStatus.SOLVER_NONFINITE, h
             break

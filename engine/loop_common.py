@@ -124,3 +124,27 @@ def loop_metrics(xr, xo, xn, force, force_req, grad_norm, g_res, out):
             if force[i] != force_req[i]:
                 sat += 1
     out[11] = sat / steps if steps else np.nan
+
+
+def plan_within(values: np.ndarray, bound: float) -> bool:
+    """Every value finite and within ±bound (the divergence test of a plan or a state)."""
+    return bool(np.all(np.isfinite(values)) and np.max(np.abs(values)) <= bound)
+
+
+def record_plan(a: dict, h: int, plan_x: np.ndarray, out) -> None:
+    """Write horizon ``h``'s plan and solver record into the result arrays ``a`` (the
+    Python loops of d = 1 and d > 1): grid, inputs, the ‖∇Φ‖ history (at most the
+    array's width), eigenvalues if computed, residual, status, iterations and the
+    certificate entries (NaN where the planner has none)."""
+    a["x_plan"][h] = plan_x
+    a["u_plan"][h] = out.u
+    k = min(out.grad_norm.shape[0], a["grad_norm"].shape[1])
+    a["grad_norm"][h, :k] = out.grad_norm[:k]
+    if out.eigenvalues is not None:
+        a["jtj_eigenvalues"][h] = out.eigenvalues
+    a["constraint_residual"][h] = out.g_norm
+    a["solver_status"][h] = out.status
+    a["solver_iterations"][h] = out.iterations
+    a["contraction_predicted"][h] = getattr(out, "contraction", math.nan)
+    a["iterations_to_tol"][h] = getattr(out, "iterations_to_tol", math.nan)
+    a["contraction_observed"][h] = getattr(out, "contraction_observed", math.nan)
