@@ -326,6 +326,20 @@ def _log_axis(ax, lims: tuple[float, float] | None) -> None:
     ax.yaxis.set_minor_formatter(ticker.NullFormatter())
 
 
+def _final_norm_panel(ax, th: np.ndarray, final: np.ndarray, label: str, title: str) -> None:
+    """The final ‖∇Φ‖ of each horizon against its start time th [s], on a log axis (the
+    full-level figure's right panel and the summary-level figure's left one)."""
+    ax.plot(th, final, color="tab:purple", lw=0.9, marker=".", ms=3, label=label)
+    lims = _log_limits(final)
+    _log_axis(ax, lims)
+    if not lims:
+        _no_data(ax, "final norms")
+    ax.set_xlabel("horizon start time t [s]")
+    ax.set_ylabel("final ‖∇Φ‖ [–]")
+    ax.set_title(title, fontsize=9)
+    ax.legend(loc="upper right", fontsize=8)
+
+
 def _log_limits(values: np.ndarray) -> tuple[float, float] | None:
     v = values[np.isfinite(values) & (values > 0)]
     if v.size == 0:
@@ -385,16 +399,7 @@ def plot_gradient_norm(data: Any, *, title: str | None = None, cmap: str = "viri
     cbar.set_label("horizon start time t [s]")
 
     final = final_grad_norm(g) if H else np.zeros(0)
-    right.plot(th, final, color="tab:purple", lw=0.9, marker=".", ms=3,
-               label="‖∇Φ‖ at the final iterate")
-    lims = _log_limits(final)
-    _log_axis(right, lims)
-    if not lims:
-        _no_data(right, "final norms")
-    right.set_xlabel("horizon start time t [s]")
-    right.set_ylabel("final ‖∇Φ‖ [–]")
-    right.set_title("final norm per horizon", fontsize=9)
-    right.legend(loc="upper right", fontsize=8)
+    _final_norm_panel(right, th, final, "‖∇Φ‖ at the final iterate", "final norm per horizon")
     if finite_t.size:
         right.set_xlim(finite_t[0], finite_t[-1] if finite_t[-1] > finite_t[0] else
                        finite_t[0] + 1.0)
@@ -466,16 +471,8 @@ def plot_gradient_norm_summary(data: Any, *, title: str | None = None,
                          f"{th.shape}")
     fig = Figure(figsize=figsize, layout="constrained")
     left, right = fig.subplots(1, 2, width_ratios=(1.35, 1.0))
-    left.plot(th, g, color="tab:purple", lw=0.9, marker=".", ms=3,
-              label="‖∇Φ‖ at the final iterate (stored per horizon)")
-    lims = _log_limits(g)
-    _log_axis(left, lims)
-    if not lims:
-        _no_data(left, "final norms")
-    left.set_xlabel("horizon start time t [s]")
-    left.set_ylabel("final ‖∇Φ‖ [–]")
-    left.set_title("final norm per horizon (summary)", fontsize=9)
-    left.legend(loc="upper right", fontsize=8)
+    _final_norm_panel(left, th, g, "‖∇Φ‖ at the final iterate (stored per horizon)",
+                      "final norm per horizon (summary)")
     try:
         its = _array(data, "solver_iterations")
     except ValueError:
