@@ -57,6 +57,7 @@ _WHERE = {
     "compile_kernels": "closed_loop",
     "kernel_key": "closed_loop",
     "run_scenario": "closed_loop",
+    "run_scenarios": "batch",
     "simulate": "closed_loop",
     "PAPER_SCENARIOS": "presets",
     "paper_scenario": "presets",
