@@ -26,6 +26,14 @@ import numpy as np
 
 from fptmpc.engine import loop_kernels as lk
 from fptmpc.engine.kernels import loop_kernels
+from fptmpc.engine.loop_noise import (
+    KIND_CODES,
+    KIND_COMPUTED_TORQUE,
+    P_ACC_ALPHA,
+    P_DISTURBED,
+    P_KIND,
+    P_MEASURED,
+)
 from fptmpc.engine.models import Plant
 from fptmpc.engine.phi import (
     PHI_TANH,
@@ -72,12 +80,20 @@ def controller_params(
     integrator: str = "euler",
     u_min: float = -math.inf,
     u_max: float = math.inf,
+    kind: str = "fpt",
+    measured: bool = False,
+    accel_filter_tau: float = 0.0,
+    disturbed: bool = False,
 ) -> np.ndarray:
     """Pack the controller and plant settings into the float64 array the kernels take.
 
     dt [s] controller/plant step, Lambda [1/s] > 0, A < 0 deformation parameter,
     deform_from_step ≥ 1 (1-based first step with deformation), integrator "euler" or
-    "rk4", u_min < u_max the actuator limits [u].
+    "rk4", u_min < u_max the actuator limits [u]; kind "fpt", "computed-torque" (the
+    same array as fpt with adaptive = False, plus its kind code) or "mpc-hold";
+    measured: the controller sees measured signals, with the observed acceleration
+    filtered by time constant accel_filter_tau [s] >= 0 (0: none); disturbed: the plant
+    receives a disturbance force (fptmpc.engine.loop_noise).  Unused slots hold 0.
     """
     dt, Lambda, A = _real("dt", dt), _real("Lambda", Lambda), _real("A", A)
     if not (math.isfinite(dt) and dt > 0):
@@ -94,19 +110,28 @@ def controller_params(
     u_min, u_max = _real("u_min", u_min), _real("u_max", u_max)
     if not u_min < u_max:
         raise ValueError(f"u_min: must be < u_max, got {u_min!r} >= {u_max!r}")
+    if kind not in KIND_CODES:
+        raise ValueError(f"kind: must be one of {', '.join(KIND_CODES)}; got {kind!r}")
+    tau = _real("accel_filter_tau", accel_filter_tau)
+    if not (math.isfinite(tau) and tau >= 0):
+        raise ValueError(f"accel_filter_tau: must be >= 0, got {accel_filter_tau!r}")
     xi, _ = phi_fixed_point(phi, phi_gain)
-    p = np.empty(lk.N_PARAMS)
+    p = np.zeros(lk.N_PARAMS)
     p[lk.P_LAMBDA] = Lambda
     p[lk.P_A] = A
     p[lk.P_PHI_KIND] = phi_code(phi)
     p[lk.P_GAIN] = phi_gain
     p[lk.P_XI] = xi
     p[lk.P_FROM] = deform_from_step
-    p[lk.P_ADAPT] = 1.0 if adaptive else 0.0
+    p[lk.P_ADAPT] = 1.0 if (adaptive and KIND_CODES[kind] != KIND_COMPUTED_TORQUE) else 0.0
     p[lk.P_DT] = dt
     p[lk.P_INTEGRATOR] = INTEGRATORS[integrator]
     p[lk.P_U_MIN] = u_min
     p[lk.P_U_MAX] = u_max
+    p[P_KIND] = KIND_CODES[kind]
+    p[P_MEASURED] = 1.0 if measured else 0.0
+    p[P_DISTURBED] = 1.0 if disturbed else 0.0
+    p[P_ACC_ALPHA] = -math.expm1(-dt / tau) if tau > 0 else 1.0
     return p
 
 

@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 import time
 import traceback
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -47,7 +47,9 @@ from fptmpc.engine.kernels import loop_kernels
 from fptmpc.engine.linalg import norm2
 from fptmpc.engine.loop_common import N_METRICS, LoopScalars, record_plan
 from fptmpc.engine.loop_common import plan_within as _within
+from fptmpc.engine.loop_noise import EXT_STATE_SIZE
 from fptmpc.engine.models import model_from_config
+from fptmpc.engine.noise import N_SIGNALS, loop_signals
 from fptmpc.engine.result import (
     METRIC_NAMES,
     ResultArrays,
@@ -89,7 +91,9 @@ def nominal_trajectory(nc: NominalConfig, t: np.ndarray) -> np.ndarray:
 class LoopInputs:
     """Everything the loop needs, built once from a config: the plants, the packed
     solver/cost/controller vectors, the kernel's scalar set-up, the time grids and the
-    NaN-initialised result arrays (``out``; ``arrays`` is the same arrays as a dict)."""
+    NaN-initialised result arrays (``out``; ``arrays`` is the same arrays as a dict);
+    ``signals`` (3, n_steps) the noise and disturbance drawn before the run
+    (fptmpc.engine.noise.loop_signals; (3, 0): none)."""
 
     cfg: ScenarioConfig
     gen: object
@@ -105,6 +109,7 @@ class LoopInputs:
     scalars: LoopScalars
     out: ResultArrays
     arrays: dict[str, np.ndarray]
+    signals: np.ndarray = field(default_factory=lambda: np.zeros((N_SIGNALS, 0)))
 
 
 def loop_inputs(cfg: ScenarioConfig) -> LoopInputs:
@@ -127,7 +132,10 @@ def loop_inputs(cfg: ScenarioConfig) -> LoopInputs:
     opts = solver_options(s.method, **config_options(s))
     c, e = cfg.controller, cfg.exact
     params = controller_params(dt, c.Lambda, c.A, c.phi, c.phi_gain, c.deform_from_step,
-                               c.adaptive, e.integrator, e.u_min, e.u_max)
+                               c.adaptive, e.integrator, e.u_min, e.u_max, kind=c.kind,
+                               measured=cfg.noise.active,
+                               accel_filter_tau=cfg.noise.accel_filter_tau,
+                               disturbed=cfg.disturbance.kind != "none")
     accel = ACCEL_MODEL if c.accel_source == "model" else ACCEL_SECOND_DIFFERENCE
     eig_inside = cfg.eigenvalues and 3 * (N - 2) <= _EIG_DENSE_MAX
     # exact types: numba compiles one kernel per combination of the fields' types
@@ -142,7 +150,7 @@ def loop_inputs(cfg: ScenarioConfig) -> LoopInputs:
                       cost_params=cost_from_config(cfg.cost).params, solver_opts=opts,
                       method=METHODS[s.method], params=params, accel_mode=accel, n_int=n_int,
                       xn_h=np.ascontiguousarray(xn_h), scalars=scalars, out=out,
-                      arrays=arrays)
+                      arrays=arrays, signals=np.ascontiguousarray(loop_signals(cfg)))
 
 
 # ----------------------------------------------------------------------------- outcome
@@ -229,7 +237,7 @@ def run_scenario(cfg: ScenarioConfig) -> ScenarioResult:
         mvec = np.empty(N_METRICS)
         code = kern.run_loop(inp.scalars, inp.solver_opts, inp.cost_params, inp.gen.theta,
                              inp.approx.theta, inp.exact.theta, inp.params, inp.xn_h, inp.out,
-                             z_hist, mvec, info)
+                             z_hist, mvec, info, inp.signals)
         if z_hist.shape[0]:
             _eigs_after(inp, z_hist, int(np.sum(a["solver_status"] != STATUS_NOT_SOLVED)))
         wall = time.perf_counter() - t0
@@ -435,7 +443,10 @@ def simulate(cfg: ScenarioConfig, planner: Planner | None = None,
     H, K = arrays["grad_norm"].shape
     kern = loop_kernels(inp.gen.derivs, inp.approx.derivs, inp.exact.derivs)
     a = arrays
-    state = np.array([cfg.q0, cfg.v0, 0.0, 0.0])
+    state = np.zeros(EXT_STATE_SIZE)
+    state[0], state[1] = cfg.q0, cfg.v0
+    sig = inp.signals
+    measured = cfg.noise.active
     a["x_realized"][0], a["v_realized"][0] = cfg.q0, cfg.v0
     plan_x = np.empty(N)
     bound = cfg.bound_x
@@ -445,6 +456,8 @@ def simulate(cfg: ScenarioConfig, planner: Planner | None = None,
     for h in range(H):
         n0 = h * span
         q, qd = float(state[0]), float(state[1])
+        if measured:  # planned from the measured state
+            q, qd = q + float(sig[0, n0]), qd + float(sig[1, n0])
         x1, x2 = q, q + dt_h * qd
         z0 = planner.shifted(z_prev, n_int) if (warm and z_prev is not None) else None
         out = planner.plan(x1, x2, inp.xn_h[h], z0)
@@ -463,7 +476,7 @@ def simulate(cfg: ScenarioConfig, planner: Planner | None = None,
                               inp.approx.theta, inp.exact.theta, bound, a["x_optimized"],
                               a["x_realized"], a["v_realized"], a["acc_desired"],
                               a["acc_deformed"], a["force_requested"], a["acc_realized"],
-                              a["force"])
+                              a["force"], sig)
         timings["controller"] += time.perf_counter() - tc
         if nxt < 0:
             code, where = LoopStatus.STATE_DIVERGED, -nxt - 1

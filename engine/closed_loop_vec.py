@@ -408,7 +408,7 @@ def vector_loop_inputs(cfg: ScenarioConfig) -> VectorLoopInputs:
     c, e = cfg.controller, cfg.exact
     # the scalar actuator limits are not read by the vector controller (per-input arrays are)
     params = controller_params(dt, c.Lambda, c.A, c.phi, c.phi_gain, c.deform_from_step,
-                               c.adaptive, e.integrator)
+                               c.adaptive, e.integrator, kind=c.kind)
     accel = ACCEL_MODEL if c.accel_source == "model" else ACCEL_SECOND_DIFFERENCE
     return VectorLoopInputs(cfg=cfg, gen=plant_from_config(cfg.generator),
                             approx=plant_from_config(cfg.approximate),

@@ -58,6 +58,10 @@ __all__ = [
     "SolverConfig",
     "ControllerConfig",
     "NominalConfig",
+    "NoiseConfig",
+    "DisturbanceConfig",
+    "CONTROLLER_KINDS",
+    "DISTURBANCE_KINDS",
     "ScenarioConfig",
     "FieldInfo",
     "PLANT_ROLES",
@@ -502,6 +506,10 @@ def solver_fields(method: str) -> dict[str, str]:
     return out
 
 
+#: controller.kind values (fptmpc.engine.adaptive gives each its kernel code)
+CONTROLLER_KINDS = ("fpt", "computed-torque", "mpc-hold")
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     """FPT-based adaptive tracking controller (paper §IV, eqs. 44/45)."""
@@ -523,6 +531,12 @@ class ControllerConfig:
                                 doc="optimized acceleration fed forward: "
                                 "\"second-difference\" of the plan, or \"model\" (the "
                                 "generator's f at the plan)")
+    kind: str = declare("fpt", Choice(CONTROLLER_KINDS), also="adaptive is read only by "
+                        "kind = \"fpt\"", doc="tracking: \"fpt\" (the adaptive FPT "
+                        "controller), \"computed-torque\" (the approximate-model inverse "
+                        "without deformation, = fpt with adaptive = false), \"mpc-hold\" "
+                        "(plain receding horizon: the plan's input of each interval held "
+                        "over dt_h, no tracking controller)")
 
     def validate(self, prefix: str) -> None:
         check_fields(self, prefix)
@@ -563,6 +577,91 @@ class NominalConfig:
             raise ConfigError(f"{prefix}.values", f"the per-coordinate sample lists differ "
                               f"in length ({', '.join(str(len(r)) for r in rows)}); give "
                               f"every coordinate the same number of samples")
+
+
+# ----------------------------------------------------------------------------- uncertainty
+#: disturbance.kind values
+DISTURBANCE_KINDS = ("none", "step", "sine", "white")
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    """Measurement noise of the loop (not in the paper; default none): the controller and
+    the re-planning see q + n_x, q̇ + n_v (white Gaussian, drawn per controller step), and
+    the controller's observed acceleration is the finite difference of the measured
+    velocity, optionally low-pass filtered (docs/method.md §11).  All zero: exact state
+    feedback and the exact acceleration, as without this group."""
+
+    x_std: float = declare(
+        0.0, _NONNEGATIVE, unit="[x]", doc="standard deviation of the position measurement "
+        "noise (0 = exact)")
+    v_std: float = declare(
+        0.0, _NONNEGATIVE, unit="[x]/s", doc="standard deviation of the velocity measurement "
+        "noise (0 = exact)")
+    accel_filter_tau: float = declare(
+        0.0, _NONNEGATIVE, unit="s", doc="time constant of the first-order filter on the "
+        "observed acceleration (finite difference of the measured velocity); 0 = unfiltered")
+    seed: int = declare(0, Integer(0), doc="seed of the scenario's noise and white "
+                        "disturbance (with a number derived from the rest of the config)")
+
+    def validate(self, prefix: str) -> None:
+        check_fields(self, prefix)
+
+    @property
+    def active(self) -> bool:
+        """True when the loop measures with noise or filters the observed acceleration."""
+        return self.x_std > 0.0 or self.v_std > 0.0 or self.accel_filter_tau > 0.0
+
+
+@dataclass(frozen=True)
+class DisturbanceConfig:
+    """A disturbance force d(t) on the exact plant (not in the paper; default none), added
+    to the input the plant receives after the actuator limits: q̈ = f(q, q̇, u + d), d held
+    over each controller step; d = 0 before ``onset``."""
+
+    kind: str = declare("none", Choice(DISTURBANCE_KINDS), doc="\"none\", \"step\" "
+                        "(amplitude from onset on), \"sine\" (amplitude·sin(2π·frequency·"
+                        "(t − onset))), \"white\" (band-limited Gaussian, std amplitude, "
+                        "first-order spectrum of bandwidth; seeded by noise.seed)")
+    amplitude: float = declare(1.0, _ANY, unit="[u]", also="white: >= 0",
+                               doc="step height, sine amplitude, or white standard deviation")
+    frequency: float = declare(1.0, _POSITIVE, unit="Hz", doc="sine frequency")
+    onset: float = declare(0.0, _NONNEGATIVE, unit="s", doc="time the disturbance starts")
+    bandwidth: float = declare(10.0, _POSITIVE, unit="Hz", doc="white: −3 dB bandwidth of "
+                               "the first-order filter that shapes the noise")
+
+    def validate(self, prefix: str) -> None:
+        check_fields(self, prefix)
+        if self.kind == "white" and self.amplitude < 0.0:
+            raise ConfigError(f"{prefix}.amplitude", f"is the standard deviation of a white "
+                              f"disturbance and must be >= 0, got {self.amplitude!r}")
+
+
+#: fields added after the v0.3 scenario ids were fixed: config_to_flat leaves each out while
+#: it holds its default, so every existing scenario keeps its JSON and id (readers take the
+#: declared default for a missing key)
+FLAT_AT_DEFAULT_OMITTED = ("controller.kind", "noise.x_std", "noise.v_std",
+                           "noise.accel_filter_tau", "noise.seed", "disturbance.kind",
+                           "disturbance.amplitude", "disturbance.frequency",
+                           "disturbance.onset", "disturbance.bandwidth")
+
+
+def _uncertainty_rules(cfg: Any) -> None:
+    """What the d > 1 loop does not have yet: measurement noise, disturbances, mpc-hold."""
+    if cfg.d == 1:
+        return
+    if cfg.noise.active:
+        which = next(n for n in ("x_std", "v_std", "accel_filter_tau")
+                     if getattr(cfg.noise, n) > 0.0)
+        raise ConfigError(f"noise.{which}", "measurement noise is implemented for d = 1 "
+                          "plants only; set it to 0 for this d > 1 plant")
+    if cfg.disturbance.kind != "none":
+        raise ConfigError("disturbance.kind", "disturbances are implemented for d = 1 "
+                          "plants only; use \"none\" for this d > 1 plant")
+    if cfg.controller.kind == "mpc-hold":
+        raise ConfigError("controller.kind", "\"mpc-hold\" is implemented for d = 1 plants "
+                          "only; use \"fpt\" or \"computed-torque\" for this d > 1 plant")
+# ----------------------------------------------------------------------------- end uncertainty
 
 
 def _exact_default() -> ExactConfig:
@@ -616,6 +715,8 @@ class ScenarioConfig:
                                 "horizon's final iterate (paper Figs. 4, 7, …)")
     bound_x: float = declare(100.0, _POSITIVE, unit="[x]",
                              doc="divergence bound on |q| and on the plan")
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
 
     def __post_init__(self) -> None:
         Text().check("name", self.name)
@@ -629,6 +730,8 @@ class ScenarioConfig:
         self.solver.validate("solver")
         self.controller.validate("controller")
         self.nominal.validate("nominal")
+        self.noise.validate("noise")
+        self.disturbance.validate("disturbance")
         check_fields(self)
         dt, dt_h, T = float(self.dt), float(self.dt_h), float(self.T)
         ratio = dt_h / dt
@@ -645,6 +748,7 @@ class ScenarioConfig:
             raise ConfigError("T", f"T/dt = {steps:.3g} controller steps; at most "
                               f"{MAX_STEPS:g} (shorten T or lengthen dt)")
         _coordinate_rules(self)
+        _uncertainty_rules(self)
         _shared_state_meaning(self)
         _usable_at_start(self)
 
@@ -834,6 +938,8 @@ _GROUPS: dict[str, type] = {
     "solver": SolverConfig,
     "controller": ControllerConfig,
     "nominal": NominalConfig,
+    "noise": NoiseConfig,
+    "disturbance": DisturbanceConfig,
 }
 _MAP_FIELDS = ("params", "units")
 
@@ -1071,10 +1177,18 @@ def config_to_flat(cfg: ScenarioConfig) -> dict[str, Any]:
         elif is_dataclass(v):
             for sub in _field_names(type(v)):
                 sv = getattr(v, sub)
-                out[f"{name}.{sub}"] = _listed(sv)
+                path = f"{name}.{sub}"
+                if path in _OMITTED and sv == _OMITTED[path]:
+                    continue
+                out[path] = _listed(sv)
         else:
             out[name] = _listed(v)
     return out
+
+
+#: default of each FLAT_AT_DEFAULT_OMITTED path
+_OMITTED = {p: getattr(_GROUPS[p.split(".")[0]](), p.split(".")[1])
+            for p in FLAT_AT_DEFAULT_OMITTED}
 
 
 def _listed(value: Any) -> Any:

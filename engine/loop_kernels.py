@@ -21,6 +21,12 @@ One controller step n (Δt [s], reference xO [x], vO [x/s], aO [x/s²]), paper �
   constraints' scheme: q ← q + Δt·q̇_old, q̇ ← q̇ + Δt·q̈) or classical RK4 with u
   held over the step; the realized acceleration fed back is f at the step's start.
 
+With measurement noise (fptmpc.engine.loop_noise, docs/method.md §11) the controller
+uses the measured q, q̇ and the observed acceleration (filtered finite difference of the
+measured velocity) in place of q, q̇ and f_prev; a disturbance force d is added to the
+input the plant receives, f(q, q̇, u + d).  controller.kind = "mpc-hold" replaces the
+controller by the plan's input held over each interval (:func:`hold_step`).
+
 :func:`run_loop` is one whole scenario: re-plan on the horizon grid from the
 realized state, solve the horizon NLP (fptmpc.engine.solver_kernels.solve), record
 the JᵀJ spectrum, track the plan, step the plant, and compute the metrics.
@@ -33,6 +39,17 @@ from numba import njit
 
 from fptmpc.engine.linalg import jtj_eigenvalues_of_band, norm2
 from fptmpc.engine.loop_common import finite_all, loop_metrics, shift_iterate_into
+from fptmpc.engine.loop_noise import (
+    EXT_STATE_SIZE,
+    KIND_MPC_HOLD,
+    P_DISTURBED,
+    P_KIND,
+    P_MEASURED,
+    S_FORCE,
+    S_NV,
+    S_NX,
+    measure,
+)
 from fptmpc.engine.phi import phi_value
 from fptmpc.engine.solver_kernels import (
     I_ITERS_TO_TOL,
@@ -66,7 +83,8 @@ CACHE = True
 # layout of the controller parameter array (fptmpc.engine.adaptive.controller_params)
 P_LAMBDA, P_A, P_PHI_KIND, P_GAIN, P_XI, P_FROM, P_ADAPT, P_DT = range(8)
 P_INTEGRATOR, P_U_MIN, P_U_MAX = 8, 9, 10
-N_PARAMS = 11
+# slots 16..23: controller kind, measurement and disturbance (fptmpc.engine.loop_noise)
+N_PARAMS = 24
 EULER, RK4 = 0, 1
 ACCEL_SECOND_DIFFERENCE, ACCEL_MODEL = 0, 1
 #: controller/plant state vector: q [x], q̇ [x/s], r_prev [x/s²], f_prev [x/s²]
@@ -104,10 +122,13 @@ def controller_step(n, xo, vo, ao, state, params, a_th, e_th, out):
     """
     q = state[0]
     qd = state[1]
+    qm, vm, f_obs = q, qd, state[3]
+    if params[P_MEASURED] != 0.0:  # the controller sees measured signals (loop_noise)
+        qm, vm, f_obs = measure(state, params)
     lam = params[P_LAMBDA]
-    acc_des = ao + 2.0 * lam * (vo - qd) + lam * lam * (xo - q)
+    acc_des = ao + 2.0 * lam * (vo - vm) + lam * lam * (xo - qm)
     if params[P_ADAPT] != 0.0 and n + 1 >= params[P_FROM]:
-        h = state[3] - acc_des
+        h = f_obs - acc_des
         kind = int(params[P_PHI_KIND])
         gain = params[P_GAIN]
         xi = params[P_XI]
@@ -115,16 +136,38 @@ def controller_step(n, xo, vo, ao, state, params, a_th, e_th, out):
         acc_def = state[2] + (phi_value(kind, gain, params[P_A] * abs(h) + xi) - xi) * sgn
     else:
         acc_def = acc_des
-    d = approx_derivs(q, qd, 0.0, a_th)
+    d = approx_derivs(qm, vm, 0.0, a_th)
     u = (acc_def - d[0]) / d[3]
     ua = min(max(u, params[P_U_MIN]), params[P_U_MAX])
-    qn, vn, acc = plant_step(q, qd, ua, params[P_DT], e_th, int(params[P_INTEGRATOR]))
+    u_in = ua + state[S_FORCE] if params[P_DISTURBED] != 0.0 else ua
+    qn, vn, acc = plant_step(q, qd, u_in, params[P_DT], e_th, int(params[P_INTEGRATOR]))
     state[0] = qn
     state[1] = vn
     state[2] = acc_def
     state[3] = acc
     out[0] = acc_des
     out[1] = acc_def
+    out[2] = u
+    out[3] = acc
+    out[4] = ua
+
+
+@njit(cache=CACHE, nogil=True)
+def hold_step(u, ao, state, params, e_th, out):
+    """controller.kind = "mpc-hold": the plan's input ``u`` (clipped to the actuator limits,
+    plus the disturbance) applied to the exact plant for one step, no tracking controller.
+    ``out`` as controller_step's, with q̈Des = q̈Def = ``ao`` (the plan's acceleration of
+    this interval); state[2] = ao, state[3] = q̈."""
+    ua = min(max(u, params[P_U_MIN]), params[P_U_MAX])
+    u_in = ua + state[S_FORCE] if params[P_DISTURBED] != 0.0 else ua
+    qn, vn, acc = plant_step(state[0], state[1], u_in, params[P_DT], e_th,
+                             int(params[P_INTEGRATOR]))
+    state[0] = qn
+    state[1] = vn
+    state[2] = ao
+    state[3] = acc
+    out[0] = ao
+    out[1] = ao
     out[2] = u
     out[3] = acc
     out[4] = ua
@@ -178,7 +221,7 @@ def track_reference(x_ref, v_ref, a_ref, state, params, a_th, e_th, bound, q_out
 @njit(cache=CACHE, nogil=True)
 def track_plan(plan_x, plan_u, n_intervals, steps_per_interval, dt_h, accel_mode, g_th, n0,
                n_total, state, params, a_th, e_th, bound, x_opt, q_out, v_out, acc_des_out,
-               acc_def_out, force_req_out, acc_out, force_out):
+               acc_def_out, force_req_out, acc_out, force_out, sig):
     """Track the first ``n_intervals`` intervals of a horizon plan, from global step n0.
 
     plan_x (N,) [x] is the optimized grid x_1..x_N on step dt_h, plan_u (N−2,) [u].
@@ -189,11 +232,15 @@ def track_plan(plan_x, plan_u, n_intervals, steps_per_interval, dt_h, accel_mode
 
     Steps stop at n_total.  Full-run arrays are written at the global indices:
     x_opt, q_out, v_out ((n_total+1,)) and the (n_total,) per-step signals; x_opt[n_total]
-    receives xO at the end of the run.  Returns the next global step (≥ 0) or −(n+1)
-    when step n diverged (|q| > bound or non-finite).
+    receives xO at the end of the run.  ``sig`` (3, n_total) is the scenario's noise and
+    disturbance (fptmpc.engine.noise; (3, 0): none, ``state`` then needs only STATE_SIZE
+    entries, else EXT_STATE_SIZE).  controller.kind = "mpc-hold" applies plan_u[j] over
+    interval j (:func:`hold_step`).  Returns the next global step (≥ 0) or −(n+1) when
+    step n diverged (|q| > bound or non-finite).
     """
     out = np.empty(OUT_SIZE)
     dt = params[P_DT]
+    hold = params[P_KIND] == KIND_MPC_HOLD
     n = n0
     for j in range(n_intervals):
         if n >= n_total:
@@ -211,7 +258,14 @@ def track_plan(plan_x, plan_u, n_intervals, steps_per_interval, dt_h, accel_mode
             xo = xj + vj * tau + 0.5 * aj * tau * tau
             vo = vj + aj * tau
             x_opt[n] = xo
-            controller_step(n, xo, vo, aj, state, params, a_th, e_th, out)
+            if sig.shape[1] != 0:  # this step's noise and disturbance (loop_noise)
+                state[S_NX] = sig[0, n]
+                state[S_NV] = sig[1, n]
+                state[S_FORCE] = sig[2, n]
+            if hold:
+                hold_step(plan_u[j], aj, state, params, e_th, out)
+            else:
+                controller_step(n, xo, vo, aj, state, params, a_th, e_th, out)
             if _record_step(n, state, out, bound, q_out, v_out, acc_des_out, acc_def_out,
                             force_req_out, acc_out, force_out):
                 return -(n + 1)
@@ -233,20 +287,20 @@ def jtj_spectrum_into(z, x1, x2, xn, cp, g_th, dt_h, grad, band, dense, out):
 
 
 @njit(cache=CACHE, nogil=True)
-def run_loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, metrics, info):
+def run_loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, metrics, info, sig):
     """One closed-loop scenario and its metrics, in place on the (NaN-initialised) result
     arrays ``res``; see :func:`_loop` for the arguments.  ``res.x_nominal`` (n_steps+1,) is
     x^N on the controller grid, ``metrics`` (N_METRICS,) receives loop_metrics.  Returns
     _loop's code.
     """
-    code = _loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, info)
+    code = _loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, info, sig)
     loop_metrics(res.x_realized, res.x_optimized, res.x_nominal, res.force,
                  res.force_requested, res.grad_norm, res.constraint_residual, metrics)
     return code
 
 
 @njit(cache=CACHE, nogil=True)
-def _loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, info):
+def _loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, info, sig):
     """One closed-loop scenario, in place on the (NaN-initialised) result arrays ``res``.
 
     sc : the scalar set-up (fptmpc.engine.loop_common.LoopScalars: solver code ``method``,
@@ -260,7 +314,9 @@ def _loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, info):
     ScenarioResult arrays by name (fptmpc.engine.result.ResultArrays; t, t_horizon and
     x_nominal are read only by the caller and loop_metrics), ``z_hist`` (H, 3n) the final
     iterate of every horizon (or a (0, 3n) array: not kept) and ``info`` (2,): (index of
-    the horizon or step where the run stopped, −1).  Returns LOOP_OK, LOOP_PLAN_DIVERGED,
+    the horizon or step where the run stopped, −1).  ``sig`` (3, n_steps): the noise and
+    disturbance (fptmpc.engine.noise; (3, 0): none); with measurement noise each horizon
+    is planned from the measured state.  Returns LOOP_OK, LOOP_PLAN_DIVERGED,
     LOOP_STATE_DIVERGED or LOOP_SOLVER_NONFINITE (fptmpc.engine.status).
     """
     method, dt_h, n_steps, N = sc.method, sc.dt_h, sc.n_steps, sc.N
@@ -290,7 +346,7 @@ def _loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, info):
     plan_x = np.empty(N)
     dense = np.empty((n3, n3)) if want_eig else np.empty((1, 1))
     ev = np.empty(n3)
-    state = np.empty(STATE_SIZE)
+    state = np.zeros(EXT_STATE_SIZE)
     state[0], state[1], state[2], state[3] = q0, v0, 0.0, 0.0
     xq[0], vq[0] = q0, v0
     u_ini = sopts[O_U_INI]
@@ -303,8 +359,12 @@ def _loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, info):
     for h in range(H):
         n0 = h * span
         q = state[0]
+        qd = state[1]
+        if params[P_MEASURED] != 0.0:  # planned from the measured state
+            q = q + sig[0, n0]
+            qd = qd + sig[1, n0]
         x1 = q
-        x2 = q + dt_h * state[1]
+        x2 = q + dt_h * qd
         xn = xn_h[h]
         if warm and have_prev:
             shift_iterate_into(z_prev, n_int, z)
@@ -360,7 +420,7 @@ def _loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, info):
             return LOOP_PLAN_DIVERGED
         nxt = track_plan(plan_x, u_plan[h], n_int, spi, dt_h, accel_mode, g_th, n0, n_steps,
                          state, params, a_th, e_th, bound, x_opt, xq, vq, acc_des, acc_def,
-                         force_req, acc, force)
+                         force_req, acc, force, sig)
         if nxt < 0:
             info[0] = -nxt - 1
             return LOOP_STATE_DIVERGED

@@ -30,7 +30,12 @@ from typing import Any
 import h5py
 import numpy as np
 
-from fptmpc.engine.config import config_to_flat, field_info, plant_coordinates
+from fptmpc.engine.config import (
+    FLAT_AT_DEFAULT_OMITTED,
+    config_to_flat,
+    field_info,
+    plant_coordinates,
+)
 from fptmpc.engine.result import METRIC_NAMES, ScenarioResult, horizon_count, result_shapes
 from fptmpc.store.format import (
     COORD_METRICS,
@@ -815,6 +820,8 @@ def _param_columns(flat: list[dict[str, Any]], scenarios: Sequence[ScenarioInput
     out = []
     for key, (typ, first) in kinds.items():
         fill = {float: float("nan"), int: -1, bool: False, str: "", tuple: []}[typ]
+        if key in FLAT_AT_DEFAULT_OMITTED:  # left out of a row's flat dict at its default
+            fill = field_info(key).default
         values = [fl.get(key, fill) for fl in flat]
         if typ is float:
             data = np.asarray(values, dtype=np.float64)

@@ -1,0 +1,114 @@
+"""Measurement noise and disturbance force of one scenario, drawn before the loop runs.
+
+The loop kernels are deterministic: every random number of a scenario is drawn here, in
+NumPy, and handed to the kernel as one array (:func:`loop_signals`), so a scenario's
+result depends on its config only, never on the worker, the order, the batch or the lane
+it runs in.
+
+Randomness: one :class:`numpy.random.Generator` per scenario, seeded by
+``SeedSequence([noise.seed, E])`` where E (:func:`config_entropy`) is an integer derived
+from the scenario's canonical config content (``config_to_flat`` as sorted JSON, without
+its ``name`` label): two scenarios that differ in any field draw independent sequences,
+and the same scenario draws the same ones on any machine.  The draws, in this order:
+S standard normals for the position noise, S for the velocity noise, S for the white
+disturbance (S = n_steps; all three are drawn whenever the scenario needs any, so one
+sequence never shifts because another one is switched on).
+
+The array (:data:`N_SIGNALS`, S), one column per controller step n (time t_n = n·Δt):
+
+* row :data:`SIG_X_NOISE`: n_x[n] [x], added to the position the controller and the
+  re-planning measure at step n;
+* row :data:`SIG_V_NOISE`: n_v[n] [x/s], added to the measured velocity;
+* row :data:`SIG_FORCE`: d[n] [u], the disturbance force on the exact plant over step n
+  (zero before the onset):
+
+  - step: d = a;
+  - sine: d = a·sin(2π f (t_n − t_0));
+  - white: d[n] = ρ d[n−1] + sqrt(1 − ρ²)·a·w[n], ρ = exp(−2π B Δt), started from
+    d = a·w at the onset: Gaussian with standard deviation a and the first-order
+    spectrum of −3 dB bandwidth B [Hz] (the exact discretisation of an
+    Ornstein–Uhlenbeck process).
+
+A scenario without noise and disturbance gets a (N_SIGNALS, 0) array and the kernel never
+reads it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import numpy as np
+
+from fptmpc.engine.config import ScenarioConfig, config_to_flat
+
+__all__ = ["SIG_X_NOISE", "SIG_V_NOISE", "SIG_FORCE", "N_SIGNALS", "config_entropy",
+           "scenario_rng", "loop_signals", "disturbance_force", "needs_signals"]
+
+SIG_X_NOISE, SIG_V_NOISE, SIG_FORCE = 0, 1, 2
+N_SIGNALS = 3
+
+
+def config_entropy(cfg: ScenarioConfig) -> int:
+    """E: a 128-bit integer from the canonical content of ``cfg`` (its flat dict as sorted
+    JSON, without ``name``): equal for equal configs whatever their labels."""
+    flat = config_to_flat(cfg)
+    flat.pop("name", None)
+    text = json.dumps(flat, sort_keys=True)
+    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:16], "little")
+
+
+def scenario_rng(cfg: ScenarioConfig) -> np.random.Generator:
+    """The scenario's Generator, seeded by SeedSequence([noise.seed, E])."""
+    return np.random.default_rng(np.random.SeedSequence([int(cfg.noise.seed),
+                                                         config_entropy(cfg)]))
+
+
+def needs_signals(cfg: ScenarioConfig) -> bool:
+    """True when the loop measures with noise, filters the observed acceleration or has a
+    disturbance force (the kernel's branches that the default path never enters)."""
+    return cfg.noise.active or cfg.disturbance.kind != "none"
+
+
+def disturbance_force(cfg: ScenarioConfig, white: np.ndarray | None = None) -> np.ndarray:
+    """d[n] [u] at the controller steps n = 0..S−1 (held over each step); ``white`` (S,)
+    standard normals for kind "white" (default: the scenario's own draws)."""
+    dc = cfg.disturbance
+    S, dt = cfg.n_steps, cfg.dt
+    t = np.arange(S) * dt
+    on = t >= dc.onset
+    d = np.zeros(S)
+    if dc.kind == "step":
+        d[on] = dc.amplitude
+    elif dc.kind == "sine":
+        d[on] = dc.amplitude * np.sin(2.0 * np.pi * dc.frequency * (t[on] - dc.onset))
+    elif dc.kind == "white":
+        if white is None:
+            return loop_signals(cfg)[SIG_FORCE]
+        w = np.asarray(white, dtype=np.float64)
+        rho = float(np.exp(-2.0 * np.pi * dc.bandwidth * dt))
+        c = float(np.sqrt(1.0 - rho * rho))
+        a = float(dc.amplitude)
+        idx = np.flatnonzero(on)
+        if idx.size:
+            acc = a * float(w[idx[0]])
+            d[idx[0]] = acc
+            for n in idx[1:].tolist():
+                acc = rho * acc + c * a * float(w[n])
+                d[n] = acc
+    return d
+
+
+def loop_signals(cfg: ScenarioConfig) -> np.ndarray:
+    """The (N_SIGNALS, S) array of the scenario's noise and disturbance (module
+    docstring), or a (N_SIGNALS, 0) array when it has neither."""
+    if not needs_signals(cfg):
+        return np.zeros((N_SIGNALS, 0))
+    S = cfg.n_steps
+    rng = scenario_rng(cfg)
+    out = np.empty((N_SIGNALS, S))
+    out[SIG_X_NOISE] = cfg.noise.x_std * rng.standard_normal(S)
+    out[SIG_V_NOISE] = cfg.noise.v_std * rng.standard_normal(S)
+    white = rng.standard_normal(S)
+    out[SIG_FORCE] = disturbance_force(cfg, white)
+    return out
