@@ -314,3 +314,51 @@ def test_a_bad_noise_field_in_a_study_file_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and "noise.x_std" in err and ">= 0" in err
     assert "Traceback" not in err and len(err.splitlines()) == 1
+
+
+NOISY_STUDY = """
+[study]
+name = "noisy"
+[store]
+level = "full"
+[base]
+T = 0.5
+"noise.v_std" = 0.01
+"noise.accel_filter_tau" = 0.005
+"disturbance.kind" = "white"
+"disturbance.amplitude" = 1.0
+[grid]
+"noise.x_std" = [0.0, 0.001]
+"controller.kind" = ["fpt", "mpc-hold"]
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.cluster
+def test_a_noisy_study_on_two_workers_equals_the_serial_run(tmp_path):
+    """Each scenario's draws come from its own config: a 2-worker local Dask run (batches
+    of one, so the rows spread over the workers) writes the file a serial run writes."""
+    from fptmpc.store.writer import StudyStore
+    from fptmpc.studies.cluster import InProcess, open_client
+    from fptmpc.studies.runner import run_study
+    from fptmpc.studies.spec import parse_study
+
+    study = parse_study(NOISY_STUDY, source="noisy.toml")
+    sc = study.expand()
+    serial, local = tmp_path / "serial.h5", tmp_path / "local.h5"
+    with StudyStore.open(serial, study, sc) as store:
+        run_study(sc, store, InProcess())
+    with open_client(None, workers=2) as client, StudyStore.open(local, study, sc) as store:
+        run_study(sc, store, client, batch_size=1)
+    from fptmpc.analysis import open_study
+
+    with open_study(serial) as a, open_study(local) as b:
+        assert list(a.to_dataframe()["status"]) == ["ok"] * 4
+        for s in sc:
+            ra, rb = a.at(s.index), b.at(s.index)
+            assert (ra.id, ra.status) == (rb.id, rb.status) == (s.id, "ok")
+            for name in ra.keys():
+                np.testing.assert_array_equal(ra[name], rb[name], err_msg=name)
+            for m, v in ra.metrics.items():
+                if m != "wall_time_s":
+                    np.testing.assert_array_equal(rb.metrics[m], v, err_msg=m)
