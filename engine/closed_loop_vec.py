@@ -24,6 +24,9 @@ reference ``simulate``) read per coordinate, choice for choice:
   solver gave up on, a non-finite residual or metric, or an approximate input matrix B̂
   too ill-conditioned to invert stops it as "failed", with the reason;
 * ``eigenvalues``: eig(JᵀJ) at each horizon's final iterate (3d(N−2) values).
+* ``controller.kind``: "computed-torque" is the controller with adaptation off, "mpc-hold"
+  applies the plan's input of each tracked interval, clipped, instead of the controller
+  (docs/method.md §11.4); measurement noise and disturbances are d = 1 only so far.
 
 This is a Python loop around compiled pieces (the horizon solver kernel, one per plant
 and d; a tracking kernel per triple of plant functions): one Python iteration per
@@ -49,6 +52,7 @@ from fptmpc.engine.config import NominalConfig, ScenarioConfig, plant_coordinate
 from fptmpc.engine.costs import cost_from_config
 from fptmpc.engine.loop_common import plan_within as _within
 from fptmpc.engine.loop_common import record_plan
+from fptmpc.engine.loop_noise import KIND_MPC_HOLD, P_KIND
 from fptmpc.engine.result import (
     ScenarioResult,
     error_metrics,
@@ -121,7 +125,8 @@ def track_kernels(approx_affine: Any, exact_vf: Any, gen_vf: Any) -> SimpleNames
 
 def _make_track(kern: SimpleNamespace, gen_vf: Any) -> SimpleNamespace:
     controller_step = kern.controller_step
-    P_DT = lk.P_DT
+    plant_step = kern.plant_step
+    P_DT, P_INTEGRATOR = lk.P_DT, lk.P_INTEGRATOR
     MODEL = ACCEL_MODEL
 
     @njit(nogil=True)
@@ -131,6 +136,8 @@ def _make_track(kern: SimpleNamespace, gen_vf: Any) -> SimpleNamespace:
         """Track the first ``n_intervals`` intervals of a plan (plan_x (N, d), plan_u
         (N−2, d)) from global step n0; the state is q_out[n0], v_out[n0], r_prev and
         f_prev (d,) run on (modified in place).  The d = 1 track_plan per coordinate.
+        controller.kind = "mpc-hold" (params[P_KIND]) applies plan_u[j] (clipped) over
+        interval j instead of the controller, q̈Des = q̈Def = the plan's acceleration.
         Returns the next global step (≥ 0), or −(n+1) when step n stopped the run:
         info[0] = TRACKED_DIVERGED or TRACKED_ILL_CONDITIONED, info[1] = κ₁(B̂)."""
         d = plan_x.shape[1]
@@ -144,6 +151,7 @@ def _make_track(kern: SimpleNamespace, gen_vf: Any) -> SimpleNamespace:
         xo = np.empty(d)
         vo = np.empty(d)
         dt = params[P_DT]
+        hold = params[P_KIND] == KIND_MPC_HOLD
         n = n0
         for j in range(n_intervals):
             if n >= n_total:
@@ -164,10 +172,22 @@ def _make_track(kern: SimpleNamespace, gen_vf: Any) -> SimpleNamespace:
                     xo[c] = xj[c] + vj[c] * tau + 0.5 * aj[c] * tau * tau
                     vo[c] = vj[c] + aj[c] * tau
                     x_opt[n, c] = xo[c]
-                kappa = controller_step(n, xo, vo, aj, q_out[n], v_out[n], r_prev, f_prev,
-                                        params, u_lo, u_hi, a_th, e_th, w, Bw, LU, piv,
-                                        acc_des[n], acc_def[n], force_req[n], acc_out[n],
-                                        force[n], q_out[n + 1], v_out[n + 1])
+                if hold:
+                    for c in range(d):
+                        force_req[n, c] = plan_u[j, c]
+                        force[n, c] = min(max(plan_u[j, c], u_lo[c]), u_hi[c])
+                        acc_des[n, c] = aj[c]
+                        acc_def[n, c] = aj[c]
+                    plant_step(q_out[n], v_out[n], force[n], dt, e_th,
+                               int(params[P_INTEGRATOR]), w[3:10], q_out[n + 1],
+                               v_out[n + 1], acc_out[n])
+                    kappa = 0.0
+                else:
+                    kappa = controller_step(n, xo, vo, aj, q_out[n], v_out[n], r_prev,
+                                            f_prev, params, u_lo, u_hi, a_th, e_th, w, Bw, LU,
+                                            piv, acc_des[n], acc_def[n], force_req[n],
+                                            acc_out[n], force[n], q_out[n + 1],
+                                            v_out[n + 1])
                 if not (kappa <= B_COND_MAX):
                     info[0] = TRACKED_ILL_CONDITIONED
                     info[1] = kappa

@@ -647,7 +647,7 @@ FLAT_AT_DEFAULT_OMITTED = ("controller.kind", "noise.x_std", "noise.v_std",
 
 
 def _uncertainty_rules(cfg: Any) -> None:
-    """What the d > 1 loop does not have yet: measurement noise, disturbances, mpc-hold."""
+    """What the d > 1 loop does not have yet: measurement noise and disturbances."""
     if cfg.d == 1:
         return
     if cfg.noise.active:
@@ -658,9 +658,6 @@ def _uncertainty_rules(cfg: Any) -> None:
     if cfg.disturbance.kind != "none":
         raise ConfigError("disturbance.kind", "disturbances are implemented for d = 1 "
                           "plants only; use \"none\" for this d > 1 plant")
-    if cfg.controller.kind == "mpc-hold":
-        raise ConfigError("controller.kind", "\"mpc-hold\" is implemented for d = 1 plants "
-                          "only; use \"fpt\" or \"computed-torque\" for this d > 1 plant")
 # ----------------------------------------------------------------------------- end uncertainty
 
 

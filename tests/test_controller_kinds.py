@@ -118,3 +118,27 @@ def test_three_kinds_in_one_study_file_at_the_full_level(tmp_path, capsys):
         direct = run_scenario(config_replace(ScenarioConfig(), {
             "T": 0.5, "controller.phi_gain": 3.0, "controller.adaptive": False}))
         assert np.asarray(ct["force"]).tobytes() == direct.force.tobytes()
+
+
+@pytest.mark.slow
+def test_the_kinds_for_a_two_link_arm():
+    """d > 1 (each process compiles the vector kernels): computed-torque is adaptive off bit
+    for bit, mpc-hold holds the plan's first input vector over each interval."""
+    from test_multidof_loop import arm
+
+    off = run_scenario(arm(**{"T": 0.5, "controller.adaptive": False}))
+    ct = run_scenario(arm(**{"T": 0.5, "controller.kind": "computed-torque"}))
+    assert ct.status == "ok", ct.reason
+    assert_same(ct, off)
+    cfg = arm(**{"T": 0.5, "controller.kind": "mpc-hold", "exact.u_max": [50.0, 1.0]})
+    hold = run_scenario(cfg)
+    assert hold.status == "ok", hold.reason
+    spi = cfg.steps_per_interval
+    for h in range(hold.u_plan.shape[0]):
+        sl = slice(h * spi, (h + 1) * spi)
+        assert np.all(hold.force_requested[sl] == hold.u_plan[h, 0])
+        assert np.all(hold.force[sl] == np.minimum(hold.u_plan[h, 0], [50.0, 1.0]))
+    assert np.array_equal(hold.acc_desired, hold.acc_deformed)
+    ref = simulate(cfg)
+    for k in hold.arrays:
+        assert hold.arrays[k].tobytes() == ref.arrays[k].tobytes(), k

@@ -299,8 +299,7 @@ def test_noise_is_refused_for_d_above_one():
     except ConfigError:
         pytest.skip("the arm2 plant is not available")
     for changes, path in (({"noise.v_std": 0.1}, "noise.v_std"),
-                          ({"disturbance.kind": "step"}, "disturbance.kind"),
-                          ({"controller.kind": "mpc-hold"}, "controller.kind")):
+                          ({"disturbance.kind": "step"}, "disturbance.kind")):
         with pytest.raises(ConfigError) as err:
             config_replace(BASE, {**two, **changes})
         assert err.value.path == path and "d = 1" in str(err.value)
