@@ -90,12 +90,13 @@ def disturbance_force(cfg: ScenarioConfig, white: np.ndarray | None = None) -> n
         c = float(np.sqrt(1.0 - rho * rho))
         a = float(dc.amplitude)
         idx = np.flatnonzero(on)
-        if idx.size:
-            acc = a * float(w[idx[0]])
-            d[idx[0]] = acc
-            for n in idx[1:].tolist():
-                acc = rho * acc + c * a * float(w[n])
-                d[n] = acc
+        if idx.size:  # d[k] = ρ d[k−1] + c·a·w[k] from d = a·w at the onset
+            from scipy.signal import lfilter
+
+            d0 = a * float(w[idx[0]])
+            d[idx[0]] = d0
+            if idx.size > 1:
+                d[idx[1:]] = lfilter([c * a], [1.0, -rho], w[idx[1:]], zi=[rho * d0])[0]
     return d
 
 
