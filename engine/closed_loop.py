@@ -235,7 +235,7 @@ def run_scenario(cfg: ScenarioConfig) -> ScenarioResult:
             else np.empty((0, n3))
         info = np.empty(2)
         mvec = np.empty(N_METRICS)
-        code = kern.run_loop(inp.scalars, inp.solver_opts, inp.cost_params, inp.gen.theta,
+        code = kern.run_loop_signals(inp.scalars, inp.solver_opts, inp.cost_params, inp.gen.theta,
                              inp.approx.theta, inp.exact.theta, inp.params, inp.xn_h, inp.out,
                              z_hist, mvec, info, inp.signals)
         if z_hist.shape[0]:
@@ -471,12 +471,12 @@ def simulate(cfg: ScenarioConfig, planner: Planner | None = None,
             code, where = LoopStatus.PLAN_DIVERGED, h
             break
         tc = time.perf_counter()
-        nxt = kern.track_plan(plan_x, np.ascontiguousarray(out.u), n_int, spi, dt_h,
-                              inp.accel_mode, inp.gen.theta, n0, S, state, inp.params,
-                              inp.approx.theta, inp.exact.theta, bound, a["x_optimized"],
-                              a["x_realized"], a["v_realized"], a["acc_desired"],
-                              a["acc_deformed"], a["force_requested"], a["acc_realized"],
-                              a["force"], sig)
+        nxt = kern.track_plan_signals(plan_x, np.ascontiguousarray(out.u), n_int, spi, dt_h,
+                                      inp.accel_mode, inp.gen.theta, n0, S, state, inp.params,
+                                      inp.approx.theta, inp.exact.theta, bound,
+                                      a["x_optimized"], a["x_realized"], a["v_realized"],
+                                      a["acc_desired"], a["acc_deformed"],
+                                      a["force_requested"], a["acc_realized"], a["force"], sig)
         timings["controller"] += time.perf_counter() - tc
         if nxt < 0:
             code, where = LoopStatus.STATE_DIVERGED, -nxt - 1

@@ -27,7 +27,8 @@ measured velocity) in place of q, q̇ and f_prev; a disturbance force d is added
 input the plant receives, f(q, q̇, u + d).  controller.kind = "mpc-hold" replaces the
 controller by the plan's input held over each interval (:func:`hold_step`).
 
-:func:`run_loop` is one whole scenario: re-plan on the horizon grid from the
+:func:`run_loop` (:func:`run_loop_signals` with noise and disturbance) is one whole
+scenario: re-plan on the horizon grid from the
 realized state, solve the horizon NLP (fptmpc.engine.solver_kernels.solve), record
 the JᵀJ spectrum, track the plan, step the plant, and compute the metrics.
 """
@@ -221,7 +222,19 @@ def track_reference(x_ref, v_ref, a_ref, state, params, a_th, e_th, bound, q_out
 @njit(cache=CACHE, nogil=True)
 def track_plan(plan_x, plan_u, n_intervals, steps_per_interval, dt_h, accel_mode, g_th, n0,
                n_total, state, params, a_th, e_th, bound, x_opt, q_out, v_out, acc_des_out,
-               acc_def_out, force_req_out, acc_out, force_out, sig):
+               acc_def_out, force_req_out, acc_out, force_out):
+    """:func:`track_plan_signals` of a scenario without noise or disturbance."""
+    return track_plan_signals(plan_x, plan_u, n_intervals, steps_per_interval, dt_h,
+                              accel_mode, g_th, n0, n_total, state, params, a_th, e_th, bound,
+                              x_opt, q_out, v_out, acc_des_out, acc_def_out, force_req_out,
+                              acc_out, force_out, np.empty((3, 0)))
+
+
+@njit(cache=CACHE, nogil=True)
+def track_plan_signals(plan_x, plan_u, n_intervals, steps_per_interval, dt_h, accel_mode,
+                       g_th, n0, n_total, state, params, a_th, e_th, bound, x_opt, q_out,
+                       v_out, acc_des_out, acc_def_out, force_req_out, acc_out, force_out,
+                       sig):
     """Track the first ``n_intervals`` intervals of a horizon plan, from global step n0.
 
     plan_x (N,) [x] is the optimized grid x_1..x_N on step dt_h, plan_u (N−2,) [u].
@@ -287,7 +300,15 @@ def jtj_spectrum_into(z, x1, x2, xn, cp, g_th, dt_h, grad, band, dense, out):
 
 
 @njit(cache=CACHE, nogil=True)
-def run_loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, metrics, info, sig):
+def run_loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, metrics, info):
+    """:func:`run_loop_signals` of a scenario without noise or disturbance."""
+    return run_loop_signals(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist,
+                            metrics, info, np.empty((3, 0)))
+
+
+@njit(cache=CACHE, nogil=True)
+def run_loop_signals(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, metrics,
+                     info, sig):
     """One closed-loop scenario and its metrics, in place on the (NaN-initialised) result
     arrays ``res``; see :func:`_loop` for the arguments.  ``res.x_nominal`` (n_steps+1,) is
     x^N on the controller grid, ``metrics`` (N_METRICS,) receives loop_metrics.  Returns
@@ -418,9 +439,9 @@ def _loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, info, sig)
         if not plan_ok:
             info[0] = h
             return LOOP_PLAN_DIVERGED
-        nxt = track_plan(plan_x, u_plan[h], n_int, spi, dt_h, accel_mode, g_th, n0, n_steps,
-                         state, params, a_th, e_th, bound, x_opt, xq, vq, acc_des, acc_def,
-                         force_req, acc, force, sig)
+        nxt = track_plan_signals(plan_x, u_plan[h], n_int, spi, dt_h, accel_mode, g_th, n0,
+                                 n_steps, state, params, a_th, e_th, bound, x_opt, xq, vq,
+                                 acc_des, acc_def, force_req, acc, force, sig)
         if nxt < 0:
             info[0] = -nxt - 1
             return LOOP_STATE_DIVERGED

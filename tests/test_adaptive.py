@@ -167,7 +167,7 @@ def test_track_plan_one_interval_matches_reference_formula():
         p = ad.controller_params(dt, 1.0, -3.0)
         kern = ad.controller_kernels(APPROX, EXACT, generator=gen)
         nxt = kern.track_plan(plan_x, plan_u, 1, spi, dt_h, mode, gen.theta, 0, S, state, p,
-                              APPROX.theta, EXACT.theta, 100.0, *arrs, np.zeros((3, 0)))
+                              APPROX.theta, EXACT.theta, 100.0, *arrs)
         assert nxt == S
         tau = np.arange(S + 1) * dt
         np.testing.assert_allclose(arrs[0], 0.2 * tau + 0.5 * a_exp * tau**2, rtol=1e-12,
