@@ -26,7 +26,8 @@ reference ``simulate``) read per coordinate, choice for choice:
 * ``eigenvalues``: eig(JᵀJ) at each horizon's final iterate (3d(N−2) values).
 * ``controller.kind``: "computed-torque" is the controller with adaptation off, "mpc-hold"
   applies the plan's input of each tracked interval, clipped, instead of the controller
-  (docs/method.md §11.4); measurement noise and disturbances are d = 1 only so far.
+  (docs/method.md §11.4); measurement noise as for d = 1, per coordinate (§11.1);
+  disturbances are d = 1 only so far.
 
 This is a Python loop around compiled pieces (the horizon solver kernel, one per plant
 and d; a tracking kernel per triple of plant functions): one Python iteration per
@@ -52,7 +53,8 @@ from fptmpc.engine.config import NominalConfig, ScenarioConfig, plant_coordinate
 from fptmpc.engine.costs import cost_from_config
 from fptmpc.engine.loop_common import plan_within as _within
 from fptmpc.engine.loop_common import record_plan
-from fptmpc.engine.loop_noise import KIND_MPC_HOLD, P_KIND
+from fptmpc.engine.loop_noise import KIND_MPC_HOLD, P_KIND, P_MEASURED, measure_vec
+from fptmpc.engine.noise import loop_signals
 from fptmpc.engine.result import (
     ScenarioResult,
     error_metrics,
@@ -132,12 +134,15 @@ def _make_track(kern: SimpleNamespace, gen_vf: Any) -> SimpleNamespace:
     @njit(nogil=True)
     def track_plan(plan_x, plan_u, n_intervals, steps_per_interval, dt_h, accel_mode, g_th,
                    n0, n_total, r_prev, f_prev, params, u_lo, u_hi, a_th, e_th, bound, x_opt,
-                   q_out, v_out, acc_des, acc_def, force_req, acc_out, force, info):
+                   q_out, v_out, acc_des, acc_def, force_req, acc_out, force, info, sig, mem):
         """Track the first ``n_intervals`` intervals of a plan (plan_x (N, d), plan_u
         (N−2, d)) from global step n0; the state is q_out[n0], v_out[n0], r_prev and
         f_prev (d,) run on (modified in place).  The d = 1 track_plan per coordinate.
         controller.kind = "mpc-hold" (params[P_KIND]) applies plan_u[j] (clipped) over
         interval j instead of the controller, q̈Des = q̈Def = the plan's acceleration.
+        With params[P_MEASURED] the controller sees q + n_x, q̇ + n_v (sig (3, n_total, d))
+        and the observed acceleration of loop_noise.measure_vec (memory ``mem`` (3, d)),
+        and the plant is stepped from the true state.
         Returns the next global step (≥ 0), or −(n+1) when step n stopped the run:
         info[0] = TRACKED_DIVERGED or TRACKED_ILL_CONDITIONED, info[1] = κ₁(B̂)."""
         d = plan_x.shape[1]
@@ -152,6 +157,9 @@ def _make_track(kern: SimpleNamespace, gen_vf: Any) -> SimpleNamespace:
         vo = np.empty(d)
         dt = params[P_DT]
         hold = params[P_KIND] == KIND_MPC_HOLD
+        measured = params[P_MEASURED] != 0.0
+        qm = np.empty(d)
+        vm = np.empty(d)
         n = n0
         for j in range(n_intervals):
             if n >= n_total:
@@ -182,6 +190,16 @@ def _make_track(kern: SimpleNamespace, gen_vf: Any) -> SimpleNamespace:
                                int(params[P_INTEGRATOR]), w[3:10], q_out[n + 1],
                                v_out[n + 1], acc_out[n])
                     kappa = 0.0
+                elif measured:
+                    measure_vec(q_out[n], v_out[n], sig[0, n], sig[1, n], mem, params, qm, vm)
+                    kappa = controller_step(n, xo, vo, aj, qm, vm, r_prev, mem[1], params,
+                                            u_lo, u_hi, a_th, e_th, w, Bw, LU, piv,
+                                            acc_des[n], acc_def[n], force_req[n], acc_out[n],
+                                            force[n], q_out[n + 1], v_out[n + 1])
+                    if kappa <= B_COND_MAX:  # the plant moves from its true state
+                        plant_step(q_out[n], v_out[n], force[n], dt, e_th,
+                                   int(params[P_INTEGRATOR]), w[3:10], q_out[n + 1],
+                                   v_out[n + 1], acc_out[n])
                 else:
                     kappa = controller_step(n, xo, vo, aj, q_out[n], v_out[n], r_prev,
                                             f_prev, params, u_lo, u_hi, a_th, e_th, w, Bw, LU,
@@ -343,6 +361,7 @@ def simulate_vec(cfg: ScenarioConfig, planner: VectorPlannerLike | None = None,
     a["x_realized"][0] = per_coordinate(cfg.q0, d, "q0")
     a["v_realized"][0] = per_coordinate(cfg.v0, d, "v0")
     r_prev, f_prev = np.zeros(d), np.zeros(d)
+    sig, mem, measured = inp.signals, np.zeros((3, d)), cfg.noise.active
     plan_x = np.empty((N, d))
     info = np.empty(2)
     bound = cfg.bound_x
@@ -352,6 +371,8 @@ def simulate_vec(cfg: ScenarioConfig, planner: VectorPlannerLike | None = None,
     for h in range(H):
         n0 = h * span
         q, qd = a["x_realized"][n0], a["v_realized"][n0]
+        if measured:  # planned from the measured state
+            q, qd = q + sig[0, n0], qd + sig[1, n0]
         x1, x2 = q.copy(), q + dt_h * qd
         z0 = planner.shifted(z_prev, n_int) if (warm and z_prev is not None) else None
         out = planner.plan(x1, x2, inp.xn_h[h], z0)
@@ -369,7 +390,8 @@ def simulate_vec(cfg: ScenarioConfig, planner: VectorPlannerLike | None = None,
                               inp.accel_mode, g_th, n0, S, r_prev, f_prev, inp.params, lo, hi,
                               a_th, e_th, bound, a["x_optimized"], a["x_realized"],
                               a["v_realized"], a["acc_desired"], a["acc_deformed"],
-                              a["force_requested"], a["acc_realized"], a["force"], info)
+                              a["force_requested"], a["acc_realized"], a["force"], info, sig,
+                              mem)
         timings["controller"] += time.perf_counter() - tc
         if nxt < 0:
             where = -nxt - 1
@@ -408,6 +430,7 @@ class VectorLoopInputs:
     n_int: int
     xn_h: np.ndarray
     arrays: dict[str, np.ndarray]
+    signals: np.ndarray | None = None
 
 
 def vector_loop_inputs(cfg: ScenarioConfig) -> VectorLoopInputs:
@@ -428,11 +451,13 @@ def vector_loop_inputs(cfg: ScenarioConfig) -> VectorLoopInputs:
     c, e = cfg.controller, cfg.exact
     # the scalar actuator limits are not read by the vector controller (per-input arrays are)
     params = controller_params(dt, c.Lambda, c.A, c.phi, c.phi_gain, c.deform_from_step,
-                               c.adaptive, e.integrator, kind=c.kind)
+                               c.adaptive, e.integrator, kind=c.kind,
+                               measured=cfg.noise.active,
+                               accel_filter_tau=cfg.noise.accel_filter_tau)
     accel = ACCEL_MODEL if c.accel_source == "model" else ACCEL_SECOND_DIFFERENCE
     return VectorLoopInputs(cfg=cfg, gen=plant_from_config(cfg.generator),
                             approx=plant_from_config(cfg.approximate),
                             exact=plant_from_config(cfg.exact), params=params,
                             accel_mode=accel, n_int=n_int, xn_h=np.ascontiguousarray(xn_h),
-                            arrays=arrays)
+                            arrays=arrays, signals=np.ascontiguousarray(loop_signals(cfg)))
 

@@ -647,14 +647,9 @@ FLAT_AT_DEFAULT_OMITTED = ("controller.kind", "noise.x_std", "noise.v_std",
 
 
 def _uncertainty_rules(cfg: Any) -> None:
-    """What the d > 1 loop does not have yet: measurement noise and disturbances."""
+    """What the d > 1 loop does not have yet: disturbances."""
     if cfg.d == 1:
         return
-    if cfg.noise.active:
-        which = next(n for n in ("x_std", "v_std", "accel_filter_tau")
-                     if getattr(cfg.noise, n) > 0.0)
-        raise ConfigError(f"noise.{which}", "measurement noise is implemented for d = 1 "
-                          "plants only; set it to 0 for this d > 1 plant")
     if cfg.disturbance.kind != "none":
         raise ConfigError("disturbance.kind", "disturbances are implemented for d = 1 "
                           "plants only; use \"none\" for this d > 1 plant")

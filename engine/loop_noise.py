@@ -24,7 +24,7 @@ from numba import njit
 
 __all__ = ["P_KIND", "P_MEASURED", "P_DISTURBED", "P_ACC_ALPHA", "KIND_FPT",
            "KIND_COMPUTED_TORQUE", "KIND_MPC_HOLD", "KIND_CODES", "S_NX", "S_NV", "S_FORCE",
-           "S_VM_PREV", "S_ACC_OBS", "S_N_MEAS", "EXT_STATE_SIZE", "measure"]
+           "S_VM_PREV", "S_ACC_OBS", "S_N_MEAS", "EXT_STATE_SIZE", "measure", "measure_vec"]
 
 P_KIND, P_MEASURED, P_DISTURBED, P_ACC_ALPHA = 16, 17, 18, 19
 KIND_FPT, KIND_COMPUTED_TORQUE, KIND_MPC_HOLD = 0, 1, 2
@@ -65,3 +65,24 @@ def measure(state, params):
     state[S_ACC_OBS] = a_obs
     state[S_N_MEAS] = k + 1.0
     return qm, vm, a_obs
+
+
+@njit(cache=True, nogil=True)
+def measure_vec(q, v, nx, nv, mem, params, qm, vm):
+    """:func:`measure` per coordinate for d > 1: q_m, v_m (d,) into ``qm``, ``vm``; ``mem``
+    (3, d) holds the previous measured velocity, the observed acceleration a_obs (row 1,
+    the controller's f_prev) and the number of measurements so far (row 2)."""
+    dt = params[_P_DT]
+    alpha = params[P_ACC_ALPHA]
+    for c in range(q.shape[0]):
+        qm[c] = q[c] + nx[c]
+        vm[c] = v[c] + nv[c]
+        k = mem[2, c]
+        if k == 0.0:
+            a_obs = 0.0
+        else:
+            fd = (vm[c] - mem[0, c]) / dt
+            a_obs = fd if (k == 1.0 or alpha == 1.0) else mem[1, c] + alpha * (fd - mem[1, c])
+        mem[0, c] = vm[c]
+        mem[1, c] = a_obs
+        mem[2, c] = k + 1.0

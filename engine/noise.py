@@ -102,10 +102,20 @@ def disturbance_force(cfg: ScenarioConfig, white: np.ndarray | None = None) -> n
 
 def loop_signals(cfg: ScenarioConfig) -> np.ndarray:
     """The (N_SIGNALS, S) array of the scenario's noise and disturbance (module
-    docstring), or a (N_SIGNALS, 0) array when it has neither."""
+    docstring), or a (N_SIGNALS, 0) array when it has neither.  A plant with d > 1
+    coordinates (measurement noise only) gets (N_SIGNALS, S, d) (or (N_SIGNALS, 0, d)):
+    its S·d normals per row drawn in step-major order."""
+    S, d = cfg.n_steps, cfg.d
+    if d > 1:
+        if not needs_signals(cfg):
+            return np.zeros((N_SIGNALS, 0, d))
+        rng = scenario_rng(cfg)
+        out = np.zeros((N_SIGNALS, S, d))
+        out[SIG_X_NOISE] = cfg.noise.x_std * rng.standard_normal((S, d))
+        out[SIG_V_NOISE] = cfg.noise.v_std * rng.standard_normal((S, d))
+        return out
     if not needs_signals(cfg):
         return np.zeros((N_SIGNALS, 0))
-    S = cfg.n_steps
     rng = scenario_rng(cfg)
     out = np.empty((N_SIGNALS, S))
     out[SIG_X_NOISE] = cfg.noise.x_std * rng.standard_normal(S)

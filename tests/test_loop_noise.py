@@ -292,17 +292,36 @@ def test_bad_values_name_the_field(changes, path):
     assert err.value.path == path and "\n" not in str(err.value)
 
 
-def test_noise_is_refused_for_d_above_one():
+def test_a_disturbance_is_refused_for_d_above_one():
     two = {"exact.kind": "arm2", "approximate.kind": "arm2", "generator.kind": "arm2"}
-    try:
-        config_replace(BASE, two)
-    except ConfigError:
-        pytest.skip("the arm2 plant is not available")
-    for changes, path in (({"noise.v_std": 0.1}, "noise.v_std"),
-                          ({"disturbance.kind": "step"}, "disturbance.kind")):
-        with pytest.raises(ConfigError) as err:
-            config_replace(BASE, {**two, **changes})
-        assert err.value.path == path and "d = 1" in str(err.value)
+    with pytest.raises(ConfigError) as err:
+        config_replace(BASE, {**two, "disturbance.kind": "step"})
+    assert err.value.path == "disturbance.kind" and "d = 1" in str(err.value)
+
+
+@pytest.mark.slow
+def test_measurement_noise_for_a_two_link_arm():
+    """d > 1 (each process compiles the vector kernels): the plan starts at the measured
+    state per coordinate; without noise the measured loop is the exact one up to rounding."""
+    from test_multidof_loop import arm
+
+    cfg = arm(**{"T": 0.5, "noise.x_std": 1e-3, "noise.v_std": 1e-2,
+                 "noise.accel_filter_tau": 2e-3})
+    res = run_scenario(cfg)
+    assert res.status == "ok", res.reason
+    sig = loop_signals(cfg)
+    assert sig.shape == (3, cfg.n_steps, 2)
+    n0 = np.arange(res.x_plan.shape[0]) * cfg.steps_per_interval
+    np.testing.assert_allclose(res.x_plan[:, 0] - res.x_realized[n0], sig[0, n0], atol=1e-15)
+    ev = (res.x_plan[:, 1] - res.x_plan[:, 0]) / cfg.dt_h - res.v_realized[n0]
+    np.testing.assert_allclose(ev, sig[1, n0], atol=1e-12)
+    ref = simulate(cfg)
+    for k in res.arrays:
+        assert res.arrays[k].tobytes() == ref.arrays[k].tobytes(), k
+    exact = run_scenario(arm(**{"T": 0.5}))
+    limit = run_scenario(arm(**{"T": 0.5, "noise.accel_filter_tau": 1e-12}))
+    assert not np.array_equal(limit.x_realized, exact.x_realized)
+    np.testing.assert_allclose(limit.x_realized, exact.x_realized, rtol=0, atol=1e-9)
 
 
 @pytest.mark.slow
