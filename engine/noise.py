@@ -7,10 +7,11 @@ it runs in.
 
 Randomness: one :class:`numpy.random.Generator` per scenario, seeded by
 ``SeedSequence([noise.seed, E])`` where E (:func:`config_entropy`) is an integer derived
-from the scenario's canonical config content (``config_to_flat`` as sorted JSON, without
-its ``name`` label): two scenarios that differ in any field draw independent sequences,
-and the same scenario draws the same ones on any machine.  The draws, in this order:
-S standard normals for the position noise, S for the velocity noise, S for the white
+from the scenario's world (the exact plant, start, reference, time grid and disturbance
+shape): scenarios that differ in their world draw independent sequences; scenarios that
+differ only in what a study compares (controller kind, planner, solver, noise level) see
+the same realization; the same scenario draws the same ones on any machine.  The draws,
+in this order: S standard normals for the position noise, S for the velocity noise, S for the white
 disturbance (S = n_steps; all three are drawn whenever the scenario needs any, so one
 sequence never shifts because another one is switched on).
 
@@ -49,12 +50,29 @@ SIG_X_NOISE, SIG_V_NOISE, SIG_FORCE = 0, 1, 2
 N_SIGNALS = 3
 
 
+#: the fields that make a scenario's *world*: the exact plant, the start, the reference,
+#: the time grid and the disturbance's shape.  E hashes only these, so scenarios that differ
+#: in what a study compares (controller, planner, cost, solver, models, bounds, noise and
+#: disturbance amplitudes: the draws are standard normals, scaled afterwards) see the same
+#: noise and disturbance realization (common random numbers).
+WORLD_KEYS = ("T", "dt", "q0", "v0", "disturbance.kind", "disturbance.onset",
+              "disturbance.frequency", "disturbance.bandwidth")
+WORLD_PREFIXES = ("exact.", "nominal.")
+
+
 def config_entropy(cfg: ScenarioConfig) -> int:
-    """E: a 128-bit integer from the canonical content of ``cfg`` (its flat dict as sorted
-    JSON, without ``name``): equal for equal configs whatever their labels."""
+    """E: a 128-bit integer from the scenario's world fields (:data:`WORLD_KEYS`, every
+    ``exact.*`` and ``nominal.*`` field) as sorted JSON: equal for scenarios that differ
+    only in their label, controller, planner or noise/disturbance amplitudes."""
     flat = config_to_flat(cfg)
-    flat.pop("name", None)
-    text = json.dumps(flat, sort_keys=True)
+    world = {k: v for k, v in flat.items() if k in WORLD_KEYS or k.startswith(WORLD_PREFIXES)}
+    # a field at its default is absent from the flat dict (ids stay); fill the world keys
+    # the loop reads so that "absent" and "set to the default" hash alike
+    world.setdefault("disturbance.kind", cfg.disturbance.kind)
+    world.setdefault("disturbance.onset", cfg.disturbance.onset)
+    world.setdefault("disturbance.frequency", cfg.disturbance.frequency)
+    world.setdefault("disturbance.bandwidth", cfg.disturbance.bandwidth)
+    text = json.dumps(world, sort_keys=True)
     return int.from_bytes(hashlib.sha256(text.encode()).digest()[:16], "little")
 
 

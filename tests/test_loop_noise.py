@@ -102,9 +102,21 @@ def test_signals_are_seeded_by_the_config_and_not_by_its_name():
     assert np.array_equal(a, b)
     assert config_entropy(cfg) == config_entropy(config_replace(cfg, {"name": "x"}))
     c = loop_signals(config_replace(cfg, {"noise.seed": 8}))
-    d = loop_signals(config_replace(cfg, {"controller.Lambda": 2.0}))
+    d = loop_signals(config_replace(cfg, {"exact.params.m": 1.1}))
     assert not np.array_equal(a[SIG_X_NOISE], c[SIG_X_NOISE])
     assert not np.array_equal(a[SIG_X_NOISE], d[SIG_X_NOISE])
+
+
+def test_compared_settings_see_the_same_realization():
+    """Common random numbers: the controller kind, the planner and the noise level do not
+    change the draws (the noise is the same standard normals, scaled)."""
+    cfg = config_replace(BASE, NOISY)
+    a = loop_signals(cfg)
+    for change in ({"controller.kind": "computed-torque"}, {"controller.Lambda": 2.0},
+                   {"solver.method": "newton"}, {"cost.B_x": 10.0}):
+        assert np.array_equal(a, loop_signals(config_replace(cfg, change))), change
+    scaled = loop_signals(config_replace(cfg, {"noise.x_std": 2 * cfg.noise.x_std}))
+    assert np.array_equal(scaled[SIG_X_NOISE], 2 * a[SIG_X_NOISE])
     assert loop_signals(BASE).shape == (3, 0)  # nothing drawn without noise
 
 
