@@ -159,6 +159,13 @@ def _axis_values(study: Any) -> list[list[dict[str, Any]]]:
     if zkeys:
         n = len(study.zip[zkeys[0]])
         axes.append([{k: study.zip[k][i] for k in zkeys} for i in range(n)])
+    sample = getattr(study, "sample", None)
+    for key, dist in (sample.fields.items() if sample is not None else ()):
+        if key in SHAPE_KEYS:  # a sampled shape field: its choices, or its range's ends
+            ends = dist.args.get("values") or [dist.args[k] for k in ("low", "high")
+                                               if k in dist.args]
+            if ends:
+                axes.append([{key: v} for v in ends])
     return axes
 
 

@@ -29,13 +29,28 @@ A study file has these tables (nothing in it is evaluated as code)::
     # used as  exact.plant = "pendulum"  (in [base] or a [[scenario]]), with the role's
     # own params/units on top:  approximate.plant = "pendulum"  approximate.params.m = 1.2
 
+    [sample]                     # optional: a sampled design (studies/sampling.py)
+    n = 1000                     # draws; method random | lhs | sobol | halton | saltelli
+    method = "lhs"
+    seed = 7                     # integer >= 0: the draws are a function of the file
+    "exact.params.m" = { dist = "uniform", low = 0.8, high = 1.2 }
+
     [store]                      # optional: what the HDF5 file keeps
                                  # (fptmpc.store.inputs.StoreOptions)
     level = "summary"            # "metrics" | "summary" (default) | "full"
     trajectory_step = 0.05       # s, summary level: trajectory sample step (default dt_h)
     float32 = false              # store trajectories as float32
 
-Expansion order: named scenarios (outermost), grid (product in file order), zip, repeat.
+Expansion order: named scenarios (outermost), grid (product in file order), zip, the
+draws of [sample], repeat.  So every named scenario x grid point x zip position gets the
+same n draws (draw i has the same values everywhere); without named scenarios, grid and
+zip, the study is the draws alone.  A sampled field may be set in [base] (the draws
+replace it) but not be a [grid]/[zip] axis or a named scenario's override.  The draws are
+made once, when the file is parsed, from its [sample] table alone, so expanding the same
+file gives the same table on any machine, and a resume the same scenario ids.  When the
+config declares ``noise.seed`` and the file sets it nowhere, every scenario of a sampled
+study gets ``noise.seed = [sample] seed``.  ``[zip]`` lists may repeat a value; two zip
+positions that are equal in every list (the same scenario twice) are refused.
 
 Plant references are resolved when the study is parsed: ``<role>.plant = "NAME"`` stands
 for the keys of ``[plants.NAME]`` written in that table under ``<role>.`` (the role's own
@@ -77,6 +92,7 @@ from fptmpc.engine.config import (
 )
 from fptmpc.engine.expression_tree import parse_expression
 from fptmpc.store.inputs import StoreOptions, scenario_id
+from fptmpc.studies.sampling import SampleDesign, SampleError, parse_sample
 
 __all__ = ["StudySpec", "ScenarioSpec", "StudyError", "load_study", "parse_study",
            "check_store_level",
@@ -85,7 +101,7 @@ __all__ = ["StudySpec", "ScenarioSpec", "StudyError", "load_study", "parse_study
 #: largest study file load_study reads [bytes] (1 MiB; the paper study is about 3 kB)
 MAX_STUDY_BYTES = 1 << 20
 
-_TABLES = ("study", "base", "grid", "zip", "scenario", "store", "plants")
+_TABLES = ("study", "base", "grid", "zip", "scenario", "sample", "store", "plants")
 #: keys of a [plants.NAME] table besides params.<name> and units.<name>
 _PLANT_KEYS = ("kind", "f", "coords", "inputs")
 _STORE_KEYS = ("level", "trajectory_step", "float32")
@@ -156,6 +172,18 @@ class StudySpec:
     plant_refs: tuple[dict[str, str], ...] = ()
     #: per named scenario: a plants.NAME.params.X axis -> the role paths it sets
     plant_axes: tuple[dict[str, tuple[str, ...]], ...] = ()
+    #: the [sample] design (None: no sampled fields)
+    sample: SampleDesign | None = None
+
+    @property
+    def notes(self) -> list[str]:
+        """Remarks about the study that do not stop a run (printed by show and run)."""
+        return self.sample.notes() if self.sample is not None else []
+
+    @property
+    def sampled(self) -> list[str]:
+        """The sampled fields' dotted paths as written in [sample] (file order)."""
+        return list(self.sample.fields) if self.sample is not None else []
 
     @property
     def axes(self) -> list[str]:
@@ -177,6 +205,8 @@ class StudySpec:
             n *= len(values)
         if self.zip:
             n *= len(next(iter(self.zip.values())))
+        if self.sample is not None:
+            n *= self.sample.size
         return n * self.repeats
 
     def n_configs(self) -> int:
@@ -206,15 +236,19 @@ class StudySpec:
         that repeat."""
         grid_keys, zip_keys = list(self.grid), list(self.zip)
         zip_len = len(self.zip[zip_keys[0]]) if zip_keys else 1
+        n_draws = self.sample.size if self.sample is not None else 1
         n_combos = self.n_configs() // max(1, len(self.named))
         i_named, j = divmod(c, n_combos)
-        g, zi = divmod(j, zip_len)
+        g, rest = divmod(j, zip_len * n_draws)
+        zi, di = divmod(rest, n_draws)
         changes: dict[str, Any] = {}
         for k in reversed(grid_keys):  # mixed radix: the last grid axis varies fastest
             g, pos = divmod(g, len(self.grid[k]))
             changes[k] = self.grid[k][pos]
         changes = {k: changes[k] for k in grid_keys}
         changes.update({k: self.zip[k][zi] for k in zip_keys})
+        if self.sample is not None:
+            changes.update(self.sample.row(di))
         sname = self.named[i_named][0] if self.named else None
         if sname is None:
             label = f"{self.name}-{j:05d}"
@@ -224,6 +258,8 @@ class StudySpec:
             label = f"{sname}-{j:05d}"
         where = f"scenario {label} ({_describe(changes)})" if changes else label
         changes = _plant_axis_changes(changes, self.plant_axes, i_named)
+        if self.sample is not None and _seeds_noise(self):
+            changes["noise.seed"] = self.sample.seed
         changes["name"] = label
         cfg = _apply(self._named_config(i_named), changes, self.source, where)
         cjson = json.dumps(config_to_flat(cfg), sort_keys=True)
@@ -316,7 +352,7 @@ def parse_study(text: str, source: str = "<study>") -> StudySpec:
     base_refs: dict[str, tuple[str, frozenset[str]]] = {}
     base = _fields(data.get("base", {}), source, "[base]", plants, base_refs)
     grid = _axes(data.get("grid", {}), source, "[grid]", plants)
-    zipped = _axes(data.get("zip", {}), source, "[zip]", plants)
+    zipped = _axes(data.get("zip", {}), source, "[zip]", plants, unique=False)
     lengths = {k: len(v) for k, v in zipped.items()}
     if len(set(lengths.values())) > 1:
         listing = ", ".join(f"{k} has {n}" for k, n in lengths.items())
@@ -326,6 +362,13 @@ def parse_study(text: str, source: str = "<study>") -> StudySpec:
     for k in zipped:
         if k in grid:
             raise StudyError(f"{source}: [zip] {k}: also a [grid] axis; list it in one only")
+    _check_zip_positions(zipped, source)
+    sample = _sample(data["sample"], source, plants) if "sample" in data else None
+    for k in (sample.fields if sample is not None else ()):
+        if k in grid or k in zipped:
+            table = "[grid]" if k in grid else "[zip]"
+            raise StudyError(f"{source}: [sample] {k}: also a {table} axis; a field is "
+                             f"either sampled or an axis: remove it from one of them")
 
     store = _store_options(data.get("store", {}), source)
     named_refs: list[tuple[dict[str, tuple[str, frozenset[str]]], set[str]]] = []
@@ -336,15 +379,111 @@ def parse_study(text: str, source: str = "<study>") -> StudySpec:
                 table = "[grid]" if k in grid else "[zip]"
                 raise StudyError(f"{source}: [[scenario]] {sname}: {k} is also a {table} axis; "
                                  f"set it in one place only")
+            if sample is not None and k in sample.fields:
+                raise StudyError(f"{source}: [[scenario]] {sname}: {k} is also sampled in "
+                                 f"[sample] (the draws would replace it); set it in one "
+                                 f"place only")
     refs = _effective_refs(base_refs, named_refs)
-    plant_axes = _plant_axes(plants, refs, grid, zipped, named, source)
+    plant_axes = _plant_axes(plants, refs, grid, zipped, named, source,
+                             {k: [] for k in sample.fields} if sample is not None else {})
     study = StudySpec(name=name, description=description, source=source, text=text,
                       repeats=repeats, base=base, grid=grid, zip=zipped, named=named,
                       store=store, plants=plants,
                       plant_refs=tuple({r: n for r, (n, _) in e.items()} for e in refs),
-                      plant_axes=plant_axes if any(plant_axes) else ())
+                      plant_axes=plant_axes if any(plant_axes) else (), sample=sample)
     _check_sweeps(study)
+    if sample is not None:
+        _check_draws(study)
     return study
+
+
+def _sample(table: Any, source: str, plants: dict[str, dict[str, Any]]) -> SampleDesign:
+    """The validated [sample] design (the draws themselves are made on first use)."""
+    from fptmpc.studies.limits import Limits
+
+    types: dict[str, type] = {}
+
+    def kind(key: str) -> str:
+        types[key] = _plant_axis_type(key, plants, source, "[sample]")
+        return "real" if types[key] in (float, ScalarOrList) else "other"
+
+    try:
+        design = parse_sample(table, kind, Limits.max_scenarios)
+    except SampleError as exc:
+        where = "[sample]" if exc.key == "[sample]" else f"[sample] {exc.key}"
+        raise StudyError(f"{source}: {where}: {exc.problem}") from None
+    for key, dist in design.fields.items():
+        if dist.kind == "choice":
+            for v in dist.args["values"]:
+                _check_value(key, v, types[key], source, "[sample]")
+            twins = [v for i, v in enumerate(dist.args["values"])
+                     if any(_same_value(v, w) for w in dist.args["values"][:i])]
+            if twins:
+                raise StudyError(f"{source}: [sample] {key}: value {twins[0]!r} appears "
+                                 f"twice in values; list each value once (weights set how "
+                                 f"often each is drawn)")
+    return design
+
+
+def _check_draws(study: StudySpec) -> None:
+    """Refuse drawn values a field's declaration refuses (its range: checked on the
+    column's extremes), and a design whose draws repeat (only choices: the same
+    scenario twice)."""
+    design = study.sample
+    assert design is not None
+    draws = design.draws()
+    for key, dist in design.fields.items():
+        decl = None if is_plant_path(key) or key.startswith("plants.") else \
+            field_declaration(key)
+        if decl is None or dist.kind == "choice":
+            continue
+        col = draws[key]
+        for v in (min(col), max(col)):
+            try:
+                decl.check.check(key, v)
+            except ConfigError as exc:
+                raise StudyError(f"{study.source}: [sample] {key}: a draw of {v!r} is "
+                                 f"refused: {exc.problem}; narrow or truncate the "
+                                 f"distribution (low/high)") from None
+    if all(d.kind == "choice" for d in design.fields.values()):
+        seen: dict[tuple, int] = {}
+        for i in range(design.size):
+            row = tuple(repr(draws[k][i]) for k in design.fields)
+            if row in seen:
+                listing = ", ".join(f"{k} = {draws[k][i]!r}" for k in draws)
+                raise StudyError(f"{study.source}: [sample]: draws {seen[row]} and {i} are "
+                                 f"equal ({listing}), the same scenario twice; with only "
+                                 f"choice fields make them [grid] axes, or lower n")
+            seen[row] = i
+
+
+def _seeds_noise(study: StudySpec) -> bool:
+    """True when the config declares noise.seed and the file sets it nowhere."""
+    cache = study.__dict__.get("_seeds_noise")
+    if cache is None:
+        cache = "noise.seed" in field_paths() and not (
+            "noise.seed" in study.base or "noise.seed" in study.grid
+            or "noise.seed" in study.zip or "noise.seed" in study.sampled
+            or any("noise.seed" in over for _, over in study.named))
+        object.__setattr__(study, "_seeds_noise", cache)
+    return cache
+
+
+def _check_zip_positions(zipped: dict[str, list[Any]], source: str) -> None:
+    """[zip] lists may repeat values, but not a whole position (the same scenario)."""
+    if not zipped:
+        return
+    keys = list(zipped)
+    seen: list[tuple[int, list[Any]]] = []
+    for i in range(len(zipped[keys[0]])):
+        pos = [zipped[k][i] for k in keys]
+        for j, other in seen:
+            if _same_value(pos, other):
+                listing = ", ".join(f"{k} = {v!r}" for k, v in zip(keys, pos, strict=True))
+                raise StudyError(f"{source}: [zip]: positions {j + 1} and {i + 1} are equal "
+                                 f"in every list ({listing}), the same scenario twice; "
+                                 f"change one, or use [study] repeats")
+        seen.append((i, pos))
 
 
 def _check_sweeps(study: StudySpec) -> None:
@@ -354,7 +493,8 @@ def _check_sweeps(study: StudySpec) -> None:
     from fptmpc.engine.expression_tree import parse_expression
 
     configs = None
-    for table, axes in (("[grid]", study.grid), ("[zip]", study.zip)):
+    for table, axes in (("[grid]", study.grid), ("[zip]", study.zip),
+                        ("[sample]", {k: [] for k in study.sampled})):
         for key in axes:
             parts = key.split(".")
             if len(parts) != 3 or parts[0] not in PLANT_ROLES or parts[1] != "params":
@@ -531,7 +671,8 @@ def _fields(table: Any, source: str, where: str, plants: dict[str, dict[str, Any
 
 
 def _axes(table: Any, source: str, where: str,
-          plants: dict[str, dict[str, Any]] | None = None) -> dict[str, list[Any]]:
+          plants: dict[str, dict[str, Any]] | None = None,
+          unique: bool = True) -> dict[str, list[Any]]:
     if not isinstance(table, dict):
         raise StudyError(f"{source}: {where} must be a table of axes, e.g. "
                          f'"controller.A" = [-3.0, -0.3]')
@@ -548,7 +689,7 @@ def _axes(table: Any, source: str, where: str,
         seen: list[Any] = []
         for v in values:
             _check_value(key, v, typ, source, where)
-            twin = next((s for s in seen if _same_value(v, s)), _NONE)
+            twin = next((s for s in seen if _same_value(v, s)), _NONE) if unique else _NONE
             if twin is not _NONE:
                 same = f"value {v!r} appears twice" if repr(v) == repr(twin) else \
                     f"values {twin!r} and {v!r} are equal (the same scenario twice)"
@@ -741,12 +882,14 @@ def _plant_axis_type(key: str, plants: dict[str, dict[str, Any]], source: str,
 def _plant_axes(plants: dict[str, dict[str, Any]],
                 refs: list[dict[str, tuple[str, frozenset[str]]]], grid: dict[str, list[Any]],
                 zipped: dict[str, list[Any]], named: tuple[tuple[str, dict[str, Any]], ...],
-                source: str) -> tuple[dict[str, tuple[str, ...]], ...]:
+                source: str, sampled: dict[str, list[Any]] | None = None
+                ) -> tuple[dict[str, tuple[str, ...]], ...]:
     """Per named scenario: each plants.NAME.params.X axis -> the role paths it sets (the
     roles referencing NAME that do not set params.X themselves); refused if it would
     change nothing or a role path it sets is also set elsewhere."""
     out: list[dict[str, tuple[str, ...]]] = [{} for _ in refs]
-    for table, axes in (("[grid]", grid), ("[zip]", zipped)):
+    sampled = sampled or {}
+    for table, axes in (("[grid]", grid), ("[zip]", zipped), ("[sample]", sampled)):
         for key in axes:
             if not key.startswith("plants."):
                 continue
@@ -760,7 +903,7 @@ def _plant_axes(plants: dict[str, dict[str, Any]],
                 targets = tuple(f"{role}.params.{param}" for role, (n, own) in eff.items()
                                 if n == name and f"params.{param}" not in own)
                 for t in targets:
-                    if t in grid or t in zipped:
+                    if t in grid or t in zipped or t in sampled:
                         raise StudyError(f"{source}: {table} {key}: also sets {t}, which is "
                                          f"set elsewhere in the study; set it in one place")
                 if targets:
@@ -820,7 +963,7 @@ def check_store_level(study: StudySpec, options: StoreOptions | None = None) -> 
     level = (options or study.store).level
     if level == "metrics":
         return
-    swept = any(k.rsplit(".", 1)[-1] in _SHAPE_KEYS for k in study.axes)
+    swept = any(k.rsplit(".", 1)[-1] in _SHAPE_KEYS for k in study.axes + study.sampled)
     configs = (sc.config for sc in study.iter_scenarios()) if swept else \
         (study._named_config(i) for i in range(max(1, len(study.named))))
     seen: dict[tuple, str] = {}

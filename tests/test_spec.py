@@ -243,13 +243,20 @@ def test_a_key_given_twice_in_two_spellings_is_an_error_naming_both(table, first
 
 @pytest.mark.parametrize("table, values", [
     ('[grid]\n"cost.alpha_x" = [2, 2.0]\n', "values 2 and 2.0 are equal"),
-    ('[zip]\n"cost.A_x" = [0.1, 0.10]\nN = [6, 8]\n', "value 0.1 appears twice"),
     ('[grid]\n"nominal.values" = [[0, 0.1], [0.0, 0.1]]\n',
      "values [0, 0.1] and [0.0, 0.1] are equal"),
 ])
 def test_duplicate_axis_values_compare_numerically(table, values):
     msg = err(HEAD + table)
     assert values in msg and "list each value once" in msg
+
+
+def test_zip_accepts_repeated_values_but_not_a_repeated_position():
+    # issue 21: a weight repeated next to distinct plant values is a valid zip
+    study = parse_study(HEAD + '[zip]\n"cost.A_x" = [0.1, 0.10]\nN = [6, 8]\n')
+    assert [(s.config.cost.A_x, s.config.N) for s in study.expand()] == [(0.1, 6), (0.1, 8)]
+    msg = err(HEAD + '[zip]\n"cost.A_x" = [0.1, 0.2, 0.10]\nN = [6, 8, 6]\n')
+    assert msg.startswith("bad.toml: [zip]: positions 1 and 3 are equal in every list")
 
 
 def test_a_non_utf8_study_file_is_a_message(tmp_path):
