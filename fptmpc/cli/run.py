@@ -135,6 +135,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         study = load_study(args.study)
     except StudyError as exc:
         raise BadInput(str(exc)) from None
+    for note in getattr(study, "notes", []):
+        _say(f"note: {note}")
     if args.batch_size is not None and args.batch_size < 1:
         raise BadInput(f"--batch-size: must be >= 1, got {args.batch_size}")
     out = Path(args.output) if args.output else Path("data") / f"{study.name}.h5"

@@ -1,7 +1,8 @@
 """``fptmpc show STUDY.toml``: what a study file will run, without running it.
 
 Prints the scenario count and how it comes about, the axes with their values, the named
-scenarios, the store options, the first few expanded configurations (the fields that
+scenarios, a sampled design (n, method, seed, each field's distribution and the first few
+draws), the store options, the first few expanded configurations (the fields that
 differ from the engine defaults) and estimates of the run time (the runner's cost model,
 :func:`fptmpc.studies.runner.cost_units`) and of the file size
 (:func:`fptmpc.store.writer.estimate_scenario_bytes`).  Studies of more than
@@ -22,6 +23,21 @@ __all__ = ["add_show_parser", "study_overview", "cmd_show", "EXACT_LIMIT"]
 #: configurations evaluated one by one; above this an even sample of SAMPLE is used
 EXACT_LIMIT = 5000
 SAMPLE = 500
+#: draws of a [sample] design printed by show
+DRAWS_SHOWN = 5
+
+
+def _sample_overview(study: Any) -> dict[str, Any] | None:
+    design = getattr(study, "sample", None)
+    if design is None:
+        return None
+    draws = design.draws()
+    shown = min(DRAWS_SHOWN, design.size)
+    return {"n": design.n, "method": design.method, "seed": design.seed,
+            "rows": design.size,
+            "fields": [{"path": k, "dist": d.kind, "args": d.args, "text": d.describe()}
+                       for k, d in design.fields.items()],
+            "first_draws": [{k: draws[k][i] for k in design.fields} for i in range(shown)]}
 
 
 def add_show_parser(subparsers) -> argparse.ArgumentParser:
@@ -113,6 +129,8 @@ def study_overview(study: Any, *, configs: int = 3, workers: int = 2,
                                       if any(refs.get(r) == name
                                              for refs in getattr(study, "plant_refs", ()))]}
                    for name, defn in getattr(study, "plants", {}).items()},
+        "sample": _sample_overview(study),
+        "notes": list(getattr(study, "notes", [])),
         "store": {"level": study.store.level, "trajectory_step": study.store.trajectory_step,
                   "float32": study.store.float32},
         "configs": shown,
@@ -159,6 +177,9 @@ def _render(o: dict[str, Any]) -> str:
     zipped = [a for a in o["axes"] if a["table"] == "zip"]
     if zipped:
         parts.append(f"{len(zipped[0]['values'])} (zip of {', '.join(a['path'] for a in zipped)})")
+    smp = o.get("sample")
+    if smp:
+        parts.append(f"{smp['rows']:,} draws ([sample] {smp['method']})")
     if o["repeats"] > 1:
         parts.append(f"{o['repeats']} repeats")
     how = " x ".join(parts) if parts else "1 (no axes)"
@@ -176,6 +197,20 @@ def _render(o: dict[str, Any]) -> str:
         f = f" f = {json.dumps(pl['f'])}" if pl["f"] else ""
         used = ", ".join(pl["used_by"]) or "no role"
         lines.append(f"plant {name}: kind {pl['kind']}{f}; used by {used}")
+    if smp:
+        rows = f"{smp['rows']:,} rows = n x (D + 2), " if smp["method"] == "saltelli" else ""
+        lines.append(f"sample: n {smp['n']:,}, method {smp['method']}, seed {smp['seed']} "
+                     f"({rows}the same draws for every grid point and named scenario):")
+        width = max(len(f["path"]) for f in smp["fields"])
+        for f in smp["fields"]:
+            lines.append(f"  {f['path']:<{width}}  {f['text']}")
+        lines.append(f"  first {len(smp['first_draws'])} draws:")
+        for i, row in enumerate(smp["first_draws"]):
+            vals = ", ".join(f"{k} = {v:.6g}" if isinstance(v, float) else
+                             f"{k} = {json.dumps(v)}" for k, v in row.items())
+            lines.append(f"    #{i}: {vals}")
+    for note in o.get("notes", []):
+        lines.append(f"note: {note}")
     st = o["store"]
     step = "dt_h" if st["trajectory_step"] is None else f"{st['trajectory_step']:g} s"
     lines.append(f"store: level {st['level']}, trajectory step {step}, "
