@@ -374,7 +374,9 @@ class Study:
         indexed by scenario name; columns id, status (categorical: pending, ok,
         diverged, failed), reason, repeat, diverged_step, wall_time_s, every parameter
         by its dotted path (``cost.A_x``), every metric by its name (the metric
-        ``wall_time_s`` as ``metrics.wall_time_s``).  Units: ``df.attrs["units"]``."""
+        ``wall_time_s`` as ``metrics.wall_time_s``), and a sampled shared plant parameter
+        also under its [sample] name (``plants.NAME.params.X``, a copy of the role column
+        that holds it).  Units: ``df.attrs["units"]``."""
         import pandas as pd
 
         table = self.table
@@ -391,6 +393,14 @@ class Study:
             if u:
                 units[col] = u
         df = pd.DataFrame(data, index=pd.Index(names, name="scenario"))
+        from fptmpc.analysis.design import sample_design
+
+        design = sample_design(self)
+        for key, col in (design.columns.items() if design is not None else ()):
+            if key not in df.columns and col in df.columns:  # plants.NAME.params.X
+                df[key] = df[col]
+                if col in units:
+                    units[key] = units[col]
         df.attrs["units"] = units
         df.attrs["study"] = self.name
         df.attrs["store_level"] = self.level

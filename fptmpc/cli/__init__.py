@@ -13,6 +13,8 @@
     fptmpc upgrade FILE.h5 [-o OUT.h5] [--no-backup]        (fptmpc/cli/store.py)
     fptmpc figures FILE.h5 -o DIR                           (fptmpc/cli/analysis.py)
     fptmpc summary FILE.h5 [-o DIR]                         (fptmpc/cli/analysis.py)
+    fptmpc sensitivity FILE.h5 --metric NAME [--method M]   (fptmpc/cli/analysis.py)
+    fptmpc robustness FILE.h5 [--by AXIS] [-o DIR]          (fptmpc/cli/analysis.py)
 
 :data:`COMMANDS` is the table of subcommands: each name with the function (of the module
 that implements the command) that adds its parser; the parser's ``func`` default is the
@@ -52,6 +54,8 @@ COMMANDS: dict[str, Callable[[argparse._SubParsersAction], argparse.ArgumentPars
     "upgrade": store.add_upgrade_parser,
     "figures": analysis.add_figures_parser,
     "summary": analysis.add_summary_parser,
+    "sensitivity": analysis.add_sensitivity_parser,
+    "robustness": analysis.add_robustness_parser,
 }
 
 

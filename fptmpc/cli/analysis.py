@@ -5,6 +5,11 @@
 a parser of one's own.  Each parser gets ``func=handler`` where ``handler(args) -> int``
 is the exit code.  Plotting modules (matplotlib) load only when a handler runs.
 
+``fptmpc sensitivity`` prints global sensitivity indices of a metric to a sampled study's
+fields (fptmpc.analysis.sensitivity); ``fptmpc robustness`` its per-group quantiles and
+divergence rates, with figures under ``-o`` (fptmpc.analysis.robustness,
+robustness_figures).
+
 ``fptmpc figures`` draws the paper's Figs. 2–25 for the paper study; for any other
 study the study-level figure (every metric across the grid axes) unless
 ``--scenario NAME`` (repeatable) or ``--all`` asks for per-scenario figure sets.
@@ -24,6 +29,7 @@ from pathlib import Path
 from fptmpc.analysis.reader import Study, open_study
 
 __all__ = ["add_figures_parser", "add_summary_parser", "add_analysis_parsers",
+           "add_sensitivity_parser", "add_robustness_parser",
            "write_paper_outputs", "write_figures", "skipped_notes"]
 
 #: the 8 paper scenarios (= fptmpc.analysis.figures.PAPER_SCENARIOS), here so that the
@@ -239,3 +245,127 @@ def add_analysis_parsers(subparsers: argparse._SubParsersAction) -> None:
     """Register both ``figures`` and ``summary`` (as ``fptmpc`` does)."""
     add_figures_parser(subparsers)
     add_summary_parser(subparsers)
+
+
+# ------------------------------------------------------------ sensitivity, robustness
+
+
+def _table_text(df, first: list[str]) -> str:
+    """A plain aligned text table of a DataFrame (floats to 4 significant digits)."""
+    import math
+
+    cols = first + [c for c in df.columns if c not in first]
+    cells = [[str(c) for c in cols]]
+    for rec in df.to_dict("records"):
+        row = []
+        for c in cols:
+            v = rec.get(c)
+            row.append("–" if isinstance(v, float) and math.isnan(v) else
+                       f"{v:.4g}" if isinstance(v, float) else str(v))
+        cells.append(row)
+    widths = [max(len(r[j]) for r in cells) for j in range(len(cols))]
+    return "\n".join("  ".join(v.ljust(w) if j == 0 else v.rjust(w)
+                               for j, (v, w) in enumerate(zip(r, widths, strict=True)))
+                     for r in cells) + "\n"
+
+
+def _sensitivity_handler(args: argparse.Namespace) -> int:
+    from fptmpc.analysis.sensitivity import SALibMissing, sensitivity
+
+    try:
+        with open_study(args.file) as study:
+            df = sensitivity(study, args.metric, args.method)
+    except SALibMissing as exc:
+        print(f"fptmpc sensitivity: error: {exc}", file=sys.stderr)
+        return 2
+    except (ValueError, KeyError) as exc:
+        print(f"fptmpc sensitivity: error: {str(exc).strip(chr(34))}", file=sys.stderr)
+        return 2
+    except (OSError, RuntimeError) as exc:
+        print(f"fptmpc sensitivity: error: {_unreadable(args.file, exc)}", file=sys.stderr)
+        return 2
+    if args.json:
+        import json
+
+        print(json.dumps({"metric": args.metric, "method": df.attrs["method"],
+                          "design": df.attrs["design"], "rows": df.to_dict("records")}))
+        return 0
+    print(f"# sensitivity of {args.metric} to the sampled fields: method "
+          f"{df.attrs['method']}, [sample] method {df.attrs['design']}, n {df.attrs['n']}; "
+          f"rows = scenarios with status ok used")
+    print(_table_text(df, ["field"]), end="")
+    return 0
+
+
+def add_sensitivity_parser(subparsers: argparse._SubParsersAction
+                           ) -> argparse.ArgumentParser:
+    """Register ``sensitivity FILE.h5 --metric NAME`` on an ``add_subparsers()`` object."""
+    from fptmpc.analysis.sensitivity import METHODS
+
+    p = subparsers.add_parser(
+        "sensitivity", help="global sensitivity indices of a metric to the sampled fields",
+        description="One row per sampled field of the study's [sample] table (per group "
+                    "of grid values) with its indices: Spearman rank correlation always; "
+                    "rbd-fast, delta, pawn (any design) or sobol (a saltelli design) "
+                    "through SALib (pip install 'fptmpc[sensitivity]'). Default: sobol for "
+                    "a saltelli design, else rbd-fast.")
+    p.add_argument("file", metavar="FILE.h5", help="study file written by `fptmpc run`")
+    p.add_argument("--metric", required=True, metavar="NAME",
+                   help="a metric of the study, e.g. rms_realized_nominal")
+    p.add_argument("--method", choices=METHODS, default=None,
+                   help="indices to compute (default: sobol for a saltelli design, "
+                        "else rbd-fast)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_sensitivity_handler)
+    return p
+
+
+def _robustness_handler(args: argparse.Namespace) -> int:
+    from fptmpc.analysis.robustness import robustness_markdown, robustness_table
+
+    try:
+        with open_study(args.file) as study:
+            if args.output is not None:
+                from fptmpc.analysis.robustness_figures import write_robustness
+
+                paths = write_robustness(study, args.output, by=args.by,
+                                         metrics=args.metric, formats=args.formats,
+                                         dpi=args.dpi)
+                for path in paths:
+                    print(path)
+                return 0
+            df = robustness_table(study, args.by, args.metric)
+    except (ValueError, KeyError) as exc:
+        print(f"fptmpc robustness: error: {str(exc).strip(chr(34))}", file=sys.stderr)
+        return 2
+    except (OSError, RuntimeError) as exc:
+        print(f"fptmpc robustness: error: {_unreadable(args.file, exc)}", file=sys.stderr)
+        return 2
+    print(robustness_markdown(df), end="")
+    return 0
+
+
+def add_robustness_parser(subparsers: argparse._SubParsersAction
+                          ) -> argparse.ArgumentParser:
+    """Register ``robustness FILE.h5 [--by AXIS] [-o DIR]`` on an ``add_subparsers()``
+    object."""
+    p = subparsers.add_parser(
+        "robustness", help="metric quantiles and divergence rates per group of an axis",
+        description="Per value of --by (default: the whole study): scenario counts, the "
+                    "fractions diverged and failed with Wilson 95 %% intervals, and the "
+                    "5/25/50/75/95 %% quantiles of each metric over the ok scenarios. "
+                    "Without -o a Markdown table goes to stdout; with -o DIR "
+                    "robustness.csv, robustness.md, ECDF and metric-vs-sampled-field "
+                    "figures are written.")
+    p.add_argument("file", metavar="FILE.h5", help="study file written by `fptmpc run`")
+    p.add_argument("--by", metavar="AXIS", default=None,
+                   help="group by this parameter (a grid axis, e.g. controller.A)")
+    p.add_argument("--metric", action="append", metavar="NAME",
+                   help="a metric to report (repeatable; default: every tracking and "
+                        "force metric)")
+    p.add_argument("-o", "--output", metavar="DIR", default=None, help="output directory")
+    p.add_argument("--formats", type=_formats, default=("png",),
+                   help="comma-separated: png,pdf,svg (default png)")
+    p.add_argument("--dpi", type=int, default=110, help="PNG resolution (default 110)")
+    p.set_defaults(func=_robustness_handler)
+    return p
