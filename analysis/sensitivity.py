@@ -6,7 +6,8 @@ values X (rows × sampled fields) and the metric y of each row:
 * ``spearman``: Spearman rank correlation ρ of y with each field and its p-value (SciPy;
   a monotone association, signed; no SALib needed);
 * ``rbd-fast``: first-order (variance share) indices S1 by random balance designs FAST;
-* ``delta``: Borgonovo's moment-independent δ (and an S1 estimate);
+* ``delta``: Borgonovo's moment-independent δ (SALib's ``delta_raw``, a confidence interval
+  from :data:`DELTA_RESAMPLES` bootstrap resamples) and SALib's S1 estimate;
 * ``pawn``: PAWN's Kolmogorov–Smirnov distances (minimum, mean, median, maximum, CV);
 * ``sobol``: Sobol first-order S1 and total-order ST indices, only for a design made for
   them (``[sample] method = "saltelli"``, rows A, AB^(1..D), B per base point).
@@ -39,6 +40,9 @@ __all__ = ["sensitivity", "sensitivity_indices", "spearman_indices", "salib_indi
            "INSTALL"]
 
 METHODS = ("spearman", "rbd-fast", "delta", "pawn", "sobol")
+#: bootstrap resamples of the delta method's confidence interval (SALib's kernel-density
+#: estimate costs about 1 s per resample and 1,000 rows)
+DELTA_RESAMPLES = 10
 #: what to run to get SALib
 INSTALL = "pip install 'fptmpc[sensitivity]' (or pip install 'SALib>=1.4')"
 
@@ -98,8 +102,10 @@ def _salib(mod: Any, method: str, problem: dict[str, Any], X: np.ndarray, y: np.
     if method == "rbd-fast":
         res = mod.analyze(problem, X, y, M=min(10, max(1, (len(y) - 1) // 2)), seed=seed)
         keys = ("S1", "S1_conf")
-    elif method == "delta":
-        res = mod.analyze(problem, X, y, seed=seed)
+    elif method == "delta":  # SALib's kernel-density delta is slow: few resamples
+        res = mod.analyze(problem, X, y, seed=seed, num_resamples=DELTA_RESAMPLES)
+        res = {"delta": res["delta_raw"], "delta_conf": res["delta_raw_conf"],
+               "S1": res["S1"], "S1_conf": res["S1_conf"]}
         keys = ("delta", "delta_conf", "S1", "S1_conf")
     elif method == "pawn":
         res = mod.analyze(problem, X, y, S=min(10, max(2, len(y) // 10)), seed=seed)
