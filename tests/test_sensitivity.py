@@ -45,6 +45,7 @@ def test_sobol_indices_of_ishigami_from_the_saltelli_design_match_the_analytic_v
     assert np.all(res["S1_conf"] < 0.1) and res["rows"][0] == X.shape[0]
 
 
+@pytest.mark.slow
 def test_the_saltelli_layout_is_salibs_and_gives_salibs_indices():
     from SALib.analyze import sobol
     from SALib.sample import sobol as sobol_sample
