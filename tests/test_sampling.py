@@ -329,7 +329,7 @@ def test_serial_two_workers_and_kill_resume_store_the_same_draws(tmp_path):
                          capture_output=True, text=True, timeout=600)
     assert run.returncode == 0 and "already finished" in run.stdout, run.stderr
     a = table(serial)
-    assert len(np.unique(a["params/exact/params/m"])) == 800
+    assert len(np.unique(a["params/exact.params.m"])) == 800
     assert_same_table(a, table(pair))
     assert_same_table(a, table(killed))
 
@@ -376,6 +376,7 @@ seed = 5
     made = sorted(p.name for p in (tmp_path / "rob").iterdir())
     assert made == ["ecdf_rms_realized_nominal.png", "robustness.csv", "robustness.md",
                     "scatter_rms_realized_nominal.png"]
+    capsys.readouterr()
     assert main(["robustness", str(out), "--by", "controller.A"]) == 0
     table_md = capsys.readouterr().out
     assert table_md.startswith("| controller.A | n | ok | diverged (95 % CI)")
