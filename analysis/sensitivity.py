@@ -5,17 +5,18 @@ values X (rows × sampled fields) and the metric y of each row:
 
 * ``spearman``: Spearman rank correlation ρ of y with each field and its p-value (SciPy;
   a monotone association, signed; no SALib needed);
-* ``rbd-fast``: first-order (variance share) indices S1 by random balance designs FAST;
+* ``rbd-fast``: first-order (variance share) indices by random balance designs FAST;
 * ``delta``: Borgonovo's moment-independent δ (SALib's ``delta_raw``, a confidence interval
-  from :data:`DELTA_RESAMPLES` bootstrap resamples) and SALib's S1 estimate;
+  from :data:`DELTA_RESAMPLES` bootstrap resamples) and SALib's first-order estimate;
 * ``pawn``: PAWN's Kolmogorov–Smirnov distances (minimum, mean, median, maximum, CV);
-* ``sobol``: Sobol first-order S1 and total-order ST indices, only for a design made for
+* ``sobol``: Sobol first-order and total-order indices, only for a design made for
   them (``[sample] method = "saltelli"``, rows A, AB^(1..D), B per base point).
 
 The last four use SALib (``pip install 'fptmpc[sensitivity]'``); without it they are
 refused with that install line (:class:`SALibMissing`).  Confidence intervals are SALib's
 bootstrap 95 % intervals with a fixed bootstrap seed (the design's), so a report is the
-same every time.
+same every time.  Columns: ``first_order``, ``total_order`` (SALib's first- and total-order
+indices), ``delta``, ``pawn_<statistic>``, each interval as ``<index>_conf``.
 
 Rows: only scenarios with status ``ok`` enter (a diverged scenario's metrics cover the
 run up to the divergence); for ``sobol`` a base point enters only when all its D + 2 rows
@@ -86,9 +87,10 @@ def spearman_indices(X: np.ndarray, y: np.ndarray) -> dict[str, np.ndarray]:
 
 def salib_indices(method: str, X: np.ndarray, y: np.ndarray, names: list[str],
                   seed: int = 0) -> dict[str, np.ndarray]:
-    """SALib's ``rbd-fast`` (S1, S1_conf), ``delta`` (delta, delta_conf, S1, S1_conf) or
-    ``pawn`` (minimum, mean, median, maximum, CV) indices of ``y`` (n,) on arbitrary
-    samples ``X`` (n, D); each value an array of D."""
+    """SALib's ``rbd-fast`` (first_order, first_order_conf), ``delta`` (delta, delta_conf,
+    first_order, first_order_conf) or ``pawn`` (pawn_minimum, pawn_mean, pawn_median,
+    pawn_maximum, pawn_CV) indices of ``y`` (n,) on arbitrary samples ``X`` (n, D); each
+    value an array of D."""
     mod = require_salib(method)
     X, y = np.asarray(X, dtype=np.float64), np.asarray(y, dtype=np.float64)
     problem = _problem(X, names)
@@ -101,24 +103,23 @@ def _salib(mod: Any, method: str, problem: dict[str, Any], X: np.ndarray, y: np.
            seed: int) -> dict[str, np.ndarray]:
     if method == "rbd-fast":
         res = mod.analyze(problem, X, y, M=min(10, max(1, (len(y) - 1) // 2)), seed=seed)
-        keys = ("S1", "S1_conf")
+        keys = {"S1": "first_order", "S1_conf": "first_order_conf"}
     elif method == "delta":  # SALib's kernel-density delta is slow: few resamples
         res = mod.analyze(problem, X, y, seed=seed, num_resamples=DELTA_RESAMPLES)
-        res = {"delta": res["delta_raw"], "delta_conf": res["delta_raw_conf"],
-               "S1": res["S1"], "S1_conf": res["S1_conf"]}
-        keys = ("delta", "delta_conf", "S1", "S1_conf")
+        keys = {"delta_raw": "delta", "delta_raw_conf": "delta_conf", "S1": "first_order",
+                "S1_conf": "first_order_conf"}
     elif method == "pawn":
         res = mod.analyze(problem, X, y, S=min(10, max(2, len(y) // 10)), seed=seed)
-        keys = ("minimum", "mean", "median", "maximum", "CV")
+        keys = {k: f"pawn_{k}" for k in ("minimum", "mean", "median", "maximum", "CV")}
     else:
         raise ValueError(f"method {method!r}: salib_indices takes rbd-fast, delta or pawn")
-    prefix = "pawn_" if method == "pawn" else ""
-    return {prefix + k: np.asarray(res[k], dtype=np.float64) for k in keys}
+    return {ours: np.asarray(res[theirs], dtype=np.float64) for theirs, ours in keys.items()}
 
 
 def sobol_indices(y: np.ndarray, names: list[str], seed: int = 0) -> dict[str, np.ndarray]:
-    """Sobol S1, S1_conf, ST, ST_conf (each (D,)) from ``y`` in saltelli order: n base
-    points × (D + 2) rows (A, AB^(1..D), B), D = len(names)."""
+    """Sobol first_order, first_order_conf, total_order, total_order_conf (each (D,)) from
+    ``y`` in saltelli order: n base points × (D + 2) rows (A, AB^(1..D), B),
+    D = len(names)."""
     mod = require_salib("sobol")
     d = len(names)
     y = np.asarray(y, dtype=np.float64)
@@ -129,8 +130,10 @@ def sobol_indices(y: np.ndarray, names: list[str], seed: int = 0) -> dict[str, n
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         res = mod.analyze(problem, y, calc_second_order=False, seed=seed)
-    return {k: np.asarray(res[k], dtype=np.float64) for k in ("S1", "S1_conf", "ST",
-                                                                "ST_conf")}
+    names_of = {"S1": "first_order", "S1_conf": "first_order_conf", "ST": "total_order",
+                "ST_conf": "total_order_conf"}
+    return {ours: np.asarray(res[theirs], dtype=np.float64)
+            for theirs, ours in names_of.items()}
 
 
 def _encode(values: np.ndarray, dist: dict[str, Any]) -> np.ndarray:

@@ -361,7 +361,8 @@ seed = 5
     lines = capsys.readouterr().out.strip().splitlines()
     assert "method sobol" in lines[0]
     head = lines[1].split()
-    assert head[:3] == ["field", "controller.A", "rows"] and "S1" in head and "ST" in head
+    assert head[:3] == ["field", "controller.A", "rows"]
+    assert "first_order" in head and "total_order" in head
     rows = [ln.split() for ln in lines[2:]]
     assert [r[0] for r in rows] == ["exact.params.m", "exact.params.k"] * 2
     assert main(["sensitivity", str(out), "--metric", "rms_realized_nominal", "--method",

@@ -17,8 +17,8 @@ from fptmpc.studies.sampling import Dist, SampleDesign
 
 PI = math.pi
 #: the Ishigami function's analytic indices for a = 7, b = 0.1
-ISHIGAMI_S1 = np.array([0.3139, 0.4424, 0.0])
-ISHIGAMI_ST = np.array([0.5576, 0.4424, 0.2437])
+ISHIGAMI_FIRST = np.array([0.3139, 0.4424, 0.0])
+ISHIGAMI_TOTAL = np.array([0.5576, 0.4424, 0.2437])
 
 
 def ishigami(X: np.ndarray, a: float = 7.0, b: float = 0.1) -> np.ndarray:
@@ -40,9 +40,9 @@ def test_sobol_indices_of_ishigami_from_the_saltelli_design_match_the_analytic_v
     X = design("saltelli", 4096, dict.fromkeys(NAMES, U_PI))
     assert X.shape == (4096 * 5, 3)
     res = sensitivity.sensitivity_indices(X, ishigami(X), NAMES, "sobol", saltelli=True)
-    np.testing.assert_allclose(res["S1"], ISHIGAMI_S1, atol=0.03)
-    np.testing.assert_allclose(res["ST"], ISHIGAMI_ST, atol=0.03)
-    assert np.all(res["S1_conf"] < 0.1) and res["rows"][0] == X.shape[0]
+    np.testing.assert_allclose(res["first_order"], ISHIGAMI_FIRST, atol=0.03)
+    np.testing.assert_allclose(res["total_order"], ISHIGAMI_TOTAL, atol=0.03)
+    assert np.all(res["first_order_conf"] < 0.1) and res["rows"][0] == X.shape[0]
 
 
 @pytest.mark.slow
@@ -60,13 +60,13 @@ def test_the_saltelli_layout_is_salibs_and_gives_salibs_indices():
         np.testing.assert_array_equal(blocks[:, 1 + i], expect)
     ours = sensitivity.sobol_indices(ishigami(X), NAMES, seed=3)
     ref = sobol.analyze(problem, ishigami(X), calc_second_order=False, seed=3)
-    np.testing.assert_array_equal(ours["S1"], ref["S1"])
-    np.testing.assert_array_equal(ours["ST"], ref["ST"])
+    np.testing.assert_array_equal(ours["first_order"], ref["S1"])
+    np.testing.assert_array_equal(ours["total_order"], ref["ST"])
     # and SALib's own design of the same size agrees with ours within tolerance
     Xs = sobol_sample.sample(problem, 1024, calc_second_order=False, seed=3)
     theirs = sobol.analyze(problem, ishigami(Xs), calc_second_order=False, seed=3)
-    np.testing.assert_allclose(ours["S1"], theirs["S1"], atol=0.05)
-    np.testing.assert_allclose(ours["ST"], theirs["ST"], atol=0.05)
+    np.testing.assert_allclose(ours["first_order"], theirs["S1"], atol=0.05)
+    np.testing.assert_allclose(ours["total_order"], theirs["ST"], atol=0.05)
 
 
 @pytest.mark.parametrize("method", ["lhs", "random", "sobol", "halton"])
@@ -76,7 +76,7 @@ def test_first_order_indices_of_a_linear_function_on_any_design(method):
     y = 2.0 * X[:, 0] + X[:, 1]
     exact = np.array([0.8, 0.2, 0.0])
     rbd = sensitivity.sensitivity_indices(X, y, NAMES, "rbd-fast")
-    np.testing.assert_allclose(rbd["S1"], exact, atol=0.05)
+    np.testing.assert_allclose(rbd["first_order"], exact, atol=0.05)
     pawn = sensitivity.sensitivity_indices(X, y, NAMES, "pawn")
     assert pawn["pawn_median"][0] > pawn["pawn_median"][1] > pawn["pawn_median"][2]
     rho = rbd["spearman"]
@@ -89,7 +89,7 @@ def test_delta_indices_of_a_linear_function():
     X = design("lhs", 512, dict.fromkeys(NAMES, Dist("uniform", {"low": 0.0, "high": 1.0})))
     y = 2.0 * X[:, 0] + X[:, 1]
     delta = sensitivity.sensitivity_indices(X, y, NAMES, "delta")
-    np.testing.assert_allclose(delta["S1"], [0.8, 0.2, 0.0], atol=0.06)
+    np.testing.assert_allclose(delta["first_order"], [0.8, 0.2, 0.0], atol=0.06)
     assert delta["delta"][0] > delta["delta"][1] > delta["delta"][2]
 
 
