@@ -40,8 +40,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SampleDesign", "Dist", "SampleError", "parse_sample", "METHODS", "DISTS",
-           "unit_points", "apply_dists"]
+__all__ = ["SampleDesign", "Dist", "SampleError", "SampleWarning", "parse_sample", "METHODS",
+           "DISTS", "unit_points", "apply_dists"]
 
 METHODS = ("random", "lhs", "sobol", "halton", "saltelli")
 DISTS = ("uniform", "normal", "lognormal", "loguniform", "choice")
@@ -56,6 +56,10 @@ _KEYS = {
 DESIGN_KEYS = ("n", "method", "seed")
 #: smallest/largest unit-cube coordinate fed to an inverse CDF (keeps ppf(0) = -inf out)
 _U_EPS = 2.0 ** -53
+
+
+class SampleWarning(UserWarning):
+    """A [sample] design that runs but could be better (a Sobol size off a power of two)."""
 
 
 class SampleError(ValueError):

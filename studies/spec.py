@@ -71,6 +71,7 @@ import os
 import re
 import stat
 import tomllib
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -92,7 +93,7 @@ from fptmpc.engine.config import (
 )
 from fptmpc.engine.expression_tree import parse_expression
 from fptmpc.store.inputs import StoreOptions, scenario_id
-from fptmpc.studies.sampling import SampleDesign, SampleError, parse_sample
+from fptmpc.studies.sampling import SampleDesign, SampleError, SampleWarning, parse_sample
 
 __all__ = ["StudySpec", "ScenarioSpec", "StudyError", "load_study", "parse_study",
            "check_store_level",
@@ -394,6 +395,8 @@ def parse_study(text: str, source: str = "<study>") -> StudySpec:
     _check_sweeps(study)
     if sample is not None:
         _check_draws(study)
+        for note in sample.notes():  # the CLI prints study.notes instead
+            warnings.warn(f"{source}: {note}", SampleWarning, stacklevel=2)
     return study
 
 

@@ -228,6 +228,23 @@ def test_a_bad_sample_stops_fptmpc_run_before_any_file(tmp_path, capsys):
     assert not (tmp_path / "out.h5").exists()
 
 
+def test_a_sobol_size_off_a_power_of_two_is_warned():
+    from fptmpc.studies.sampling import SampleWarning
+
+    body = ('n = {}\nmethod = "{}"\n'
+            '"exact.params.m" = {{ dist = "uniform", low = 0.8, high = 1.2 }}\n')
+    with pytest.warns(SampleWarning, match=r"\[sample\] n = 6: a Sobol sequence"):
+        parse_study(sample(body.format(6, "sobol")), source="s.toml")
+    with pytest.warns(SampleWarning, match="n = 4 or 8 would be better"):
+        parse_study(sample(body.format(6, "saltelli")), source="s.toml")
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        parse_study(sample(body.format(8, "sobol")))
+        parse_study(sample(body.format(6, "lhs")))
+
+
 def test_show_prints_the_design_and_the_first_draws(tmp_path, capsys):
     f = tmp_path / "s.toml"
     f.write_text(sample('n = 6\nmethod = "sobol"\nseed = 3\n'

@@ -35,6 +35,7 @@ import os
 import signal
 import sys
 import threading
+import warnings
 from collections.abc import Callable, Iterator
 
 from fptmpc.cli import analysis, fields, run, scenario, show, store, usage  # noqa: F401
@@ -87,7 +88,9 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse: --help (0) or a usage error (2)
         return int(exc.code or 0)
-    with _sigterm_as_interrupt():
+    with _sigterm_as_interrupt(), warnings.catch_warnings():
+        # a study's notes (e.g. a Sobol size off a power of two) are printed as "note:"
+        warnings.filterwarnings("ignore", message=r".*\[sample\] ")
         try:
             return int(args.func(args) or 0)
         except BadInput as exc:
