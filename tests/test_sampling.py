@@ -44,7 +44,7 @@ def column(study, key: str) -> list:
 # ------------------------------------------------------------------------- the draws
 
 
-DISTS = '''n = 100
+DISTS = '''n = 128
 method = "{method}"
 seed = 11
 "exact.params.m" = {{ dist = "uniform", low = 0.8, high = 1.2 }}
@@ -60,7 +60,7 @@ seed = 11
 def test_draws_lie_in_their_ranges_and_are_the_same_for_the_same_file(method):
     text_ = sample(DISTS.format(method=method))
     study = parse_study(text_)
-    assert study.n_scenarios() == 100 and study.sampled[0] == "exact.params.m"
+    assert study.n_scenarios() == 128 and study.sampled[0] == "exact.params.m"
     cfgs = [s.config for s in study.expand()]
     m = np.array([c.exact.params["m"] for c in cfgs])
     k = np.array([c.exact.params["k"] for c in cfgs])
