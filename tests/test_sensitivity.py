@@ -137,3 +137,45 @@ def test_wilson_interval_known_values():
     assert (lo, hi) == (pytest.approx(0.23659, abs=1e-5), pytest.approx(0.76341, abs=1e-5))
     assert robustness.wilson_interval(10, 10)[1] == 1.0
     assert all(math.isnan(v) for v in robustness.wilson_interval(0, 0))
+
+
+@pytest.mark.slow
+def test_robustness_table_counts_fractions_and_quantiles_per_group(tmp_path):
+    """A synthetic study file (tests/helpers.py: metric m of row k = 1000 k + j): the ok
+    rows give the quantiles, diverged and failed rows the fractions."""
+    from helpers import write_synthetic_study
+
+    from fptmpc.analysis import open_study
+    from fptmpc.analysis.robustness_figures import plot_ecdf, plot_scatter
+    from fptmpc.engine.config import ScenarioConfig, config_replace
+
+    a_values = [-3.0] * 5 + [-0.3] * 5
+    configs = [config_replace(ScenarioConfig(T=0.2), {"controller.A": a, "name": f"s{i}"})
+               for i, a in enumerate(a_values)]
+    statuses = ["ok", "ok", "diverged", "ok", "failed"] + ["ok"] * 5
+    path = write_synthetic_study(tmp_path / "syn.h5", configs, [f"s{i}" for i in range(10)],
+                                 axes=["controller.A"], statuses=statuses)
+    with open_study(path) as study:
+        df = robustness.robustness_table(study, by="controller.A",
+                                         metrics=["rms_realized_nominal"])
+        j = study.metric_names.index("rms_realized_nominal")
+        fast, slow = df.loc[-3.0], df.loc[-0.3]
+        assert (fast["n"], fast["ok"], fast["diverged"], fast["failed"]) == (5, 3, 1, 1)
+        assert fast["diverged_frac"] == 0.2 and fast["not_ok_frac"] == 0.4
+        assert (fast["diverged_lo"], fast["diverged_hi"]) == robustness.wilson_interval(1, 5)
+        ok_values = np.array([0, 1, 3]) * 1000.0 + j  # rows 2 and 4 left out
+        assert fast["rms_realized_nominal:q50"] == np.quantile(ok_values, 0.5)
+        assert fast["rms_realized_nominal:q05"] == np.quantile(ok_values, 0.05)
+        assert slow["diverged_frac"] == 0.0 and slow["diverged_hi"] < 0.5
+        text = robustness.robustness_markdown(df)
+        assert text.splitlines()[0].startswith("| controller.A | n | ok | diverged (95 % CI)")
+        fig = plot_ecdf(study, "rms_realized_nominal", by="controller.A")
+        labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+        assert labels == ["controller.A = -3.0 (2/5 diverged or failed)",
+                          "controller.A = -0.3 (0/5 diverged or failed)"]
+        with pytest.raises(ValueError, match="no \\[sample\\] table"):
+            plot_scatter(study, "rms_realized_nominal")
+        with pytest.raises(ValueError, match="--by 'cost.Ax': not a parameter"):
+            robustness.robustness_table(study, by="cost.Ax")
+        with pytest.raises(ValueError, match="no \\[sample\\] table"):
+            sensitivity.sensitivity(study, "rms_realized_nominal")
