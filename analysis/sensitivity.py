@@ -240,6 +240,8 @@ def sensitivity(study: Study | str, metric: str, method: str | None = None):
     method = method or ("sobol" if saltelli else "rbd-fast")
     if method not in METHODS:
         raise ValueError(f"--method {method!r}: use one of {', '.join(METHODS)}")
+    if method != "spearman":
+        require_salib(method)  # refused before any data is read
     y_all = study.metric_column(metric).astype(np.float64)
     status = study.column("status")
     y_all = np.where(np.asarray([str(s) for s in status]) == "ok", y_all, np.nan)

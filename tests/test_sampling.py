@@ -287,6 +287,25 @@ def test_sampled_fields_are_dataframe_columns_under_their_dotted_names(tmp_path)
     assert list(df["exact.params.l"]) == list(df["plants.pend.params.l"])
 
 
+@pytest.mark.slow
+def test_fptmpc_sensitivity_without_salib_says_how_to_install_it(tmp_path, capsys,
+                                                                  monkeypatch):
+    from fptmpc.store.writer import StudyStore
+
+    study = parse_study(sample('n = 4\n"exact.params.m" = { dist = "uniform", low = 0.8, '
+                               'high = 1.2 }\n', HEAD + '[store]\nlevel = "metrics"\n'))
+    with StudyStore.open(tmp_path / "s.h5", study, study.expand()):
+        pass
+    for mod in ("SALib", "SALib.analyze", "SALib.analyze.rbd_fast"):
+        monkeypatch.setitem(sys.modules, mod, None)
+    rc = main(["sensitivity", str(tmp_path / "s.h5"), "--metric", "rms_realized_nominal"])
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(lines) == 1
+    assert lines[0] == ("fptmpc sensitivity: error: --method rbd-fast needs SALib, which is "
+                        "not installed: pip install 'fptmpc[sensitivity]' (or pip install "
+                        "'SALib>=1.4'); --method spearman needs nothing more")
+
+
 # ------------------------------------------------------------ runs (real kernels)
 
 RUN_TEXT = """
