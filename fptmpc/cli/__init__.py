@@ -13,6 +13,8 @@
     fptmpc upgrade FILE.h5 [-o OUT.h5] [--no-backup]        (fptmpc/cli/store.py)
     fptmpc figures FILE.h5 -o DIR                           (fptmpc/cli/analysis.py)
     fptmpc summary FILE.h5 [-o DIR]                         (fptmpc/cli/analysis.py)
+    fptmpc sensitivity FILE.h5 --metric NAME [--method M]   (fptmpc/cli/analysis.py)
+    fptmpc robustness FILE.h5 [--by AXIS] [-o DIR]          (fptmpc/cli/analysis.py)
 
 :data:`COMMANDS` is the table of subcommands: each name with the function (of the module
 that implements the command) that adds its parser; the parser's ``func`` default is the
@@ -33,6 +35,7 @@ import os
 import signal
 import sys
 import threading
+import warnings
 from collections.abc import Callable, Iterator
 
 from fptmpc.cli import analysis, fields, run, scenario, show, store, usage  # noqa: F401
@@ -52,6 +55,8 @@ COMMANDS: dict[str, Callable[[argparse._SubParsersAction], argparse.ArgumentPars
     "upgrade": store.add_upgrade_parser,
     "figures": analysis.add_figures_parser,
     "summary": analysis.add_summary_parser,
+    "sensitivity": analysis.add_sensitivity_parser,
+    "robustness": analysis.add_robustness_parser,
 }
 
 
@@ -83,7 +88,9 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse: --help (0) or a usage error (2)
         return int(exc.code or 0)
-    with _sigterm_as_interrupt():
+    with _sigterm_as_interrupt(), warnings.catch_warnings():
+        # a study's notes (e.g. a Sobol size off a power of two) are printed as "note:"
+        warnings.filterwarnings("ignore", message=r".*\[sample\] ")
         try:
             return int(args.func(args) or 0)
         except BadInput as exc:
