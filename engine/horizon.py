@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from fptmpc.engine.bounds import bound_vector, check_pair, z_box
 from fptmpc.engine.costs import _Cost
 from fptmpc.engine.horizon_kernels import BANDWIDTH
 from fptmpc.engine.kernels import plan_kernels, vplan_kernels
@@ -87,6 +88,9 @@ class HorizonProblem:
     dt : horizon grid step Δt [s] > 0.
     x_init : (x_1, x_2) [m], the fixed initial state (x_2 = x_1 + Δt·ẋ_1).
     x_nominal : x^N_3..x^N_N [m], length N − 2.
+    u_min, u_max : bounds on u_1..u_{N−2} [u]; x_min, x_max : bounds on x_3..x_N [m]
+        (docs/bounds.md); −inf/inf (the defaults) for none.  Refused: min ≥ max and a
+        start (x_1, x_2) outside [x_min, x_max].  ``lo``, ``hi`` hold them in z's layout.
 
     A plant with d > 1 coordinates (``model.d``) gives a :class:`VectorHorizonProblem`
     (q_1, q_2 of shape (d,), x_nominal (N − 2, d)); d = 1 is this class, unchanged.
@@ -100,7 +104,8 @@ class HorizonProblem:
         return super().__new__(cls)
 
     def __init__(self, model: Plant, cost: _Cost, dt: float, x_init: Sequence[float],
-                 x_nominal: Sequence[float]) -> None:
+                 x_nominal: Sequence[float], u_min: Any = -np.inf, u_max: Any = np.inf,
+                 x_min: Any = -np.inf, x_max: Any = np.inf) -> None:
         if not isinstance(model, Plant):
             raise ValueError(f"model: expected an engine Plant (e.g. Duffing), got {model!r}")
         if not isinstance(cost, _Cost):
@@ -127,6 +132,30 @@ class HorizonProblem:
         self.band_buf = np.zeros((BANDWIDTH + 1, self.size))
         self.x_nominal = xn.copy()  # the problem's own (solve(x_nominal=...) writes it)
         self.set_boundary(x_init, xn)
+        self._set_bounds(u_min, u_max, x_min, x_max)
+
+    # -- bounds -------------------------------------------------------------
+    def _set_bounds(self, u_min: Any, u_max: Any, x_min: Any, x_max: Any) -> None:
+        """Validate and store the box (docs/bounds.md): ``u_min``… as given (floats for
+        d = 1, arrays (d,) otherwise), ``lo``/``hi`` in z's layout, ``has_bounds``."""
+        d = self.d
+        v = {name: bound_vector(name, val, d, default)
+             for name, val, default in (("u_min", u_min, -np.inf), ("u_max", u_max, np.inf),
+                                        ("x_min", x_min, -np.inf), ("x_max", x_max, np.inf))}
+        check_pair("u_min", v["u_min"], "u_max", v["u_max"])
+        check_pair("x_min", v["x_min"], "x_max", v["x_max"])
+        start = np.vstack((np.atleast_1d(self.x1), np.atleast_1d(self.x2)))
+        outside = (start < v["x_min"]) | (start > v["x_max"])
+        if np.any(outside):
+            j, k = (int(a[0]) for a in np.nonzero(outside))
+            at = f"[{k}]" if d > 1 else ""
+            raise ValueError(f"x_init: the start q_{j + 1}{at} = {start[j, k]:g} is outside "
+                             f"the state bounds [x_min, x_max] = [{v['x_min'][k]:g}, "
+                             f"{v['x_max'][k]:g}]")
+        for name, arr in v.items():
+            setattr(self, name, float(arr[0]) if d == 1 else arr)
+        self.lo, self.hi = z_box(self.n, d, v["u_min"], v["u_max"], v["x_min"], v["x_max"])
+        self.has_bounds = bool(np.any(np.isfinite(self.lo)) or np.any(np.isfinite(self.hi)))
 
     # -- boundary data ------------------------------------------------------
     def set_boundary(self, x_init: Sequence[float], x_nominal: Sequence[float]) -> None:
@@ -224,13 +253,16 @@ class VectorHorizonProblem(HorizonProblem):
     dt : horizon grid step Δt [s] > 0.
     x_init : (q_1, q_2), each of shape (d,) (q_2 = q_1 + Δt·q̇_1).
     x_nominal : q^N_3..q^N_N, shape (N − 2, d).
+    u_min, u_max, x_min, x_max : bounds on the inputs u_i and the free coordinates
+        q_3..q_N, each a number for all or d numbers (docs/bounds.md).
 
     z has 3d(N − 2) entries in blocks of d per time index, z = (q_3, u_1, λ_1, q_4, …);
     J has half-bandwidth 9d − 1 and is stored as band (9d, 3d(N − 2)).
     """
 
     def __init__(self, model: Plant, cost: _Cost, dt: float, x_init: Any,
-                 x_nominal: Any) -> None:
+                 x_nominal: Any, u_min: Any = -np.inf, u_max: Any = np.inf,
+                 x_min: Any = -np.inf, x_max: Any = np.inf) -> None:
         if not isinstance(model, Plant):
             raise ValueError(f"model: expected an engine Plant, got {model!r}")
         if not isinstance(cost, _Cost):
@@ -267,6 +299,7 @@ class VectorHorizonProblem(HorizonProblem):
         self.x1 = np.zeros(d)
         self.x2 = np.zeros(d)
         self.set_boundary(x_init, xn)
+        self._set_bounds(u_min, u_max, x_min, x_max)
 
     def set_boundary(self, x_init: Any, x_nominal: Any) -> None:
         """Re-target the problem in place: new (q_1, q_2) ((2, d)) and nominal ((N − 2, d))."""

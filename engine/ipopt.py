@@ -255,7 +255,9 @@ class IpoptHorizon:
                                 "ipopt.tol": float(tol), "ipopt.max_iter": int(max_iter),
                                 # no multipliers of the parameters: d/dα |e|^α = |e|^α ln|e|
                                 # is NaN at e = 0 (the start, x = nominal)
-                                "calc_lam_p": False, "record_time": True}
+                                "calc_lam_p": False, "record_time": True,
+                                # box bounds exactly as given (IPOPT relaxes them by 1e-8)
+                                "ipopt.bound_relax_factor": 0.0}
         self._history = _History.make(ca, 2 * n, n, int(max_iter) + 1) if history else None
         if self._history is not None:
             opts["iteration_callback"] = self._history
@@ -266,9 +268,11 @@ class IpoptHorizon:
         self._n_theta = n_theta
 
     def solve(self, z0: np.ndarray, x1: float, x2: float, xn: np.ndarray, cp: np.ndarray,
-              th: np.ndarray, dt: float) -> IpoptResult:
+              th: np.ndarray, dt: float, lo: np.ndarray | None = None,
+              hi: np.ndarray | None = None) -> IpoptResult:
         """Solve from the (x, u) of the interleaved z0 (3n,); cp is the engine's cost
-        vector (fptmpc.engine.costs.COST_LAYOUT), th the plant's theta."""
+        vector (fptmpc.engine.costs.COST_LAYOUT), th the plant's theta; lo, hi (3n,) the
+        box in z's layout (IPOPT's native bounds lbx/ubx; None: none)."""
         n = self.n
         p = self._p
         p[0], p[1], p[2] = x1, x2, dt
@@ -281,7 +285,7 @@ class IpoptHorizon:
         if self._history is not None:
             self._history.count = 0
         t0 = time.perf_counter()
-        res = self._solver(x0=w0, p=p, lbg=0.0, ubg=0.0)
+        res = self._solver(x0=w0, p=p, lbg=0.0, ubg=0.0, **_box(lo, hi, self.n, 1))
         wall = time.perf_counter() - t0
         stats = self._solver.stats()
         w = np.asarray(res["x"]).ravel()
@@ -303,6 +307,14 @@ class IpoptHorizon:
 
 
 _BUILT: dict[tuple, IpoptHorizon] = {}
+
+
+def _box(lo: np.ndarray | None, hi: np.ndarray | None, n: int, d: int) -> dict[str, Any]:
+    """IPOPT's lbx/ubx (w = (q, u) blocks of d) from the box in z's layout; {} if None."""
+    if lo is None or hi is None:
+        return {}
+    return {"lbx": np.asarray(lo).reshape(n, 3, d)[:, :2].ravel(),
+            "ubx": np.asarray(hi).reshape(n, 3, d)[:, :2].ravel()}
 
 
 def ipopt_for(derivs: Any, n_theta: int, N: int, cost_kind: float, tol: float,
@@ -419,7 +431,8 @@ class VectorIpoptHorizon:
         p = ca.vertcat(x1, x2, dt, xn, th, cp)
         opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                                 "ipopt.tol": float(tol), "ipopt.max_iter": int(max_iter),
-                                "calc_lam_p": False, "record_time": True}
+                                "calc_lam_p": False, "record_time": True,
+                                "ipopt.bound_relax_factor": 0.0}
         self._history = _History.make(ca, 2 * n * d, n * d, int(max_iter) + 1) \
             if history else None
         if self._history is not None:
@@ -437,9 +450,10 @@ class VectorIpoptHorizon:
         return z.ravel()
 
     def solve(self, z0: np.ndarray, x1: np.ndarray, x2: np.ndarray, xn: np.ndarray,
-              cp: np.ndarray, th: np.ndarray, dt: float) -> IpoptResult:
+              cp: np.ndarray, th: np.ndarray, dt: float, lo: np.ndarray | None = None,
+              hi: np.ndarray | None = None) -> IpoptResult:
         """Solve from the (q, u) of the interleaved z0 (3dn,); x1, x2 (d,), xn (n, d), cp
-        the per-coordinate cost vector, th the plant's theta."""
+        the per-coordinate cost vector, th the plant's theta; lo, hi the box (3dn,)."""
         n, d = self.n, self.d
         p = self._p
         o = 0
@@ -451,7 +465,7 @@ class VectorIpoptHorizon:
         if self._history is not None:
             self._history.count = 0
         t0 = time.perf_counter()
-        res = self._solver(x0=w0, p=p, lbg=0.0, ubg=0.0)
+        res = self._solver(x0=w0, p=p, lbg=0.0, ubg=0.0, **_box(lo, hi, n, d))
         wall = time.perf_counter() - t0
         stats = self._solver.stats()
         z = self._interleave(np.asarray(res["x"]).ravel(), np.asarray(res["lam_g"]).ravel())

@@ -20,7 +20,8 @@ from fptmpc.engine.costs import TamedPowerCost
 from fptmpc.engine.horizon import HorizonProblem
 from fptmpc.engine.models import Duffing
 
-__all__ = ["RandomHorizon", "random_horizon", "random_horizons"]
+__all__ = ["RandomHorizon", "random_horizon", "random_horizons", "bounded_random_horizon",
+           "bounded_random_horizons"]
 
 
 @dataclass
@@ -32,6 +33,7 @@ class RandomHorizon:
     dt: float
     plant: dict[str, float]
     cost: dict[str, float]
+    bounds: dict[str, float] | None = None
 
 
 def random_horizon(rng: np.random.Generator, N: tuple[int, int] = (6, 100),
@@ -58,3 +60,53 @@ def random_horizons(count: int, seed: int = 0, N: tuple[int, int] = (6, 100),
     """``count`` samples of :func:`random_horizon` from ``numpy.random.default_rng(seed)``."""
     rng = np.random.default_rng(seed)
     return [random_horizon(rng, N, dt) for _ in range(count)]
+
+
+def bounded_random_horizon(rng: np.random.Generator, N: tuple[int, int] = (6, 30),
+                           dt: tuple[float, float] = (0.02, 0.06)) -> RandomHorizon:
+    """A :func:`random_horizon` with box bounds placed from its unbounded Newton-KKT plan
+    (u*, x*), feasible by construction.  u_max and u_min are each, with probability 1/2,
+    cut into u*'s range (10–40 % of the range from its end: active) or put outside it by
+    20–100 % of the range (inactive).  x is rolled out from (x_1, x_2) under u* clipped
+    to those bounds (a feasible plan x_c); x_max is, with probability 1/2, cut into x*'s
+    range but never below max x_c (plus 2 % of the range), else put outside both; x_min
+    likewise.  Δt_h defaults to the paper's scale (20–60 ms), where u moves x."""
+    from fptmpc.engine.solvers import solve_horizon
+
+    h = random_horizon(rng, N, dt)
+    p = h.problem
+    free = solve_horizon(p, "newton")
+    u, x = free.u, free.x
+    span_u = max(float(np.ptp(u)), 1e-3 * max(1.0, float(np.abs(u).max())))
+    u_max = float(u.max()) - (rng.uniform(0.1, 0.4) if rng.random() < 0.5
+                              else -rng.uniform(0.2, 1.0)) * span_u
+    u_min = float(u.min()) + (rng.uniform(0.1, 0.4) if rng.random() < 0.5
+                              else -rng.uniform(0.2, 1.0)) * span_u
+    if not u_min < u_max - 0.05 * span_u:
+        u_min = u_max - 0.2 * span_u
+    uc = np.clip(u, u_min, u_max)
+    grid = [p.x1, p.x2]
+    for i in range(p.n):  # the constraint g_i = 0 solved for x_{i+2}
+        xa, xb = grid[i], grid[i + 1]
+        f = p.model.derivs(xa, (xb - xa) / p.dt, uc[i], p.model.theta)[0]
+        grid.append(p.dt * p.dt * f + 2.0 * xb - xa)
+    xc = np.asarray(grid)
+    span_x = max(float(np.ptp(np.concatenate((x, xc)))), 1e-3)
+    x_max = float(x.max()) - (rng.uniform(0.1, 0.4) if rng.random() < 0.5
+                              else -rng.uniform(0.2, 1.0)) * span_x
+    x_min = float(x.min()) + (rng.uniform(0.1, 0.4) if rng.random() < 0.5
+                              else -rng.uniform(0.2, 1.0)) * span_x
+    x_max = max(x_max, float(xc.max()) + 0.02 * span_x)
+    x_min = min(x_min, float(xc.min()) - 0.02 * span_x)
+    bounds = {"u_min": u_min, "u_max": u_max, "x_min": x_min, "x_max": x_max}
+    prob = HorizonProblem(model=p.model, cost=p.cost, dt=p.dt, x_init=(p.x1, p.x2),
+                          x_nominal=p.x_nominal, **bounds)
+    return RandomHorizon(problem=prob, N=h.N, dt=h.dt, plant=h.plant, cost=h.cost,
+                         bounds=bounds)
+
+
+def bounded_random_horizons(count: int, seed: int = 0, N: tuple[int, int] = (6, 30),
+                            dt: tuple[float, float] = (0.02, 0.06)) -> list[RandomHorizon]:
+    """``count`` samples of :func:`bounded_random_horizon` from ``default_rng(seed)``."""
+    rng = np.random.default_rng(seed)
+    return [bounded_random_horizon(rng, N, dt) for _ in range(count)]

@@ -115,6 +115,16 @@ N_INFO = 8
 
 
 @njit(cache=CACHE, nogil=True)
+def project(z, lo, hi):
+    """z ← min(max(z, lo), hi) entry by entry (the box's projection).  Modified: z."""
+    for i in range(z.shape[0]):
+        if z[i] < lo[i]:
+            z[i] = lo[i]
+        elif z[i] > hi[i]:
+            z[i] = hi[i]
+
+
+@njit(cache=CACHE, nogil=True)
 def safe_lambda(z, x1, x2, xn, cp, th, dt, band, gn, hv, hn, pkind, gain, xi, kappa, dphi,
                 it, lam_seen, pv, work, zt, gt, bt):
     """λ_max(JᵀJ) for the safe A_opt, tracked along the iteration and never relaxed.
@@ -140,11 +150,12 @@ def safe_lambda(z, x1, x2, xn, cp, th, dt, band, gn, hv, hn, pkind, gain, xi, ka
 
 @njit(cache=CACHE, nogil=True)
 def fpt(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, dphi,
-        hist, grad, band, hv, work, pv, zt, gt, bt):
+        hist, grad, band, hv, work, pv, zt, gt, bt, lo, hi, boxed):
     """Paper eq. (44) on J∇Φ, in place on z. Returns (status, iterations, A_used).
 
     hist (iters+1,) receives ‖∇Φ‖ at every iterate (NaN after an early stop).
-    A_opt > 0 requests the safe choice −kappa/(dphi·λ_max(JᵀJ)).
+    A_opt > 0 requests the safe choice −kappa/(dphi·λ_max(JᵀJ)).  ``boxed``: every step
+    is projected onto the box [lo, hi] (docs/bounds.md; never entered without bounds).
     """
     for i in range(hist.shape[0]):
         hist[i] = np.nan
@@ -191,12 +202,14 @@ def fpt(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, dp
         step = (phi_value(pkind, gain, A * hn + xi) - xi) / hn
         for i in range(z.shape[0]):
             z[i] += step * hv[i]
+        if boxed:
+            project(z, lo, hi)
     return STATUS_MAX_ITER, iters, A
 
 @njit(cache=CACHE, nogil=True)
 def anderson(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, dphi,
              mem, hist, grad, band, hv, work, pv, zt, gt, bt, Fh, Gh, fprev, gprev, gz, M,
-             rhs):
+             rhs, lo, hi, boxed):
     """Anderson-accelerated eq. (44) map, in place on z. Returns (status, iters, A_used).
 
     Fh, Gh (mem, n) hold differences of residuals f = G(z) − z and of G(z).
@@ -242,6 +255,10 @@ def anderson(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kapp
         # gz = G(z), f = gz − z = step·hv
         for i in range(n):
             gz[i] = z[i] + step * hv[i]
+        if boxed:  # the projected map G(z) = P(z + step·h) and its residual
+            project(gz, lo, hi)
+            for i in range(n):
+                hv[i] = (gz[i] - z[i]) / step
         if have_prev:
             for i in range(n):
                 Fh[head, i] = step * hv[i] - fprev[i]
@@ -276,6 +293,8 @@ def anderson(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kapp
                 for a in range(cnt):
                     s -= Gh[a, i] * rhs[a]
                 z[i] = s
+            if boxed:
+                project(z, lo, hi)
         else:
             for i in range(n):
                 z[i] = gz[i]
@@ -468,6 +487,214 @@ def newton(z, x1, x2, xn, cp, th, dt, max_iter, tol, hist, grad, band, W, K, p, 
     return STATUS_MAX_ITER, max_iter, delta
 
 
+# --------------------------------------------------------------------------- interior point
+@njit(cache=CACHE, nogil=True)
+def barrier_value(z, lo, hi, mu):
+    """−μ Σ ln(z − lo) − μ Σ ln(hi − z) over the finite bounds (+inf outside the box)."""
+    s = 0.0
+    for i in range(z.shape[0]):
+        if lo[i] > -np.inf:
+            d = z[i] - lo[i]
+            if d <= 0.0:
+                return np.inf
+            s -= mu * math.log(d)
+        if hi[i] < np.inf:
+            d = hi[i] - z[i]
+            if d <= 0.0:
+                return np.inf
+            s -= mu * math.log(d)
+    return s
+
+
+@njit(cache=CACHE, nogil=True)
+def kkt_errors(z, grad, lo, hi, vl, vu, mu):
+    """(E_0, E_μ): max(‖∇Φ − v_L + v_U‖₂, max_i |s_i v_i − μ|) with μ = 0 and with μ
+    (s_i = z_i − lo_i, hi_i − z_i over the finite bounds)."""
+    sd = 0.0
+    c0 = 0.0
+    cm = 0.0
+    for i in range(z.shape[0]):
+        r = grad[i] - vl[i] + vu[i]
+        sd += r * r
+        if lo[i] > -np.inf:
+            c = (z[i] - lo[i]) * vl[i]
+            c0 = max(c0, abs(c))
+            cm = max(cm, abs(c - mu))
+        if hi[i] < np.inf:
+            c = (hi[i] - z[i]) * vu[i]
+            c0 = max(c0, abs(c))
+            cm = max(cm, abs(c - mu))
+    sd = math.sqrt(sd)
+    return max(sd, c0), max(sd, cm)
+
+
+@njit(cache=CACHE, nogil=True)
+def barrier_band(band, z, lo, hi, vl, vu, out):
+    """out = J + Σ, Σ = diag(v_L/(z − lo) + v_U/(hi − z)): the barrier KKT matrix (the
+    bounds add only diagonal terms, so the band and its LDLᵀ stay).  Modified: out."""
+    for d in range(band.shape[0]):
+        for c in range(band.shape[1]):
+            out[d, c] = band[d, c]
+    for i in range(z.shape[0]):
+        if lo[i] > -np.inf:
+            out[0, i] += vl[i] / (z[i] - lo[i])
+        if hi[i] < np.inf:
+            out[0, i] += vu[i] / (hi[i] - z[i])
+
+
+@njit(cache=CACHE, nogil=True)
+def interior_point(z, x1, x2, xn, cp, th, dt, lo, hi, max_iter, tol, hist, grad, band, W,
+                   K, p, cg, zt, gt, bt, inertia, mult):
+    """Primal-dual interior point on the bounded horizon NLP, in place on z
+    (docs/bounds.md).  Returns (status, iterations, last δ).
+
+    Log barrier −μ Σ ln(z − lo) − μ Σ ln(hi − z) on the bounded entries, bound
+    multipliers v_L, v_U ≥ 0; the Newton step of the perturbed KKT conditions
+    ∇Φ − v_L + v_U = 0, (z − lo) v_L = μ, (hi − z) v_U = μ is (J + Σ) p = −(∇Φ − μ/(z − lo)
+    + μ/(hi − z)), Σ diagonal, factored with newton's inertia correction (kkt_factor on
+    J + Σ: exactly N − 2 negative pivots).  Fraction to the boundary τ = max(0.99, 1 − μ)
+    for z and (separately) for v; backtracking on the barrier ℓ1 merit; μ ← max(μ_min,
+    min(μ/5, μ^1.5)) once E_μ ≤ 10μ; stop at E_0 < tol (μ_min = tol/10) with the inertia
+    of J + Σ checked.  hist receives E_0 per iterate, mult v_L − v_U at the end.
+    """
+    n3 = z.shape[0]
+    nc = n3 // 3
+    for i in range(hist.shape[0]):
+        hist[i] = np.nan
+    vl = np.zeros(n3)
+    vu = np.zeros(n3)
+    dvl = np.zeros(n3)
+    dvu = np.zeros(n3)
+    mu = 0.1
+    mu_min = max(tol / 10.0, 1e-300)
+    # push the start into the box's interior (and the bound multipliers to μ / slack)
+    for i in range(n3):
+        has_lo, has_hi = lo[i] > -np.inf, hi[i] < np.inf
+        pl = 1e-2 * max(1.0, abs(lo[i])) if has_lo else 0.0
+        pu = 1e-2 * max(1.0, abs(hi[i])) if has_hi else 0.0
+        if has_lo and has_hi:
+            pl = min(pl, 1e-2 * (hi[i] - lo[i]))
+            pu = min(pu, 1e-2 * (hi[i] - lo[i]))
+        if has_lo and z[i] < lo[i] + pl:
+            z[i] = lo[i] + pl
+        if has_hi and z[i] > hi[i] - pu:
+            z[i] = hi[i] - pu
+        if has_lo:
+            vl[i] = mu / (z[i] - lo[i])
+        if has_hi:
+            vu[i] = mu / (hi[i] - z[i])
+    nu = 1.0
+    delta_last = 0.0
+    delta = 0.0
+    status = STATUS_MAX_ITER
+    its = max_iter
+    for it in range(max_iter + 1):
+        evaluate(z, x1, x2, xn, cp, th, dt, grad, band, True, False)
+        e0, emu = kkt_errors(z, grad, lo, hi, vl, vu, mu)
+        hist[it] = e0
+        if not math.isfinite(e0):
+            status, its = STATUS_NONFINITE, it
+            break
+        barrier_band(band, z, lo, hi, vl, vu, bt)
+        # the pivot tolerance from J, not J + Σ: Σ of an active bound grows like 1/μ
+        piv_tol = 1e-13 * max(band_scale(band), 1.0)
+        if e0 < tol:
+            a, b, c0 = band_ldlt(bt, 0.0, 0.0, W, piv_tol)
+            inertia[0], inertia[1], inertia[2] = a, b, c0
+            status = STATUS_CONVERGED if (b == nc and c0 == 0) else STATUS_NOT_MINIMUM
+            its = it
+            break
+        if it == max_iter:
+            break
+        while mu > mu_min and emu <= 10.0 * mu:
+            mu = max(mu_min, min(0.2 * mu, mu ** 1.5))
+            e0, emu = kkt_errors(z, grad, lo, hi, vl, vu, mu)
+        delta, code = kkt_factor(bt, z, xn, cp, K, W, delta_last, piv_tol)
+        if code < 0:
+            status, its = STATUS_FAILED, it
+            break
+        if code == 2:
+            delta_last = delta
+        for i in range(n3):
+            r = grad[i]
+            if lo[i] > -np.inf:
+                r -= mu / (z[i] - lo[i])
+            if hi[i] < np.inf:
+                r += mu / (hi[i] - z[i])
+            p[i] = -r
+        band_ldlt_solve(W, p)
+        # fraction to the boundary, primal and dual; the dual step of the bound multipliers
+        tau = max(0.99, 1.0 - mu)
+        a_max = 1.0
+        ad_max = 1.0
+        for i in range(n3):
+            if lo[i] > -np.inf:
+                s = z[i] - lo[i]
+                if p[i] < 0.0:
+                    a_max = min(a_max, -tau * s / p[i])
+                dvl[i] = mu / s - vl[i] - vl[i] / s * p[i]
+                if dvl[i] < 0.0:
+                    ad_max = min(ad_max, -tau * vl[i] / dvl[i])
+            if hi[i] < np.inf:
+                s = hi[i] - z[i]
+                if p[i] > 0.0:
+                    a_max = min(a_max, tau * s / p[i])
+                dvu[i] = mu / s - vu[i] + vu[i] / s * p[i]
+                if dvu[i] < 0.0:
+                    ad_max = min(ad_max, -tau * vu[i] / dvu[i])
+        nu, m0, dd = merit_parts(z, p, x1, x2, xn, cp, th, dt, nu, cg)
+        m0 += barrier_value(z, lo, hi, mu)
+        for i in range(n3):
+            if lo[i] > -np.inf:
+                dd -= mu * p[i] / (z[i] - lo[i])
+            if hi[i] < np.inf:
+                dd += mu * p[i] / (hi[i] - z[i])
+        alpha = a_max
+        accepted = False
+        for ls in range(60):
+            for i in range(n3):
+                zt[i] = z[i] + alpha * p[i]
+            c1, g11, _ = objective(zt, x1, x2, xn, cp, th, dt)
+            m1 = c1 + nu * g11 + barrier_value(zt, lo, hi, mu)
+            if math.isfinite(m1) and m1 <= m0 + 1e-4 * alpha * min(dd, 0.0):
+                accepted = True
+                break
+            if ls == 0:
+                # near a solution the merit test drowns in round-off: a full step that
+                # halves the barrier problem's KKT error is kept as well
+                evaluate(zt, x1, x2, xn, cp, th, dt, gt, bt, False, False)
+                for i in range(n3):
+                    cg[i] = vl[i] + ad_max * dvl[i]
+                    W[0, i] = vu[i] + ad_max * dvu[i]  # W's diagonal is free until the
+                _, emu_t = kkt_errors(zt, gt, lo, hi, cg, W[0], mu)  # next factor
+                if math.isfinite(emu_t) and emu_t <= 0.5 * emu:
+                    accepted = True
+                    break
+            alpha *= 0.5
+        if not accepted:
+            status, its = STATUS_LINESEARCH, it
+            break
+        for i in range(n3):
+            z[i] = zt[i]
+            if lo[i] > -np.inf:
+                v = vl[i] + ad_max * dvl[i]
+                s = z[i] - lo[i]  # keep v_L s within [μ/10¹⁰, 10¹⁰ μ] (IPOPT's safeguard)
+                vl[i] = min(max(v, mu / (1e10 * s)), 1e10 * mu / s)
+            if hi[i] < np.inf:
+                v = vu[i] + ad_max * dvu[i]
+                s = hi[i] - z[i]
+                vu[i] = min(max(v, mu / (1e10 * s)), 1e10 * mu / s)
+    if status != STATUS_CONVERGED and status != STATUS_NOT_MINIMUM \
+            and status != STATUS_NONFINITE:
+        evaluate(z, x1, x2, xn, cp, th, dt, grad, band, True, False)
+        barrier_band(band, z, lo, hi, vl, vu, bt)
+        a, b, c0 = band_ldlt(bt, 0.0, 0.0, W, 1e-13 * max(band_scale(band), 1.0))
+        inertia[0], inertia[1], inertia[2] = a, b, c0
+    for i in range(n3):
+        mult[i] = vl[i] - vu[i]
+    return status, its, delta
+
+
 # --------------------------------------------------------------------------- fpt-newton
 @njit(cache=CACHE, nogil=True)
 def plan_norm(h, all_unknowns):
@@ -503,7 +730,7 @@ def linear_step_A(pkind, gain, xi, dphi, A0, hn):
 
 @njit(cache=CACHE, nogil=True)
 def fpt_newton(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, dphi,
-               all_norm, hist, grad, band, W, K, h, cg, zt, gt, bt):
+               all_norm, hist, grad, band, W, K, h, cg, zt, gt, bt, lo, hi, boxed):
     """Eq. (44) on h = K⁻¹∇Φ (K: newton's inertia-corrected KKT matrix), in place on z.
 
     Returns (status, iterations, A (the safe or fixed A), last δ).  A_opt > 0 requests the
@@ -551,6 +778,8 @@ def fpt_newton(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, ka
             step = (phi_value(pkind, gain, A * hn + xi) - xi) / hn  # < 0: z + step·h
             for i in range(n3):
                 zt[i] = z[i] + step * h[i]
+            if boxed:
+                project(zt, lo, hi)
             c1, g11, _ = objective(zt, x1, x2, xn, cp, th, dt)
             m1 = c1 + nu * g11
             merit_ok = math.isfinite(m1) and m1 <= m0 + 1e-4 * (-step) * min(dd, 0.0)
@@ -613,7 +842,7 @@ def scaled_norm(S, v):
 
 @njit(cache=CACHE, nogil=True)
 def fpt_scaled(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, dphi,
-               hist, grad, band, S, sg, bs, hv, work, pv, zt, gt, bt):
+               hist, grad, band, S, sg, bs, hv, work, pv, zt, gt, bt, lo, hi, boxed):
     """Eq. (44) in the scaled unknowns y = S⁻¹z, in place on z.  Returns (status, its, A).
 
     S (3n,) receives the Jacobi scale of J at the start; A_opt > 0 requests the safe
@@ -655,6 +884,8 @@ def fpt_scaled(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, ka
             step = (phi_value(pkind, gain, A * hn + xi) - xi) / hn
             for i in range(n3):
                 zt[i] = z[i] + step * S[i] * hv[i]
+            if boxed:
+                project(zt, lo, hi)
             evaluate(zt, x1, x2, xn, cp, th, dt, gt, bt, True, False)
             if scaled_norm(S, gt) <= res:
                 accepted = True
@@ -760,7 +991,7 @@ def certificate(method, z, x1, x2, xn, cp, th, dt, opts, A, ws, wb):
 @njit(cache=CACHE, nogil=True)
 def solve(method, z, x1, x2, xn, cp, th, dt, opts, hist, ws, wb, wm, info):
     """Solve one horizon in place on z with ``method`` (FPT, ANDERSON, NEWTON, FPT_SCALED,
-    FPT_NEWTON; IPOPT's code gives status STATUS_FAILED: it has no kernel).
+    FPT_NEWTON; IPOPT's code gives status STATUS_FAILED: it has no kernel), no bounds.
 
     opts (N_OPTS,) : options (layout O_*); hist (budget+1,) : receives ‖∇Φ‖ per iterate
     (NaN after the last); ws (N_WORK + 2·memory, 3n) work vectors; wb (N_BANDS, 9, 3n)
@@ -770,6 +1001,22 @@ def solve(method, z, x1, x2, xn, cp, th, dt, opts, hist, ws, wb, wm, info):
     contraction.  Returns (status, iterations).  Modified in place: z, hist, ws, wb, wm,
     info.
     """
+    none = ws[W_GRAD][:0]
+    return solve_box(method, z, x1, x2, xn, cp, th, dt, opts, hist, ws, wb, wm, info, none,
+                     none, False, none)
+
+
+@njit(cache=CACHE, nogil=True)
+def solve_box(method, z, x1, x2, xn, cp, th, dt, opts, hist, ws, wb, wm, info, lo, hi,
+              boxed, mult):
+    """:func:`solve` with the box lo ≤ z ≤ hi when ``boxed`` (lo, hi (3n,) in z's
+    layout, ±inf where unbounded; docs/bounds.md): the start is projected into the box;
+    the fpt family projects every step onto it, newton is the primal-dual interior point
+    :func:`interior_point` (mult (3n,) receives its bound multipliers v_L − v_U, hist its
+    KKT error).  Without ``boxed`` it is :func:`solve` (lo, hi, mult unused).
+    """
+    if boxed:
+        project(z, lo, hi)
     for i in range(info.shape[0]):
         info[i] = np.nan
     grad = ws[W_GRAD]
@@ -778,7 +1025,17 @@ def solve(method, z, x1, x2, xn, cp, th, dt, opts, hist, ws, wb, wm, info):
     pkind = int(opts[O_PHI_KIND])
     inertia = np.zeros(3, dtype=np.int64)
     A = np.nan
-    if method == NEWTON:
+    if method == NEWTON and boxed:
+        status, its, delta = interior_point(z, x1, x2, xn, cp, th, dt, lo, hi,
+                                            int(opts[O_MAX_ITER]), opts[O_NEWTON_TOL], hist,
+                                            grad, band, wb[B_FACTOR], wb[B_AUX], ws[W_P],
+                                            ws[W_CG], ws[W_ZT], ws[W_GT], wb[B_TRIAL],
+                                            inertia, mult)
+        info[I_DELTA] = delta
+        info[I_NPOS] = inertia[0]
+        info[I_NNEG] = inertia[1]
+        info[I_NSMALL] = inertia[2]
+    elif method == NEWTON:
         status, its, delta = newton(z, x1, x2, xn, cp, th, dt, int(opts[O_MAX_ITER]),
                                     opts[O_NEWTON_TOL], hist, grad, band, wb[B_FACTOR],
                                     wb[B_AUX], ws[W_P], ws[W_CG], ws[W_ZT], ws[W_HV],
@@ -791,7 +1048,7 @@ def solve(method, z, x1, x2, xn, cp, th, dt, opts, hist, ws, wb, wm, info):
         status, its, A = fpt(z, x1, x2, xn, cp, th, dt, iters, opts[O_TOL], pkind,
                              opts[O_GAIN], opts[O_XI], opts[O_A_OPT], opts[O_KAPPA],
                              opts[O_DPHI], hist, grad, band, ws[W_HV], ws[W_WORK], ws[W_PV],
-                             ws[W_ZT], ws[W_GT], wb[B_TRIAL])
+                             ws[W_ZT], ws[W_GT], wb[B_TRIAL], lo, hi, boxed)
     elif method == ANDERSON:
         mem = int(opts[O_MEMORY])
         status, its, A = anderson(z, x1, x2, xn, cp, th, dt, iters, opts[O_TOL], pkind,
@@ -799,20 +1056,21 @@ def solve(method, z, x1, x2, xn, cp, th, dt, opts, hist, ws, wb, wm, info):
                                   opts[O_DPHI], mem, hist, grad, band, ws[W_HV], ws[W_WORK],
                                   ws[W_PV], ws[W_ZT], ws[W_GT], wb[B_TRIAL],
                                   ws[N_WORK:N_WORK + mem], ws[N_WORK + mem:N_WORK + 2 * mem],
-                                  ws[W_FPREV], ws[W_GPREV], ws[W_GZ], wm[:, :mem], wm[:, mem])
+                                  ws[W_FPREV], ws[W_GPREV], ws[W_GZ], wm[:, :mem], wm[:, mem],
+                                  lo, hi, boxed)
     elif method == FPT_SCALED:
         status, its, A = fpt_scaled(z, x1, x2, xn, cp, th, dt, iters, opts[O_TOL], pkind,
                                     opts[O_GAIN], opts[O_XI], opts[O_A_OPT], opts[O_KAPPA],
                                     opts[O_DPHI], hist, grad, band, ws[W_SCALE], ws[W_SG],
                                     wb[B_AUX], ws[W_HV], ws[W_WORK], ws[W_PV], ws[W_ZT],
-                                    ws[W_GT], wb[B_TRIAL])
+                                    ws[W_GT], wb[B_TRIAL], lo, hi, boxed)
     elif method == FPT_NEWTON:
         status, its, A, delta = fpt_newton(z, x1, x2, xn, cp, th, dt, iters, opts[O_TOL],
                                            pkind, opts[O_GAIN], opts[O_XI], opts[O_A_OPT],
                                            opts[O_KAPPA], opts[O_DPHI],
                                            opts[O_STEP_NORM] != 0.0, hist, grad, band,
                                            wb[B_FACTOR], wb[B_AUX], ws[W_HV], ws[W_CG],
-                                           ws[W_ZT], ws[W_GT], wb[B_TRIAL])
+                                           ws[W_ZT], ws[W_GT], wb[B_TRIAL], lo, hi, boxed)
         info[I_DELTA] = delta
     else:
         for i in range(hist.shape[0]):

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from fptmpc.engine import solver_kernels as sk
+from fptmpc.engine.bounds import active_bounds, clip_to_box
 from fptmpc.engine.config import (
     FIXED_POINT_METHODS,
     SOLVER_METHODS,
@@ -180,6 +181,11 @@ class HorizonSolution:
     contraction_observed : the observed factor of ‖∇Φ‖ over the last ≤ 10 iterations.
     detail : IPOPT's return status (ipopt; with ‖∇Φ‖ when it is above tol), why a newton
     solve gave up (solver_failed), else "".
+    bounds_active : how many entries of z are at a bound of the problem (within
+    fptmpc.engine.bounds.ACTIVE_TOL; 0 for an unbounded problem); bound_multipliers :
+    newton's v_L − v_U (3(N−2),) on a bounded problem (∇Φ = v_L − v_U at its KKT point),
+    else None.  On a bounded problem every method's z lies in the box exactly, and
+    newton's ``grad_norm`` holds its KKT error (docs/bounds.md).
     """
 
     z: np.ndarray
@@ -201,6 +207,8 @@ class HorizonSolution:
     iterations_to_tol: float = float("nan")
     contraction_observed: float = float("nan")
     detail: str = ""
+    bounds_active: int = 0
+    bound_multipliers: np.ndarray | None = None
 
     @property
     def message(self) -> str:
@@ -309,6 +317,10 @@ class HorizonSolver:
 
             self._ipopt = ipopt_for(type(prob.model).derivs, prob._th.shape[0], prob.N,
                                     float(prob._cp[0]), o["tol"], o["max_iter"], history=True)
+        elif prob.has_bounds:
+            self._mult = np.zeros(n3)
+            if not prob._k.solve_box.signatures:
+                self._load_kernel()
         elif not prob._k.solve.signatures:
             self._load_kernel()
 
@@ -320,6 +332,12 @@ class HorizonSolver:
         opts[sk.O_MAX_ITER] = 0.0
         opts[sk.O_CERTIFICATE] = 0.0
         z = prob.initial_guess(self._u_ini)
+        if prob.has_bounds:
+            prob._k.solve_box(self._code, z, prob.x1, prob.x2, prob.x_nominal, prob._cp,
+                              prob._th, prob.dt, opts, self._hist.copy(), self._ws, self._wb,
+                              self._wm, self._info.copy(), prob.lo, prob.hi, True,
+                              self._mult)
+            return
         prob._k.solve(self._code, z, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th,
                       prob.dt, opts, self._hist.copy(), self._ws, self._wb, self._wm,
                       self._info.copy())
@@ -349,14 +367,24 @@ class HorizonSolver:
         if self._ipopt is not None:
             return self._solve_ipopt(z)
         hist, info = self._hist, self._info
+        extra: dict[str, Any] = {}
         t0 = time.perf_counter()
-        status, its = prob._k.solve(self._code, z, prob.x1, prob.x2, prob.x_nominal,
-                                    prob._cp, prob._th, prob.dt, self._opts, hist, self._ws,
-                                    self._wb, self._wm, info)
+        if prob.has_bounds:
+            status, its = prob._k.solve_box(self._code, z, prob.x1, prob.x2, prob.x_nominal,
+                                            prob._cp, prob._th, prob.dt, self._opts, hist,
+                                            self._ws, self._wb, self._wm, info, prob.lo,
+                                            prob.hi, True, self._mult)
+            if self._code == sk.NEWTON:
+                extra["bound_multipliers"] = self._mult.copy()
+        else:
+            status, its = prob._k.solve(self._code, z, prob.x1, prob.x2, prob.x_nominal,
+                                        prob._cp, prob._th, prob.dt, self._opts, hist,
+                                        self._ws, self._wb, self._wm, info)
         elapsed = time.perf_counter() - t0
         status, its = int(status), int(its)
-        extra = {"detail": "no usable KKT factor: the inertia correction δ exceeded 1e40 at "
-                 "this iterate"} if status == STATUS_FAILED else {}
+        if status == STATUS_FAILED:
+            extra["detail"] = ("no usable KKT factor: the inertia correction δ exceeded 1e40 "
+                               "at this iterate")
         inertia = None
         if not math.isnan(info[sk.I_NPOS]):
             inertia = (int(info[sk.I_NPOS]), int(info[sk.I_NNEG]), int(info[sk.I_NSMALL]))
@@ -389,6 +417,9 @@ class HorizonSolver:
             x, u, lam = blocks[:, 0].copy(), blocks[:, 1].copy(), blocks[:, 2].copy()
         else:
             x, u, lam = zc[0::3].copy(), zc[1::3].copy(), zc[2::3].copy()
+        if prob.has_bounds:
+            extra["bounds_active"] = int(np.count_nonzero(active_bounds(zc, prob.lo,
+                                                                        prob.hi)))
         return HorizonSolution(z=zc, x=x, u=u, lam=lam,
                                grad_norm=hist, status=status, converged=converged,
                                iterations=its, method=self.method, objective=objective,
@@ -397,8 +428,14 @@ class HorizonSolver:
     def _solve_ipopt(self, z: np.ndarray) -> HorizonSolution:
         prob = self.prob
         t0 = time.perf_counter()
-        res = self._ipopt.solve(z, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th,
-                                prob.dt)
+        if prob.has_bounds:
+            res = self._ipopt.solve(z, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th,
+                                    prob.dt, prob.lo, prob.hi)
+            # IPOPT relaxes its bounds by 1e-8 (relative): the returned plan is clipped in
+            res.z = clip_to_box(res.z, prob.lo, prob.hi)
+        else:
+            res = self._ipopt.solve(z, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th,
+                                    prob.dt)
         elapsed = time.perf_counter() - t0
         grad, band = prob.grad_buf, prob.band_buf
         rows = res.iterates if res.iterates is not None and res.iterates.shape[0] \
@@ -427,6 +464,9 @@ class HorizonSolver:
                 status = STATUS_MAX_ITER
             elif not res.success:
                 status = STATUS_FAILED
+            elif prob.has_bounds:  # ∇Φ = bound multipliers ≠ 0 and J's inertia are not
+                status = STATUS_CONVERGED  # the tests of a bounded KKT point: IPOPT's word
+                inertia = None
             elif inertia != (2 * n_lam, n_lam, 0):
                 status = STATUS_NOT_MINIMUM
             elif not hist[-1] < self._tol:  # IPOPT's criteria are scaled, tol is on ‖∇Φ‖
