@@ -107,6 +107,11 @@ def controller_params(
     p[lk.P_INTEGRATOR] = INTEGRATORS[integrator]
     p[lk.P_U_MIN] = u_min
     p[lk.P_U_MAX] = u_max
+    # the planner's box and the anti-windup rule: none / on (engine.bounds.loop_params sets
+    # them from a config)
+    p[lk.P_PLAN_U_MIN], p[lk.P_PLAN_X_MIN] = -math.inf, -math.inf
+    p[lk.P_PLAN_U_MAX], p[lk.P_PLAN_X_MAX] = math.inf, math.inf
+    p[lk.P_ANTIWINDUP] = 1.0
     return p
 
 

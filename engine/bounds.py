@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["BOUND_NAMES", "bound_vector", "z_box", "active_bounds", "clip_to_box",
-           "ACTIVE_TOL"]
+           "ACTIVE_TOL", "planner_bounds", "loop_params", "saturated_fraction"]
 
 #: the bound keywords of HorizonProblem, in this order
 BOUND_NAMES = ("u_min", "u_max", "x_min", "x_max")
@@ -88,3 +88,45 @@ def active_bounds(z: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     out[at_lo] = -1
     out[at_hi] = 1
     return out
+
+
+def planner_bounds(cfg: Any) -> dict[str, Any]:
+    """The HorizonProblem bound keywords of a ScenarioConfig: ``bounds.*``, with u_min and
+    u_max taken from ``exact.u_min/u_max`` when ``bounds.u_from_actuator``."""
+    b = cfg.bounds
+    u_min, u_max = (cfg.exact.u_min, cfg.exact.u_max) if b.u_from_actuator \
+        else (b.u_min, b.u_max)
+
+    def value(v: Any) -> Any:
+        return list(v) if isinstance(v, tuple) else float(v)
+
+    return {"u_min": value(u_min), "u_max": value(u_max), "x_min": value(b.x_min),
+            "x_max": value(b.x_max)}
+
+
+def loop_params(params: np.ndarray, cfg: Any) -> np.ndarray:
+    """Write the planner's box and the anti-windup rule of a d = 1 ScenarioConfig into the
+    controller parameter array (fptmpc.engine.loop_kernels P_PLAN_*, P_ANTIWINDUP), in
+    place; returns ``params``."""
+    from fptmpc.engine import loop_kernels as lk
+
+    pb = planner_bounds(cfg)
+    params[lk.P_PLAN_U_MIN], params[lk.P_PLAN_U_MAX] = pb["u_min"], pb["u_max"]
+    params[lk.P_PLAN_X_MIN], params[lk.P_PLAN_X_MAX] = pb["x_min"], pb["x_max"]
+    params[lk.P_ANTIWINDUP] = 1.0 if cfg.controller.antiwindup == "on" else 0.0
+    return params
+
+
+def saturated_fraction(result: Any) -> float:
+    """Fraction of the computed controller steps at which the actuator clipped the input
+    (applied ``force`` ≠ ``force_requested``) of a ScenarioResult (NaN if none computed)."""
+    applied = np.asarray(result.arrays["force"], dtype=float)
+    requested = np.asarray(result.arrays["force_requested"], dtype=float)
+    done = np.isfinite(applied) & np.isfinite(requested)
+    if applied.ndim > 1:
+        done = done.all(axis=-1)
+        clipped = (applied != requested).any(axis=-1)
+    else:
+        clipped = applied != requested
+    return float(np.count_nonzero(clipped & done) / np.count_nonzero(done)) \
+        if done.any() else float("nan")

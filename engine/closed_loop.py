@@ -36,6 +36,7 @@ from typing import Protocol
 import numpy as np
 
 from fptmpc.engine.adaptive import ACCEL_MODEL, ACCEL_SECOND_DIFFERENCE, controller_params
+from fptmpc.engine.bounds import loop_params, planner_bounds
 from fptmpc.engine.config import (
     NominalConfig,
     ScenarioConfig,
@@ -128,6 +129,7 @@ def loop_inputs(cfg: ScenarioConfig) -> LoopInputs:
     c, e = cfg.controller, cfg.exact
     params = controller_params(dt, c.Lambda, c.A, c.phi, c.phi_gain, c.deform_from_step,
                                c.adaptive, e.integrator, e.u_min, e.u_max)
+    loop_params(params, cfg)  # the planner's box, anti-windup (docs/bounds.md)
     accel = ACCEL_MODEL if c.accel_source == "model" else ACCEL_SECOND_DIFFERENCE
     eig_inside = cfg.eigenvalues and 3 * (N - 2) <= _EIG_DENSE_MAX
     # exact types: numba compiles one kernel per combination of the fields' types
@@ -382,7 +384,7 @@ class EnginePlanner:
         n = cfg.N - 2
         self.prob = HorizonProblem(model=self.model, cost=self.cost, dt=cfg.dt_h,
                                    x_init=(cfg.q0, cfg.q0 + cfg.dt_h * cfg.v0),
-                                   x_nominal=np.zeros(n))
+                                   x_nominal=np.zeros(n), **planner_bounds(cfg))
         self.solver = HorizonSolver(self.prob, cfg.solver.method, **config_options(cfg.solver))
         self.timings = timings if timings is not None else {}
         self.timings.setdefault("solver", 0.0)

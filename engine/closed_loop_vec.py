@@ -45,6 +45,7 @@ from numba import njit
 from fptmpc.engine import loop_kernels as lk
 from fptmpc.engine.adaptive import ACCEL_MODEL, ACCEL_SECOND_DIFFERENCE, controller_params
 from fptmpc.engine.adaptive_vec import B_COND_MAX, _cond_text, per_coordinate, vector_kernels
+from fptmpc.engine.bounds import planner_bounds
 from fptmpc.engine.config import NominalConfig, ScenarioConfig, plant_coordinates
 from fptmpc.engine.costs import cost_from_config
 from fptmpc.engine.loop_common import plan_within as _within
@@ -248,7 +249,8 @@ class VectorPlanner:
         q1 = per_coordinate(cfg.q0, d, "q0")
         q2 = q1 + cfg.dt_h * per_coordinate(cfg.v0, d, "v0")
         self.prob = HorizonProblem(model=self.model, cost=cost_from_config(cfg.cost),
-                                   dt=cfg.dt_h, x_init=(q1, q2), x_nominal=np.zeros((n, d)))
+                                   dt=cfg.dt_h, x_init=(q1, q2), x_nominal=np.zeros((n, d)),
+                                   **planner_bounds(cfg))
         self.solver = HorizonSolver(self.prob, cfg.solver.method, **config_options(cfg.solver))
         self.timings = timings if timings is not None else {}
         self.timings.setdefault("solver", 0.0)

@@ -358,6 +358,56 @@ class ExactConfig(PlantConfig):
                                   f"{i + 1}")
 
 
+@dataclass(frozen=True)
+class BoundsConfig:
+    """Box bounds the horizon planner knows (docs/bounds.md): on the planned inputs u_i and
+    the free grid positions q_3..q_N of every horizon; ±inf (the defaults) for none."""
+
+    u_min: float | tuple[float, ...] = declare(
+        -math.inf, _per_coord(Real(allow_inf=True), "input"), unit="[u]",
+        also=f"< u_max; {_PER_INPUT_RULE}", doc="planner's lower bound on u; -inf = none")
+    u_max: float | tuple[float, ...] = declare(
+        math.inf, _per_coord(Real(allow_inf=True), "input"), unit="[u]",
+        also=f"> u_min; {_PER_INPUT_RULE}", doc="planner's upper bound on u; inf = none")
+    x_min: float | tuple[float, ...] = declare(
+        -math.inf, _per_coord(Real(allow_inf=True)), unit="[x]",
+        also=f"< x_max, <= q0; {_PER_COORD_RULE}", doc="planner's lower bound on the "
+        "planned positions q_3..q_N; -inf = none")
+    x_max: float | tuple[float, ...] = declare(
+        math.inf, _per_coord(Real(allow_inf=True)), unit="[x]",
+        also=f"> x_min, >= q0; {_PER_COORD_RULE}", doc="planner's upper bound on the "
+        "planned positions q_3..q_N; inf = none")
+    u_from_actuator: bool = declare(False, Flag(), also="not with u_min/u_max set",
+                                    doc="take the planner's u bounds from the exact plant's "
+                                    "actuator limits exact.u_min/u_max")
+
+    def validate(self, prefix: str) -> None:
+        check_fields(self, prefix)
+        for lo_name, hi_name in (("u_min", "u_max"), ("x_min", "x_max")):
+            lows, highs = _paired(getattr(self, lo_name), getattr(self, hi_name))
+            for i, (lo, hi) in enumerate(zip(lows, highs, strict=True)):
+                if not float(lo) < float(hi) or float(lo) == math.inf \
+                        or float(hi) == -math.inf:
+                    at = "" if len(lows) == 1 else f" for entry {i + 1}"
+                    raise ConfigError(f"{prefix}.{lo_name}", f"must be < {prefix}.{hi_name} "
+                                      f"(finite or ±inf for none), got {lo_name} = {lo!r}, "
+                                      f"{hi_name} = {hi!r}{at}")
+        if self.u_from_actuator and (_any_finite(self.u_min) or _any_finite(self.u_max)):
+            raise ConfigError(f"{prefix}.u_from_actuator", "takes the u bounds from "
+                              "exact.u_min/u_max; do not also set bounds.u_min/u_max")
+
+
+def _any_finite(value: Any) -> bool:
+    return any(math.isfinite(float(v)) for v in (value if isinstance(value, tuple)
+                                                  else (value,)))
+
+
+#: fields added after scenario ids were pinned: left out of config_to_flat (and so of the
+#: scenario id) while at their defaults, so every existing id stays what it was
+_NEW_AT_DEFAULT = ("bounds.u_min", "bounds.u_max", "bounds.x_min", "bounds.x_max",
+                   "bounds.u_from_actuator", "controller.antiwindup")
+
+
 # ----------------------------------------------------------------------------- groups
 
 
@@ -523,6 +573,10 @@ class ControllerConfig:
                                 doc="optimized acceleration fed forward: "
                                 "\"second-difference\" of the plan, or \"model\" (the "
                                 "generator's f at the plan)")
+    antiwindup: str = declare("on", Choice(("on", "off")), doc="when the actuator clipped "
+                              "the input, the deformation's r_prev becomes the acceleration "
+                              "the approximate model predicts for the applied input "
+                              "(docs/bounds.md); no effect without actuator limits")
 
     def validate(self, prefix: str) -> None:
         check_fields(self, prefix)
@@ -597,6 +651,7 @@ class ScenarioConfig:
     solver: SolverConfig = field(default_factory=SolverConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     nominal: NominalConfig = field(default_factory=NominalConfig)
+    bounds: BoundsConfig = field(default_factory=BoundsConfig)
     dt: float = declare(1e-3, _POSITIVE, unit="s", doc="controller and plant step")
     dt_h: float = declare(5e-2, _POSITIVE, unit="s", also="a whole multiple of dt",
                           doc="horizon grid step; dt_h = dt with chaining = \"block\" is "
@@ -629,6 +684,7 @@ class ScenarioConfig:
         self.solver.validate("solver")
         self.controller.validate("controller")
         self.nominal.validate("nominal")
+        self.bounds.validate("bounds")
         check_fields(self)
         dt, dt_h, T = float(self.dt), float(self.dt_h), float(self.T)
         ratio = dt_h / dt
@@ -645,6 +701,7 @@ class ScenarioConfig:
             raise ConfigError("T", f"T/dt = {steps:.3g} controller steps; at most "
                               f"{MAX_STEPS:g} (shorten T or lengthen dt)")
         _coordinate_rules(self)
+        _bounds_hold_at_start(self)
         _shared_state_meaning(self)
         _usable_at_start(self)
 
@@ -733,7 +790,28 @@ def plant_shape(pc: PlantConfig) -> tuple[int, tuple[str, ...], tuple[str, ...]]
 
 #: groups with per-coordinate fields, in ScenarioConfig order ("" = the top level)
 _PER_COORD_GROUPS = ("exact", "approximate", "generator", "cost", "solver", "controller",
-                     "nominal", "")
+                     "nominal", "bounds", "")
+
+
+def _bounds_hold_at_start(cfg: ScenarioConfig) -> None:
+    """The start q0 (and q0 + dt_h·v0, the horizon's second grid point) inside the
+    planner's state bounds, and actuator-derived u bounds usable."""
+    b = cfg.bounds
+    lows, highs = _paired(b.x_min, b.x_max)
+    q0 = list(cfg.q0) if isinstance(cfg.q0, tuple) else [cfg.q0] * len(lows)
+    v0 = list(cfg.v0) if isinstance(cfg.v0, tuple) else [cfg.v0] * len(lows)
+    for i, (lo, hi) in enumerate(zip(lows, highs, strict=True)):
+        for what, q in (("q0", q0[i % len(q0)]),
+                        ("q0 + dt_h·v0", q0[i % len(q0)] + cfg.dt_h * v0[i % len(v0)])):
+            if not float(lo) <= float(q) <= float(hi):
+                at = "" if len(lows) == 1 else f" (coordinate {i + 1})"
+                raise ConfigError("bounds.x_min" if float(q) < float(lo) else "bounds.x_max",
+                                  f"the start {what} = {q:g}{at} is outside the planner's "
+                                  f"state bounds [{lo}, {hi}]; widen them or move q0/v0")
+    if b.u_from_actuator and not (_any_finite(cfg.exact.u_min)
+                                  or _any_finite(cfg.exact.u_max)):
+        raise ConfigError("bounds.u_from_actuator", "the exact plant has no actuator limits "
+                          "(exact.u_min/u_max are ±inf): set them, or leave this false")
 
 
 def _coordinate_rules(cfg: ScenarioConfig) -> None:
@@ -834,6 +912,7 @@ _GROUPS: dict[str, type] = {
     "solver": SolverConfig,
     "controller": ControllerConfig,
     "nominal": NominalConfig,
+    "bounds": BoundsConfig,
 }
 _MAP_FIELDS = ("params", "units")
 
@@ -1074,6 +1153,10 @@ def config_to_flat(cfg: ScenarioConfig) -> dict[str, Any]:
                 out[f"{name}.{sub}"] = _listed(sv)
         else:
             out[name] = _listed(v)
+    for path in _NEW_AT_DEFAULT:
+        group, sub = path.split(".")
+        if out.get(path) == _listed(getattr(type(getattr(cfg, group))(), sub)):
+            del out[path]
     return out
 
 

@@ -169,12 +169,13 @@ def loop_kernels(gen_derivs: Any, approx_derivs: Any, exact_derivs: Any) -> Modu
     aliases = ("gen_derivs", "approx_derivs", "exact_derivs")
     if any(r is None for r in refs) or sk.__name__.startswith("fptmpc_sk_mem"):
         injected = dict(zip(aliases, (gen_derivs, approx_derivs, exact_derivs), strict=True))
-        injected.update(solve=sk.solve, constraints=sk.constraints, evaluate=sk.evaluate)
+        injected.update(solve=sk.solve, constraints=sk.constraints, evaluate=sk.evaluate,
+                        solve_box=sk.solve_box)
         module = _load("fptmpc_lk", "loop_kernels", "", f"engine {eh}", injected)
     else:
         key = f"engine {eh}; plants " + "; ".join(f"{r[0]} {r[1]}" for r in refs)
         lines = [_import_line(r[0], a) for r, a in zip(refs, aliases, strict=True)]
-        lines.append(f"from {sk.__name__} import constraints, evaluate, solve")
+        lines.append(f"from {sk.__name__} import constraints, evaluate, solve, solve_box")
         module = _load("fptmpc_lk", "loop_kernels", "\n".join(lines), key, None)
     _MEMO[memo] = module
     return module

@@ -58,7 +58,7 @@ from fptmpc.engine.status import (
 from fptmpc.engine.models import _duffing_derivs as approx_derivs
 from fptmpc.engine.models import _duffing_derivs as exact_derivs
 from fptmpc.engine.models import _duffing_derivs as gen_derivs
-from fptmpc.engine.solver_kernels import constraints, evaluate, solve
+from fptmpc.engine.solver_kernels import constraints, evaluate, solve, solve_box
 
 CACHE = True
 # <<< plant binding
@@ -66,7 +66,9 @@ CACHE = True
 # layout of the controller parameter array (fptmpc.engine.adaptive.controller_params)
 P_LAMBDA, P_A, P_PHI_KIND, P_GAIN, P_XI, P_FROM, P_ADAPT, P_DT = range(8)
 P_INTEGRATOR, P_U_MIN, P_U_MAX = 8, 9, 10
-N_PARAMS = 11
+#: the planner's box (docs/bounds.md; ±inf: none) and the anti-windup rule (1 on, 0 off)
+P_PLAN_U_MIN, P_PLAN_U_MAX, P_PLAN_X_MIN, P_PLAN_X_MAX, P_ANTIWINDUP = 11, 12, 13, 14, 15
+N_PARAMS = 16
 EULER, RK4 = 0, 1
 ACCEL_SECOND_DIFFERENCE, ACCEL_MODEL = 0, 1
 #: controller/plant state vector: q [x], q̇ [x/s], r_prev [x/s²], f_prev [x/s²]
@@ -122,6 +124,11 @@ def controller_step(n, xo, vo, ao, state, params, a_th, e_th, out):
     state[0] = qn
     state[1] = vn
     state[2] = acc_def
+    if params[P_ANTIWINDUP] != 0.0 and (ua < u or ua > u):
+        # anti-windup: the actuator clipped u, so the next deformation starts from the
+        # acceleration the approximate model predicts for the applied input (f̂ is affine
+        # in u), not from the q̈Def it could not deliver (docs/bounds.md)
+        state[2] = d[0] + d[3] * ua
     state[3] = acc
     out[0] = acc_des
     out[1] = acc_def
@@ -294,6 +301,17 @@ def _loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, info):
     state[0], state[1], state[2], state[3] = q0, v0, 0.0, 0.0
     xq[0], vq[0] = q0, v0
     u_ini = sopts[O_U_INI]
+    boxed = False
+    lo = np.empty(n3)
+    hi = np.empty(n3)
+    for k in range(n):
+        lo[3 * k], hi[3 * k] = params[P_PLAN_X_MIN], params[P_PLAN_X_MAX]
+        lo[3 * k + 1], hi[3 * k + 1] = params[P_PLAN_U_MIN], params[P_PLAN_U_MAX]
+        lo[3 * k + 2], hi[3 * k + 2] = -np.inf, np.inf
+    for k in range(n3):
+        if math.isfinite(lo[k]) or math.isfinite(hi[k]):
+            boxed = True
+    mult = np.empty(n3)
     span = spi * n_int
     have_prev = False
     info[0] = -1.0
@@ -313,8 +331,12 @@ def _loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, info):
                 z[3 * k] = xn[k]
                 z[3 * k + 1] = u_ini
                 z[3 * k + 2] = 0.0
-        status, its = solve(method, z, x1, x2, xn, cp, g_th, dt_h, sopts, hist, ws, wb, wm,
-                            sinfo)
+        if boxed:  # the planner's bounds (docs/bounds.md); never entered without them
+            status, its = solve_box(method, z, x1, x2, xn, cp, g_th, dt_h, sopts, hist, ws,
+                                    wb, wm, sinfo, lo, hi, True, mult)
+        else:
+            status, its = solve(method, z, x1, x2, xn, cp, g_th, dt_h, sopts, hist, ws, wb,
+                                wm, sinfo)
         plan_x[0] = x1
         plan_x[1] = x2
         for k in range(n):
