@@ -188,6 +188,7 @@ def _make_kernels(approx_affine: Any, exact_vf: Any) -> SimpleNamespace:
     P_LAMBDA, P_A, P_PHI_KIND, P_GAIN, P_XI = lk.P_LAMBDA, lk.P_A, lk.P_PHI_KIND, lk.P_GAIN, \
         lk.P_XI
     P_FROM, P_ADAPT, P_DT, P_INTEGRATOR = lk.P_FROM, lk.P_ADAPT, lk.P_DT, lk.P_INTEGRATOR
+    P_ANTIWINDUP = lk.P_ANTIWINDUP
     EULER = lk.EULER
 
     @njit(nogil=True)
@@ -258,6 +259,26 @@ def _make_kernels(approx_affine: Any, exact_vf: Any) -> SimpleNamespace:
         return kappa
 
     @njit(nogil=True)
+    def antiwindup(params, ua, u, a_hat, B, r_prev):
+        """The anti-windup rule (docs/bounds.md), after a controller_step: if any input was
+        clipped (ua ≠ u) and the rule is on, r_prev ← â + B̂·ua, the approximate model's
+        acceleration for the applied input (â, B̂: the step's w[1], Bw).  Modified: r_prev."""
+        if params[P_ANTIWINDUP] == 0.0:
+            return
+        d = ua.shape[0]
+        clipped = False
+        for c in range(d):
+            if ua[c] < u[c] or ua[c] > u[c]:
+                clipped = True
+        if not clipped:
+            return
+        for c in range(d):
+            s = a_hat[c]
+            for j in range(d):
+                s += B[c, j] * ua[j]
+            r_prev[c] = s
+
+    @njit(nogil=True)
     def track_reference(x_ref, v_ref, a_ref, q0, v0, params, u_lo, u_hi, a_th, e_th, bound,
                         q_out, v_out, acc_des, acc_def, force_req, acc_out, force, kappa_out,
                         info):
@@ -299,13 +320,14 @@ def _make_kernels(approx_affine: Any, exact_vf: Any) -> SimpleNamespace:
                         not math.isfinite(force_req[n, c]) or \
                         not math.isfinite(acc_out[n, c]):
                     bad = True
+            antiwindup(params, force[n], force_req[n], w[1], Bw, r_prev)
             if bad:
                 info[0] = n
                 return TRACK_DIVERGED
         return TRACK_OK
 
     return SimpleNamespace(plant_step=plant_step, controller_step=controller_step,
-                           track_reference=track_reference)
+                           track_reference=track_reference, antiwindup=antiwindup)
 
 
 # ----------------------------------------------------------------------------- Python API

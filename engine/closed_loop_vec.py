@@ -122,6 +122,7 @@ def track_kernels(approx_affine: Any, exact_vf: Any, gen_vf: Any) -> SimpleNames
 
 def _make_track(kern: SimpleNamespace, gen_vf: Any) -> SimpleNamespace:
     controller_step = kern.controller_step
+    antiwindup = kern.antiwindup
     P_DT = lk.P_DT
     MODEL = ACCEL_MODEL
 
@@ -183,6 +184,7 @@ def _make_track(kern: SimpleNamespace, gen_vf: Any) -> SimpleNamespace:
                             not math.isfinite(force_req[n, c]) or \
                             not math.isfinite(acc_out[n, c]):
                         bad = True
+                antiwindup(params, force[n], force_req[n], w[1], Bw, r_prev)
                 if bad:
                     info[0] = TRACKED_DIVERGED
                     info[1] = kappa
@@ -411,6 +413,7 @@ def vector_loop_inputs(cfg: ScenarioConfig) -> VectorLoopInputs:
     # the scalar actuator limits are not read by the vector controller (per-input arrays are)
     params = controller_params(dt, c.Lambda, c.A, c.phi, c.phi_gain, c.deform_from_step,
                                c.adaptive, e.integrator)
+    params[lk.P_ANTIWINDUP] = 1.0 if c.antiwindup == "on" else 0.0  # docs/bounds.md
     accel = ACCEL_MODEL if c.accel_source == "model" else ACCEL_SECOND_DIFFERENCE
     return VectorLoopInputs(cfg=cfg, gen=plant_from_config(cfg.generator),
                             approx=plant_from_config(cfg.approximate),

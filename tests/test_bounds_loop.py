@@ -101,3 +101,26 @@ def test_planner_bounds_in_the_kernel_equal_the_python_reference(method):
     assert np.nanmax(x) <= 0.6 and np.nanmin(x) >= -0.6
     if method == "newton":
         assert np.nanmax(np.abs(u)) == pytest.approx(15.0, abs=1e-6)  # some bound active
+
+
+@pytest.mark.slow
+def test_two_link_arm_antiwindup_and_aware_planner():
+    """d = 2 (the arm of tests/test_multidof_loop.py, Newton-KKT): torques limited to 50 %
+    of the unconstrained peaks per joint.  Without the rule the deformation winds up and the
+    arm leaves the nominal by metres; with it the error stays at centimetres; the aware
+    planner (the same limits as per-input bounds) plans within them and tracks better."""
+    from test_multidof_loop import arm
+
+    free = engine.run_scenario(arm())
+    lim = list(0.5 * np.nanmax(np.abs(free.arrays["force"]), axis=0))
+    limits = {"exact.u_min": [-v for v in lim], "exact.u_max": lim}
+    on = engine.run_scenario(arm(**limits))
+    off = engine.run_scenario(arm(**limits, **{"controller.antiwindup": "off"}))
+    aware = engine.run_scenario(arm(**limits, **{"bounds.u_from_actuator": True}))
+    assert on.status == off.status == aware.status == "ok"
+    assert saturated_fraction(on) > 0.02
+    assert on.metrics["rms_realized_nominal"] < 0.1
+    assert off.metrics["rms_realized_nominal"] > 1.0  # wind-up with the rule off
+    u = aware.arrays["u_plan"]
+    assert np.all(np.abs(u[..., 0]) <= lim[0]) and np.all(np.abs(u[..., 1]) <= lim[1])
+    assert aware.metrics["rms_realized_nominal"] < on.metrics["rms_realized_nominal"]
