@@ -19,6 +19,10 @@ fpt-newton     the fpt options and step_norm
 newton         max_iter, tol
 ipopt          max_iter, tol  (needs the optional extra: pip install 'fptmpc[ipopt]')
 =============  ==================================================================
+
+A problem with box bounds (``HorizonProblem(..., u_min=, u_max=, x_min=, x_max=)``) is solved
+within them by every method: the fixed-point methods project each step onto the box,
+newton is a primal-dual interior point, ipopt takes them natively (docs/bounds.md).
 """
 
 from __future__ import annotations

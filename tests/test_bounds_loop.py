@@ -63,7 +63,7 @@ def test_antiwindup_prevents_windup_at_a_saturated_actuator():
     lim = {"exact.u_min": -0.3 * peak, "exact.u_max": 0.3 * peak}
     on = engine.run_scenario(_base(**lim))
     off = engine.run_scenario(_base(**lim, **{"controller.antiwindup": "off"}))
-    assert saturated_fraction(on) > 0.2
+    assert saturated_fraction(on) > 0.2 and on.saturated_fraction == saturated_fraction(on)
     assert np.nanmax(np.abs(on.arrays["acc_deformed"])) < 2.0 * ref
     assert np.nanmax(np.abs(off.arrays["acc_deformed"])) > 10.0 * ref  # wind-up, rule off
     assert on.metrics["rms_realized_nominal"] < 0.5 * off.metrics["rms_realized_nominal"]
