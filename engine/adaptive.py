@@ -132,6 +132,11 @@ def controller_params(
     p[P_MEASURED] = 1.0 if measured else 0.0
     p[P_DISTURBED] = 1.0 if disturbed else 0.0
     p[P_ACC_ALPHA] = -math.expm1(-dt / tau) if tau > 0 else 1.0
+    # the planner's box and the anti-windup rule: none / on (engine.bounds.loop_params sets
+    # them from a config)
+    p[lk.P_PLAN_U_MIN], p[lk.P_PLAN_X_MIN] = -math.inf, -math.inf
+    p[lk.P_PLAN_U_MAX], p[lk.P_PLAN_X_MAX] = math.inf, math.inf
+    p[lk.P_ANTIWINDUP] = 1.0
     return p
 
 

@@ -49,6 +49,7 @@ from numba import njit
 from fptmpc.engine import loop_kernels as lk
 from fptmpc.engine.adaptive import ACCEL_MODEL, ACCEL_SECOND_DIFFERENCE, controller_params
 from fptmpc.engine.adaptive_vec import B_COND_MAX, _cond_text, per_coordinate, vector_kernels
+from fptmpc.engine.bounds import planner_bounds
 from fptmpc.engine.config import NominalConfig, ScenarioConfig, plant_coordinates
 from fptmpc.engine.costs import cost_from_config
 from fptmpc.engine.loop_common import plan_within as _within
@@ -128,6 +129,7 @@ def track_kernels(approx_affine: Any, exact_vf: Any, gen_vf: Any) -> SimpleNames
 def _make_track(kern: SimpleNamespace, gen_vf: Any) -> SimpleNamespace:
     controller_step = kern.controller_step
     plant_step = kern.plant_step
+    antiwindup = kern.antiwindup
     P_DT, P_INTEGRATOR = lk.P_DT, lk.P_INTEGRATOR
     MODEL = ACCEL_MODEL
 
@@ -220,6 +222,7 @@ def _make_track(kern: SimpleNamespace, gen_vf: Any) -> SimpleNamespace:
                             not math.isfinite(force_req[n, c]) or \
                             not math.isfinite(acc_out[n, c]):
                         bad = True
+                antiwindup(params, force[n], force_req[n], w[1], Bw, r_prev)
                 if bad:
                     info[0] = TRACKED_DIVERGED
                     info[1] = kappa
@@ -286,7 +289,8 @@ class VectorPlanner:
         q1 = per_coordinate(cfg.q0, d, "q0")
         q2 = q1 + cfg.dt_h * per_coordinate(cfg.v0, d, "v0")
         self.prob = HorizonProblem(model=self.model, cost=cost_from_config(cfg.cost),
-                                   dt=cfg.dt_h, x_init=(q1, q2), x_nominal=np.zeros((n, d)))
+                                   dt=cfg.dt_h, x_init=(q1, q2), x_nominal=np.zeros((n, d)),
+                                   **planner_bounds(cfg))
         self.solver = HorizonSolver(self.prob, cfg.solver.method, **config_options(cfg.solver))
         self.timings = timings if timings is not None else {}
         self.timings.setdefault("solver", 0.0)
@@ -454,6 +458,7 @@ def vector_loop_inputs(cfg: ScenarioConfig) -> VectorLoopInputs:
                                c.adaptive, e.integrator, kind=c.kind,
                                measured=cfg.noise.active,
                                accel_filter_tau=cfg.noise.accel_filter_tau)
+    params[lk.P_ANTIWINDUP] = 1.0 if c.antiwindup == "on" else 0.0  # docs/bounds.md
     accel = ACCEL_MODEL if c.accel_source == "model" else ACCEL_SECOND_DIFFERENCE
     return VectorLoopInputs(cfg=cfg, gen=plant_from_config(cfg.generator),
                             approx=plant_from_config(cfg.approximate),
