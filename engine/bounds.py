@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["BOUND_NAMES", "bound_vector", "z_box", "active_bounds", "clip_to_box",
-           "ACTIVE_TOL", "planner_bounds", "loop_params", "saturated_fraction"]
+           "ACTIVE_TOL", "planner_bounds", "loop_params"]
 
 #: the bound keywords of HorizonProblem, in this order
 BOUND_NAMES = ("u_min", "u_max", "x_min", "x_max")
@@ -115,18 +115,3 @@ def loop_params(params: np.ndarray, cfg: Any) -> np.ndarray:
     params[lk.P_PLAN_X_MIN], params[lk.P_PLAN_X_MAX] = pb["x_min"], pb["x_max"]
     params[lk.P_ANTIWINDUP] = 1.0 if cfg.controller.antiwindup == "on" else 0.0
     return params
-
-
-def saturated_fraction(result: Any) -> float:
-    """Fraction of the computed controller steps at which the actuator clipped the input
-    (applied ``force`` ≠ ``force_requested``) of a ScenarioResult (NaN if none computed)."""
-    applied = np.asarray(result.arrays["force"], dtype=float)
-    requested = np.asarray(result.arrays["force_requested"], dtype=float)
-    done = np.isfinite(applied) & np.isfinite(requested)
-    if applied.ndim > 1:
-        done = done.all(axis=-1)
-        clipped = (applied != requested).any(axis=-1)
-    else:
-        clipped = applied != requested
-    return float(np.count_nonzero(clipped & done) / np.count_nonzero(done)) \
-        if done.any() else float("nan")

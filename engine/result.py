@@ -219,15 +219,6 @@ class ScenarioResult:
         """Names ``res[name]`` answers: the arrays (module docstring), then the metrics."""
         return list(self.arrays) + [m for m in self.metrics if m not in self.arrays]
 
-    @property
-    def saturated_fraction(self) -> float:
-        """Fraction of the computed controller steps at which the actuator clipped the
-        input (``force`` ≠ ``force_requested``; docs/bounds.md).  Computed from the arrays,
-        not kept in ``metrics`` (the metrics table of every study file stays as it is)."""
-        from fptmpc.engine.bounds import saturated_fraction
-
-        return saturated_fraction(self)
-
     def __getitem__(self, name: str) -> np.ndarray | float:
         """An array by name (``res["x_realized"]``, shape as in the module docstring), or
         a metric (``res["rms_force"]``, a float); KeyError names the known keys."""

@@ -8,9 +8,22 @@ import numpy as np
 import pytest
 
 from fptmpc import engine
-from fptmpc.engine.bounds import planner_bounds, saturated_fraction
+from fptmpc.engine.bounds import planner_bounds
 from fptmpc.engine.config import config_to_flat
 from fptmpc.engine.fields import ConfigError
+
+
+def saturated_fraction(res) -> float:
+    """The table's saturation_fraction metric, checked against the arrays it comes from."""
+    f, r = np.asarray(res["force"]), np.asarray(res["force_requested"])
+    done = np.isfinite(f) & np.isfinite(r)
+    if f.ndim > 1:
+        frac = np.count_nonzero((f != r).any(axis=-1) & done.all(axis=-1)) / np.count_nonzero(
+            done.all(axis=-1))
+    else:
+        frac = np.count_nonzero((f != r) & done) / np.count_nonzero(done)
+    assert res.metrics["saturation_fraction"] == pytest.approx(frac, abs=1e-12)
+    return res.metrics["saturation_fraction"]
 
 
 def _base(T: float = 2.0, **changes):
@@ -63,7 +76,7 @@ def test_antiwindup_prevents_windup_at_a_saturated_actuator():
     lim = {"exact.u_min": -0.3 * peak, "exact.u_max": 0.3 * peak}
     on = engine.run_scenario(_base(**lim))
     off = engine.run_scenario(_base(**lim, **{"controller.antiwindup": "off"}))
-    assert saturated_fraction(on) > 0.2 and on.saturated_fraction == saturated_fraction(on)
+    assert saturated_fraction(on) > 0.2
     assert np.nanmax(np.abs(on.arrays["acc_deformed"])) < 2.0 * ref
     assert np.nanmax(np.abs(off.arrays["acc_deformed"])) > 10.0 * ref  # wind-up, rule off
     assert on.metrics["rms_realized_nominal"] < 0.5 * off.metrics["rms_realized_nominal"]
