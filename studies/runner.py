@@ -5,8 +5,13 @@
 * Batches: several scenarios per task.  A scenario's cost is estimated from its size
   (horizons x solver iterations x unknowns, eigenvalues, steps: :func:`cost_units`);
   seconds per unit are measured from the finished scenarios, and batches are sized so one
-  task computes for ``target_task_s`` (default 1 s, i.e. per-task overhead of a few ms
-  stays well under 5 %).
+  task computes for ``target_task_s`` (default 3 s: the scheduler's and the client's
+  cost per task, ~5-7 ms each on the 2-core development machine, then stays under
+  ~35 µs per 10 ms scenario; benchmarks/RESULTS.md, "Scale-out"), at most
+  :data:`MAX_TASK_RESULT_BYTES` of raw results per task.
+* Results are reduced and packed on the worker into batch blocks (one array per field,
+  fptmpc/store/block.py); the client writes the blocks that arrived within
+  ``write_every_s`` as one hyperslab per field and run of consecutive rows.
 * A bounded window of tasks in flight (``as_completed(...).add``); ``retries=2`` for tasks
   that raise; on the embedded cluster the scheduler allows 5 worker deaths per task.  A
   batch that still errs (e.g. it keeps killing workers) is split into single scenarios,
@@ -39,7 +44,7 @@ from distributed import Client, as_completed
 from fptmpc.engine import registry
 from fptmpc.engine.config import PLANT_ROLES, ScenarioConfig, config_replace
 from fptmpc.engine.result import METRIC_NAMES, ScenarioResult, horizon_count, result_shapes
-from fptmpc.store.format import reduce_result
+from fptmpc.store.block import Batch, pack_batch
 from fptmpc.store.writer import StudyStore
 from fptmpc.studies.cluster import (
     ClusterError,
@@ -105,37 +110,48 @@ def _ensure_warm(cfg: ScenarioConfig, fn: Callable[[ScenarioConfig], ScenarioRes
     return time.perf_counter() - t0
 
 
+def _execute(items: list[tuple[int, ScenarioConfig]],
+             fn: Callable[[ScenarioConfig], ScenarioResult]
+             ) -> list[tuple[int, ScenarioResult, float]]:
+    """Run every ``(index, cfg)`` item with ``fn``: ``(index, result, wall_s)`` in item
+    order; a scenario that raises becomes a ``failed`` result (:func:`_guarded`)."""
+    rows = []
+    for idx, cfg in items:
+        t0 = time.perf_counter()
+        res = _guarded(fn, cfg)
+        wall = time.perf_counter() - t0
+        rows.append((idx, res, wall))
+    return rows
+
+
 def run_batch(items: list[tuple[int, ScenarioConfig]],
               run_fn: Callable[[ScenarioConfig], ScenarioResult] | None = None,
               plants: Mapping[str, type] | None = None, expected: str | None = None,
               store: Any = None,
-              ) -> tuple[list[tuple[int, ScenarioResult, float]], float, int]:
-    """Dask task: run ``(index, cfg)`` items; returns ``(rows, warmup_s, worker pid)``.
+              ) -> tuple[list[tuple[int, ScenarioResult, float]] | Batch, float, int]:
+    """Dask task: run ``(index, cfg)`` items; returns ``(rows or batch, warmup_s, pid)``.
 
-    ``rows`` are ``(index, result, wall_time_s)``.  ``plants`` is the study's
-    :func:`fptmpc.engine.registry.snapshot` of user-registered plant kinds: visible only
-    while this task runs (nothing a study registers outlives it in a worker).
-    ``expected`` is the client's :func:`package_fingerprint`; a worker running another
-    fptmpc refuses with :class:`WorkerVersionError`.  The first time a worker sees a kind
-    of scenario it runs a two-horizon copy first so that numba compiles outside the
-    timed runs (``warmup_s``).  ``store`` (the file's StoreOptions): results are reduced
-    here to what the file keeps at its level (:func:`fptmpc.store.format.reduce_result`), so
-    only that crosses the network (≈ 25 kB instead of ≈ 900 kB for a 10 s scenario at
-    the summary level).
+    ``plants`` is the study's :func:`fptmpc.engine.registry.snapshot` of user-registered
+    plant kinds: visible only while this task runs (nothing a study registers outlives
+    it in a worker).  ``expected`` is the client's :func:`package_fingerprint`; a worker
+    running another fptmpc refuses with :class:`WorkerVersionError`.  The first time a
+    worker sees a kind of scenario it runs a two-horizon copy first so that numba
+    compiles outside the timed runs (``warmup_s``).  ``store`` (the file's StoreOptions):
+    the results are reduced here to what the file keeps at its level and packed into a
+    :class:`fptmpc.store.block.Batch` of contiguous arrays, one per field
+    (:func:`fptmpc.store.block.pack_batch`), so only that crosses the network (≈ 25 kB
+    instead of ≈ 900 kB for a 10 s scenario at the summary level) and the client writes
+    it without per-scenario work.  Without ``store`` the rows ``(index, result,
+    wall_time_s)`` come back as they are.
     """
     check_package(expected)
     fn = run_fn or _default_run_fn()
     with registry.scope(plants):
         warm = sum(_ensure_warm(cfg, fn) for _, cfg in items)
-        rows = []
-        for idx, cfg in items:
-            t0 = time.perf_counter()
-            res = _guarded(fn, cfg)
-            wall = time.perf_counter() - t0
-            if store is not None:
-                res = reduce_result(res, cfg, store)
-            rows.append((idx, res, wall))
-    return rows, warm, os.getpid()
+        rows = _execute(items, fn)
+        if store is None:
+            return rows, warm, os.getpid()
+        return pack_batch(rows, dict(items), store), warm, os.getpid()
 
 
 def _warm_only(configs: list[ScenarioConfig],
@@ -284,8 +300,16 @@ class RunReport:
     excluded_workers: dict[str, str] = field(default_factory=dict)
 
 
+#: largest raw results [bytes] a task holds on its worker before they are packed (its
+#: scenarios' arrays at full resolution, all alive at once when a batch is run as one)
+MAX_TASK_RESULT_BYTES = 256 << 20
+#: most scenarios in one task
+MAX_TASK_SCENARIOS = 20000
+
+
 class _Sizer:
-    """Batch sizes from measured seconds per cost unit (``target_s`` per task)."""
+    """Batch sizes from measured seconds per cost unit (``target_s`` per task), at most
+    :data:`MAX_TASK_SCENARIOS` and :data:`MAX_TASK_RESULT_BYTES` of raw results."""
 
     def __init__(self, target_s: float, fixed: int | None) -> None:
         self.target_s = target_s
@@ -297,14 +321,36 @@ class _Sizer:
         self.units += units
         self.secs += secs
 
-    def size(self, next_units: float, remaining: int, n_workers: int) -> int:
+    def size(self, next_units: float, remaining: int, n_workers: int,
+             result_bytes: int = 0) -> int:
         if self.fixed:
             return self.fixed
         if self.secs <= 0:
             return 1  # first tasks probe the speed
         per = self.secs / max(self.units, 1.0) * next_units
         k = max(1, int(self.target_s / max(per, 1e-6)))
-        return max(1, min(k, 500, math.ceil(remaining / (2 * max(n_workers, 1)))))
+        cap = min(MAX_TASK_SCENARIOS, MAX_TASK_RESULT_BYTES // max(result_bytes, 1))
+        return max(1, min(k, cap, math.ceil(remaining / (2 * max(n_workers, 1)))))
+
+
+def _result_bytes(cfg: ScenarioConfig) -> int:
+    """Bytes of one scenario's raw result arrays (float64)."""
+    return 8 * sum(math.prod(s) for s in result_shapes(cfg).values())
+
+
+_COST_KEYS: dict[tuple, float] = {}
+
+
+def _units(cfg: ScenarioConfig) -> float:
+    """:func:`cost_units` of ``cfg``, remembered by the fields it reads (a study's
+    scenarios share a few values, and the client computes this for every one)."""
+    s = cfg.solver
+    key = (cfg.n_steps, cfg.steps_per_interval, cfg.N, cfg.chaining, s.method, s.iterations,
+           s.newton_max_iter, s.A_opt_mode, bool(cfg.eigenvalues))
+    units = _COST_KEYS.get(key)
+    if units is None:
+        units = _COST_KEYS[key] = cost_units(cfg)
+    return units
 
 
 STATUSES = ("ok", "diverged", "failed")
@@ -359,15 +405,23 @@ class Progress:
 
     def update(self, statuses: list[str], warmup_s: float = 0.0) -> None:
         """Record finished scenarios (their statuses) and the warm-up their task took."""
-        now = self.clock()
-        self.done += len(statuses)
+        counts: dict[str, int] = {}
         for s in statuses:
-            self.counts[s] = self.counts.get(s, 0) + 1
+            counts[s] = counts.get(s, 0) + 1
+        self.update_counts(counts, warmup_s)
+
+    def update_counts(self, counts: Mapping[str, int], warmup_s: float = 0.0) -> None:
+        """:meth:`update` from per-status counts of finished scenarios (one batch)."""
+        now = self.clock()
+        n = sum(counts.values())
+        self.done += n
+        for s, c in counts.items():
+            self.counts[s] = self.counts.get(s, 0) + c
         self.warmup_s += warmup_s
         if self.t_first is None:
             self.t_first, self.n_first = now, self.done
         if self.tty:
-            self._bar_update(len(statuses))
+            self._bar_update(n)
             return
         if now - self.last >= self.every_s or self.done == self.total:
             self.last = now
@@ -443,6 +497,10 @@ class _InProcessTasks:
         self.queue.clear()
 
 
+#: seconds between two questions to the scheduler for its current workers
+WORKERS_REFRESH_S = 1.0
+
+
 class _DaskTasks:
     """Tasks submitted to a Dask client, results in completion order.
 
@@ -461,6 +519,8 @@ class _DaskTasks:
         self.on_exclude = on_exclude
         self.verified: set[str] = set()
         self.excluded: set[str] = set()
+        self._current: dict[str, int] | None = None
+        self._asked = -math.inf
 
     def exclude(self, address: str, message: str) -> None:
         if address not in self.excluded:
@@ -485,10 +545,14 @@ class _DaskTasks:
                 self.exclude(address, why)
 
     def usable(self) -> dict[str, int]:
-        """Threads of the current workers that are not excluded (new ones checked)."""
-        current = self.client.nthreads()
-        self._check_new(current)
-        return {a: n for a, n in current.items() if a not in self.excluded}
+        """Threads of the current workers that are not excluded (new ones checked); the
+        scheduler is asked at most every :data:`WORKERS_REFRESH_S` (a round trip per
+        result was a large part of the scheduler's work per task)."""
+        now = time.monotonic()
+        if self._current is None or now - self._asked >= WORKERS_REFRESH_S:
+            self._current, self._asked = self.client.nthreads(), now
+            self._check_new(self._current)
+        return {a: n for a, n in self._current.items() if a not in self.excluded}
 
     def workers(self) -> int:
         """Usable threads (at least 1 while there are no workers at all); raises
@@ -525,7 +589,7 @@ def study_plants(scenarios: list[ScenarioSpec]) -> dict[str, type]:
 
 def run_study(scenarios: list[ScenarioSpec], store: StudyStore, client: Client | InProcess, *,
               run_fn: Callable[[ScenarioConfig], ScenarioResult] | None = None,
-              target_task_s: float = 1.0, batch_size: int | None = None,
+              target_task_s: float = 3.0, batch_size: int | None = None,
               progress_stream=None, progress_every_s: float = 10.0,
               write_every_s: float = 1.0,
               on_batch: Callable[[RunReport], None] | None = None) -> RunReport:
@@ -548,7 +612,6 @@ def run_study(scenarios: list[ScenarioSpec], store: StudyStore, client: Client |
     t_start = time.perf_counter()
     todo = deque(store.pending())
     report = RunReport(total=len(scenarios), skipped=len(scenarios) - len(todo))
-    units = {i: cost_units(scenarios[i].config) for i in todo}
     sizer = _Sizer(target_task_s, batch_size)
     progress = Progress(len(todo), progress_stream, progress_every_s)
     expected = package_fingerprint()
@@ -561,8 +624,7 @@ def run_study(scenarios: list[ScenarioSpec], store: StudyStore, client: Client |
     tasks = _InProcessTasks() if isinstance(client, InProcess) else \
         _DaskTasks(client, expected, excluded)
     plants = study_plants([scenarios[i] for i in todo])
-    options = getattr(store, "options", None)  # results reduced on the workers (not full)
-    reduce_to = options if options is not None and options.level != "full" else None
+    options = getattr(store, "options", None)  # results packed on the workers
     in_flight: dict = {}
     counter = 0
 
@@ -571,25 +633,30 @@ def run_study(scenarios: list[ScenarioSpec], store: StudyStore, client: Client |
         counter += 1
         items = [(i, scenarios[i].config) for i in idxs]
         key = f"fptmpc-{scenarios[idxs[0]].id}-n{len(idxs)}-{counter}"
-        handle = tasks.submit(key, (items, run_fn, plants, expected, reduce_to))
-        in_flight[key] = (idxs, attempt, handle)
+        handle = tasks.submit(key, (items, run_fn, plants, expected, options))
+        units = sum(_units(cfg) for _, cfg in items)
+        in_flight[key] = (idxs, attempt, handle, units)
         report.n_tasks += 1
         report.batch_sizes.append(len(idxs))
 
     def fill() -> None:
         n = tasks.workers()
         while todo and len(in_flight) < 2 * n:
-            k = sizer.size(units[todo[0]], len(todo), n)
+            first = scenarios[todo[0]].config
+            k = sizer.size(_units(first), len(todo), n, _result_bytes(first))
             submit([todo.popleft() for _ in range(min(k, len(todo)))])
 
-    buffered: list[tuple[int, ScenarioResult, float]] = []
+    buffered: list[Batch] = []
     last_write = time.monotonic()
 
     def flush_rows() -> None:
         nonlocal last_write
         if buffered:
             t0 = time.perf_counter()
-            for _, given in store.write(buffered) or []:  # recorded as failed instead
+            loose = [row for b in buffered for row in b.loose]
+            blocks = [blk for b in buffered for blk in b.blocks]
+            refused = store.write(loose, blocks) if blocks else store.write(loose)
+            for _, given in refused or []:  # recorded as failed instead
                 report.counts[given] -= 1
                 report.counts["failed"] = report.counts.get("failed", 0) + 1
             report.write_s += time.perf_counter() - t0
@@ -599,9 +666,9 @@ def run_study(scenarios: list[ScenarioSpec], store: StudyStore, client: Client |
     fill()
     try:
         for fut in tasks:
-            idxs, attempt, _ = in_flight.pop(fut.key)
+            idxs, attempt, _, units = in_flight.pop(fut.key)
             try:
-                rows, warm, _pid = fut.result()
+                out, warm, _pid = fut.result()
             except WorkerVersionError as exc:
                 fut.release()
                 _exclude_worker(tasks, exc)
@@ -614,18 +681,19 @@ def run_study(scenarios: list[ScenarioSpec], store: StudyStore, client: Client |
                     for i in idxs:
                         submit([i], attempt + 1)
                     continue
-                rows = [(idxs[0], _failed_result(scenarios[idxs[0]].config, exc), math.nan)]
-                warm = 0.0
+                out = [(idxs[0], _failed_result(scenarios[idxs[0]].config, exc), math.nan)]
+                warm, units = 0.0, 0.0
             fut.release()
-            buffered.extend(rows)
+            batch = out if isinstance(out, Batch) else _rows_batch(out)
+            buffered.append(batch)
             report.warmup_s += warm
-            for i, res, wall in rows:
-                report.counts[res.status] = report.counts.get(res.status, 0) + 1
-                if math.isfinite(wall):
-                    report.compute_s += wall
-                    sizer.observe(units[i], wall)
-            report.ran += len(rows)
-            progress.update([res.status for _, res, _ in rows], warm)
+            for status, count in batch.counts.items():
+                report.counts[status] = report.counts.get(status, 0) + count
+            report.compute_s += batch.wall_s
+            if units and batch.wall_s > 0:
+                sizer.observe(units, batch.wall_s)
+            report.ran += len(batch)
+            progress.update_counts(batch.counts, warm)
             fill()
             if not in_flight or time.monotonic() - last_write >= write_every_s:
                 flush_rows()
@@ -637,9 +705,18 @@ def run_study(scenarios: list[ScenarioSpec], store: StudyStore, client: Client |
         finally:
             progress.close()
         if in_flight:
-            tasks.cancel([h for _, _, h in in_flight.values()])
+            tasks.cancel([h for _, _, h, _ in in_flight.values()])
     report.wall_s = time.perf_counter() - t_start
     return report
+
+
+def _rows_batch(rows: list[tuple[int, ScenarioResult, float]]) -> Batch:
+    """Rows ``(index, result, wall_s)`` (a task without a store) as a :class:`Batch`."""
+    counts: dict[str, int] = {}
+    for _, res, _ in rows:
+        counts[res.status] = counts.get(res.status, 0) + 1
+    return Batch(loose=list(rows), counts=counts,
+                 wall_s=float(sum(w for _, _, w in rows if math.isfinite(w))))
 
 
 def _exclude_worker(tasks: Any, exc: WorkerVersionError) -> None:

@@ -32,6 +32,7 @@ import numpy as np
 
 from fptmpc.engine.config import config_to_flat, field_info, plant_coordinates
 from fptmpc.engine.result import METRIC_NAMES, ScenarioResult, horizon_count, result_shapes
+from fptmpc.store.block import ResultBlock, clip_reason
 from fptmpc.store.format import (
     COORD_METRICS,
     FINISHED,
@@ -414,20 +415,23 @@ class StudyStore:
         return int(np.isin(self.statuses(), FINISHED).sum())
 
     # ------------------------------------------------------------------ writing
-    def write(self, rows: list[tuple[int, ScenarioResult, float]]) -> list[tuple[int, str]]:
-        """Write finished rows ``(index, result, wall_time_s)``: arrays and metrics,
-        flush, then status/reason/diverged_step/wall time, flush.
+    def write(self, rows: list[tuple[int, ScenarioResult, float]],
+              blocks: Sequence[ResultBlock] = ()) -> list[tuple[int, str]]:
+        """Write finished rows ``(index, result, wall_time_s)`` and batch ``blocks``
+        (:class:`fptmpc.store.block.ResultBlock`, packed on the workers): arrays and
+        metrics, flush, then status/reason/diverged_step/wall time, flush.
 
+        A block is written as one hyperslab per field and run of consecutive rows.
         Returns ``(index, status it came with)`` for each row recorded as ``failed``
         instead because it did not fit the file (see ``_conform``; the reason is stored).
         Raises :class:`StoreDiskFull` if the disk fills up (rows whose status was not
         yet written stay pending and are recomputed by the next run)."""
-        if not rows:
+        if not rows and not blocks:
             return []
         if self._broken is not None:
             raise self._broken
         try:
-            return self._write(rows)
+            return self._write(rows, blocks)
         except (OSError, RuntimeError) as exc:  # h5py raises RuntimeError from flush
             if not _is_disk_full(exc):
                 raise
@@ -436,14 +440,38 @@ class StudyStore:
                 f"free space and rerun the same command to resume")
             raise self._broken from None
 
+    def write_blocks(self, blocks: Sequence[ResultBlock]) -> list[tuple[int, str]]:
+        """:meth:`write` of batch blocks only."""
+        return self.write([], blocks)
+
     def finished_count_safe(self) -> int:
         try:
             return self.finished_count()
         except OSError:
             return -1
 
-    def _write(self, rows: list[tuple[int, ScenarioResult, float]]) -> list[tuple[int, str]]:
+    def _write(self, rows: list[tuple[int, ScenarioResult, float]],
+               blocks: Sequence[ResultBlock] = ()) -> list[tuple[int, str]]:
         f = self._f
+        statuses: list[tuple[np.ndarray, np.ndarray]] = []  # (indices, status chars)
+        refused = self._write_rows(rows, statuses) if rows else []
+        blocks = [b for b in blocks if len(b)]
+        if blocks:
+            refused += self._write_blocks(blocks, statuses)
+        f.flush()
+        if statuses:
+            idx = np.concatenate([i for i, _ in statuses])
+            chars = np.concatenate([c for _, c in statuses])
+            order = np.argsort(idx, kind="stable")
+            _put_runs(self._cols["status"], idx[order], chars[order])
+        f.flush()
+        self.rows_written += sum(len(i) for i, _ in statuses)
+        return refused
+
+    def _write_rows(self, rows: list[tuple[int, ScenarioResult, float]],
+                    statuses: list[tuple[np.ndarray, np.ndarray]]) -> list[tuple[int, str]]:
+        """The per-row path: arrays and table of ``rows`` (not their status, which is
+        appended to ``statuses``)."""
         rows = sorted(rows, key=lambda r: r[0])
         checked = [(idx, self._conform(idx, res), wall) for idx, res, wall in rows]
         refused = [(idx, res.status)
@@ -493,12 +521,127 @@ class StudyStore:
         self._put(cols["diverged_step"], table, np.array(
             [int(res.diverged_step) for _, res, _ in checked], dtype=np.int64))
         self._put(cols["wall_time_s"], table, np.array([float(w) for _, _, w in checked]))
-        f.flush()
-        self._put(cols["status"], table, encode_text([res.status for _, res, _ in checked],
-                                                     STATUS_BYTES))
-        f.flush()
-        self.rows_written += len(checked)
+        statuses.append((np.array([idx for idx, _, _ in checked], dtype=np.int64),
+                         encode_text([res.status for _, res, _ in checked], STATUS_BYTES)))
         return refused
+
+    def _write_blocks(self, blocks: Sequence[ResultBlock],
+                      statuses: list[tuple[np.ndarray, np.ndarray]]) -> list[tuple[int, str]]:
+        """The block path: the checks of :meth:`_conform` made per block and group on
+        whole arrays, then, for all ``blocks`` together, one hyperslab per field and run
+        of consecutive rows (the status is appended to ``statuses``).  Rows that do not
+        fit are stored as ``failed`` (NaN arrays, the reason), as the per-row path
+        stores them."""
+        refused: list[tuple[int, str]] = []
+        table: list[tuple[ResultBlock, np.ndarray, np.ndarray, np.ndarray]] = []
+        pieces: dict[int, list[tuple[np.ndarray, dict[str, np.ndarray]]]] = {}
+        for block in blocks:
+            idx, n = block.index, len(block)
+            why = np.full(n, "", dtype=object)  # a refusal's reason per row ("" = kept)
+            groups = self._group[idx]
+            members = {int(g): np.flatnonzero(groups == g)
+                       for g in np.unique(groups[groups >= 0])} if self.level != "metrics" \
+                else {}
+            for g, sel in members.items():
+                self._check_block_group(self._groups[g], block, sel, why)
+            bad = np.flatnonzero(why != "")
+            status, reason, diverged = block.status, block.reason, block.diverged_step
+            if bad.size:
+                status, reason, diverged = status.copy(), reason.copy(), diverged.copy()
+                status[bad] = encode_text(["failed"], STATUS_BYTES)[0]
+                reason[bad] = encode_text([_clip(str(why[j])) for j in bad], REASON_BYTES)
+                diverged[bad] = -1
+                refused += [(int(idx[j]), decode_text(block.status[j])) for j in bad]
+            table.append((block, status, reason, diverged))
+            for g, sel in members.items():
+                grp = self._groups[g]
+                nan_rows = np.flatnonzero(np.isin(sel, bad))
+                values = {}
+                for spec in grp.rows:
+                    if nan_rows.size == sel.size:  # arrays of another shape or level
+                        v = to_stored(spec, np.full((sel.size, *var_shape(spec, grp.dims)),
+                                                    np.nan))
+                    else:
+                        v = block.arrays[spec.name] if sel.size == n else \
+                            block.arrays[spec.name][sel]
+                        if nan_rows.size:
+                            v = v.copy()
+                            v[nan_rows] = to_stored(spec, np.full(v.shape[1:], np.nan))
+                    values[spec.name] = v
+                pieces.setdefault(g, []).append((self._row[idx[sel]], values))
+        for g, parts in pieces.items():  # every block of a group in one write per run
+            grp = self._groups[g]
+            rows, order = _merged_order([r for r, _ in parts])
+            for spec in grp.rows:
+                _put_runs(grp.datasets[spec.name], rows,
+                          _merged([v[spec.name] for _, v in parts], order))
+        idx, order = _merged_order([b.index for b, _, _, _ in table])
+        n = idx.size
+        nan = np.full(n, np.nan)
+        cols = self._cols
+
+        def metric(name: str) -> np.ndarray:
+            return _merged([b.metrics.get(name, nan[:len(b)]) for b, _, _, _ in table], order)
+
+        for m in METRIC_NAMES:
+            if f"metrics/{m}" in cols:
+                _put_runs(cols[f"metrics/{m}"], idx, metric(m))
+        for m, (ds, labels) in self._per_coord.items():
+            _put_runs(ds, idx, np.stack([metric(f"{m}[{c}]") for c in labels],
+                                        axis=1).reshape(n, len(labels)))
+        _put_runs(cols["reason"], idx, _merged([r for _, _, r, _ in table], order))
+        _put_runs(cols["diverged_step"], idx, _merged([d for _, _, _, d in table], order))
+        _put_runs(cols["wall_time_s"], idx, _merged([b.wall for b, _, _, _ in table], order))
+        statuses.append((idx, _merged([s for _, s, _, _ in table], order)))
+        return refused
+
+    def _check_block_group(self, grp: _Group, block: ResultBlock, sel: np.ndarray,
+                           why: np.ndarray) -> None:
+        """Fill ``why[sel]`` for rows of group ``grp`` that do not fit it: another store
+        level or sampling, other shapes, or values the group stores once (time grid,
+        horizon times, shared nominal) that differ from it."""
+        arrays = block.arrays
+        if tuple(block.stored_as) != (self.level, grp.dims.k):
+            why[sel] = (f"result arrays do not match result_shapes: reduced for the store "
+                        f"level {block.stored_as[0]!r} (step {block.stored_as[1]}), the file "
+                        f"keeps {self.level!r} (step {grp.dims.k})")
+            return
+        bad = [f"{spec.name} {arrays[spec.name].shape[1:] if spec.name in arrays else ()} "
+               f"!= {want}" for spec in grp.rows
+               if spec.name not in arrays or arrays[spec.name].shape[1:] != (
+                   want := var_shape(spec, grp.dims))]
+        if bad:
+            why[sel] = f"result arrays do not match result_shapes: {'; '.join(bad)}"
+            return
+        t, th = arrays["t"][sel], arrays["t_horizon"][sel]
+        if not grp.committed:  # the first row (in index order) with a whole time grid
+            for j in range(sel.size):
+                self._commit_shared_values(grp, t[j], th[j])
+                if grp.committed:
+                    break
+        for j in np.flatnonzero(~_agree_rows(t, grp.time)):
+            why[sel[j]] = "t differs from the time grid of its array group (stored once " \
+                          "per group)"
+        for j in np.flatnonzero(~_agree_rows(th, grp.t_horizon)):
+            if not why[sel[j]]:
+                why[sel[j]] = "t_horizon differs from the horizon times of its array group"
+        spec = next((v for v in grp.shared if v.name == "x_nominal"), None)
+        if spec is None:
+            return
+        xn = arrays["x_nominal"][sel].astype(spec.dtype, copy=False)
+        start = 0
+        if grp.nominal is None:  # the first row with a finite nominal sets it
+            ok = [j for j in range(sel.size) if not why[sel[j]]]
+            first = next((j for j in ok if np.isfinite(xn[j]).all()), None)
+            if first is None:
+                return
+            grp.datasets["x_nominal"][:] = xn[first]
+            grp.nominal = xn[first].copy()
+            start = first + 1
+        agree = _agree_rows(xn[start:], grp.nominal)
+        for j in np.flatnonzero(~agree) + start:
+            if not why[sel[j]]:
+                why[sel[j]] = "x_nominal differs from the nominal shared by its array group"
 
     def _conform(self, idx: int, res: ScenarioResult) -> ScenarioResult:
         """``res``, or a ``failed`` result if it does not fit the file: arrays of other
@@ -570,7 +713,11 @@ class StudyStore:
         have reached the disk (after ENOSPC a late-allocated dataset reads back as zeros,
         not NaN), so it is not compared against: it is written again, and the status
         flush of the rows that follow makes it durable."""
-        th = np.asarray(res.arrays["t_horizon"], dtype=np.float64)
+        self._commit_shared_values(grp, t, np.asarray(res.arrays["t_horizon"],
+                                                      dtype=np.float64))
+
+    def _commit_shared_values(self, grp: _Group, t: np.ndarray, th: np.ndarray) -> None:
+        """:meth:`_commit_shared` from a time grid ``t`` and horizon times ``th``."""
         if t.shape != grp.time.shape or th.shape != grp.t_horizon.shape or not (
                 np.isfinite(t).all() and np.isfinite(th).all()):
             return  # a failed result without a time grid: wait for one that has it
@@ -613,6 +760,36 @@ def _agrees(values: np.ndarray, reference: np.ndarray) -> bool:
     return bool(np.allclose(a, b, rtol=tol, atol=tol * float(np.max(np.abs(b)) or 1.0)))
 
 
+def _merged_order(parts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray | None]:
+    """The concatenated row indices of ``parts``, ascending, and the order that sorts
+    them (None: already ascending)."""
+    rows = parts[0] if len(parts) == 1 else np.concatenate(parts)
+    if rows.size < 2 or bool((np.diff(rows) > 0).all()):
+        return rows, None
+    order = np.argsort(rows, kind="stable")
+    return rows[order], order
+
+
+def _merged(parts: list[np.ndarray], order: np.ndarray | None) -> np.ndarray:
+    """``parts`` concatenated along their first axis, in ``order`` (from
+    :func:`_merged_order`)."""
+    out = parts[0] if len(parts) == 1 else np.concatenate(parts)
+    return out if order is None else out[order]
+
+
+def _agree_rows(values: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """:func:`_agrees` of every row of ``values`` (rows, *reference.shape) at once."""
+    n = values.shape[0]
+    if values.shape[1:] != reference.shape:
+        return np.zeros(n, dtype=bool)
+    if n == 0:
+        return np.ones(0, dtype=bool)
+    same = (values == reference).reshape(n, -1).all(axis=1)
+    for j in np.flatnonzero(~same):  # NaN (failed runs) or a true difference: rare
+        same[j] = _agrees(values[j], reference)
+    return same
+
+
 def _runs(items: list[tuple[int, Any]]):
     """Split (row, item) pairs into runs of consecutive rows (sorted by row)."""
     items = sorted(items, key=lambda t: t[0])
@@ -634,11 +811,18 @@ def _is_disk_full(exc: BaseException) -> bool:
         "errno = 28" in str(exc)
 
 
-def _clip(text: str, limit: int = REASON_BYTES) -> str:
-    raw = text.encode()
-    if len(raw) <= limit:
-        return text
-    return raw[:limit - 3].decode(errors="ignore") + "..."
+_clip = clip_reason
+
+
+def _put_runs(ds: h5py.Dataset, index: np.ndarray, values: np.ndarray) -> None:
+    """``ds[index[j]] = values[j]`` as one hyperslab per run of consecutive indices
+    (``index`` ascending)."""
+    if index.size == 0:
+        return
+    cuts = np.flatnonzero(np.diff(index) != 1) + 1
+    for a, b in zip(np.r_[0, cuts], np.r_[cuts, index.size], strict=True):
+        i0 = int(index[a])
+        ds[i0:i0 + int(b - a)] = values[a:b]
 
 
 # ------------------------------------------------------------------- opening helpers

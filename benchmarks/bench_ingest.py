@@ -1,0 +1,307 @@
+"""Ingest capacity of one client and one scheduler: how many worker cores they can feed.
+
+Workers here do not compute: they replay precomputed results of real 10 s paper-size
+scenarios (dt = 1 ms, dt_h = 50 ms, N = 6, 100 fpt iterations, eigenvalues every horizon;
+20 distinct results computed once by this script, ``Replay``), so the client and the
+scheduler receive results as fast as a large cluster would deliver them.  Everything
+after the scenario's run is the real code: the worker's reduction into batch blocks,
+the transfer, the scheduler, the client's HDF5 writes, progress and status.
+
+Parts (``--part``):
+
+* ``marginal``: the client's and the scheduler's CPU per scenario, measured as a
+  1,000-scenario run against a 10-scenario run (the difference, so start-up costs
+  cancel) on an external ``dask scheduler`` with ``--workers`` ``dask worker``
+  processes on loopback.  Client CPU: the client process's own (``resource``), split
+  into the whole process (study expansion, file creation, run, close) and the run loop
+  (``run_study``); scheduler CPU: ``/proc/<pid>/stat`` of the scheduler process.
+* ``ingest``: a simulated large cluster, ``--workers`` replaying worker processes on an
+  external scheduler, ``--n`` scenarios per store level: ingest scenarios/s and MB/s
+  (bytes the file gained / wall time of the run), the client's and the scheduler's CPU
+  per scenario, and "worker cores one client can feed" = the scenario cost divided by the
+  larger of the two CPU costs per scenario.
+* ``bigfile``: a 100,000-scenario summary-level file built through the real writer from
+  the precomputed results (no scenario is run), then the times to open it, report its
+  status, build its table (``open_study(f).to_dataframe()``) and to reopen it for a
+  resume (each in a fresh interpreter).
+
+    python benchmarks/bench_ingest.py --part marginal [--workers 2]
+    python benchmarks/bench_ingest.py --part ingest [--workers 8] [--n 4000]
+    python benchmarks/bench_ingest.py --part bigfile [--n 100000]
+
+This VM has 2 cores shared with other jobs: replaying workers, the scheduler and the
+client compete for them, so every rate here is a lower bound of what one client core
+and one scheduler core do on a machine of their own (the CPU figures per scenario are
+the transferable numbers).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pickle
+import resource
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = Path(tempfile.gettempdir()) / f"fptmpc-bench-ingest-{os.getuid()}.pkl"
+
+
+#: grid axes of the benchmark studies (each of at most 50 values)
+AXES = (("controller.A", -3.0, -0.3), ("controller.Lambda", 0.5, 2.75),
+        ("cost.A_x", 0.05, 0.2), ("cost.alpha_x", 2.0, 6.5))
+
+
+def _axis_lengths(n: int) -> list[int]:
+    out = []
+    while n > 1:
+        k = next(d for d in range(min(n, 50), 0, -1) if n % d == 0)
+        if k == 1:
+            raise ValueError(f"--n {n}: needs factors of at most 50")
+        out.append(k)
+        n //= k
+    if len(out) > len(AXES):
+        raise ValueError(f"--n: at most {len(AXES)} axes of 50 values")
+    return out or [1]
+
+
+def study_text(n: int, level: str = "summary") -> str:
+    """A study of ``n`` distinct 10 s paper-size scenarios (a grid of short axes)."""
+    lines = []
+    for (key, lo, hi), k in zip(AXES, _axis_lengths(n), strict=False):
+        values = ", ".join(f"{lo + (hi - lo) * i / max(k - 1, 1):.9f}" for i in range(k))
+        lines.append(f'"{key}" = [{values}]')
+    return (f'[study]\nname = "ingest{n}"\n[store]\nlevel = "{level}"\n[base]\nT = 10.0\n'
+            f'controller.phi_gain = 3.0\n[grid]\n' + "\n".join(lines) + "\n")
+
+
+def precompute(path: Path = RESULTS, k: int = 20) -> list:
+    """``k`` distinct real results of 10 s scenarios (computed once, kept in ``path``)."""
+    if path.exists():
+        with open(path, "rb") as fh:
+            return pickle.load(fh)
+    from fptmpc.engine.closed_loop import run_scenario
+    from fptmpc.studies.spec import parse_study
+
+    out = [run_scenario(s.config) for s in parse_study(study_text(k)).expand()]
+    with open(path, "wb") as fh:
+        pickle.dump(out, fh)
+    return out
+
+
+class Replay:
+    """A run function that returns one of the precomputed results (no compute)."""
+
+    def __init__(self, path: str, secs: float = 0.0) -> None:
+        self.path, self.secs = path, secs
+        self._results = None
+
+    def __call__(self, cfg):
+        if self._results is None:
+            with open(self.path, "rb") as fh:
+                self._results = pickle.load(fh)
+        if self.secs:
+            time.sleep(self.secs)
+        key = (cfg.controller.A, cfg.controller.Lambda, cfg.cost.A_x, cfg.cost.alpha_x)
+        return self._results[sum(int(abs(v) * 1e6) for v in key) % len(self._results)]
+
+    def __getstate__(self):
+        return {"path": self.path, "secs": self.secs}
+
+    def __setstate__(self, state):
+        self.path, self.secs, self._results = state["path"], state["secs"], None
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def proc_cpu(pid: int) -> float:
+    """CPU seconds (user + system) of process ``pid`` and its reaped children so far."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return sum(int(fields[i]) for i in (11, 12)) / os.sysconf("SC_CLK_TCK")
+
+
+class ExternalCluster:
+    """``dask scheduler`` + ``dask worker --nworkers W --nthreads 1`` on 127.0.0.1."""
+
+    def __init__(self, workers: int) -> None:
+        self.workers = workers
+        port = _free_port()
+        self.address = f"tcp://127.0.0.1:{port}"
+        env = {**os.environ, "OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
+        py = sys.executable
+        self.sched = subprocess.Popen(
+            [py, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port",
+             str(port), "--no-dashboard"], env=env, stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL)
+        self.work = subprocess.Popen(
+            [py, "-m", "distributed.cli.dask_worker", self.address, "--nworkers",
+             str(workers), "--nthreads", "1", "--no-dashboard", "--no-nanny"
+             if workers == 1 else "--nanny"], env=env, stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL)
+
+    def wait(self) -> None:
+        from distributed import Client
+
+        with Client(self.address, timeout=60) as c:
+            c.wait_for_workers(self.workers, timeout=120)
+
+    def close(self) -> None:
+        for p in (self.work, self.sched):
+            p.terminate()
+        for p in (self.work, self.sched):
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def client_run(address: str, n: int, level: str, out: str, batch_size: int | None,
+               scenario_s: float = 0.0) -> dict:
+    """One client process: expand, create, run, close; its own CPU split by phase."""
+    from distributed import Client
+
+    from fptmpc.store.writer import StudyStore
+    from fptmpc.studies.runner import run_study
+    from fptmpc.studies.spec import parse_study
+
+    def cpu() -> float:
+        r = resource.getrusage(resource.RUSAGE_SELF)
+        return r.ru_utime + r.ru_stime
+
+    c0 = cpu()
+    study = parse_study(study_text(n, level), source=f"ingest{n}.toml")
+    scenarios = study.expand()
+    c1 = cpu()
+    with Client(address, timeout=60) as client:
+        c2 = cpu()
+        with StudyStore.open(out, study, scenarios, overwrite=True) as store, \
+                open(os.devnull, "w") as quiet:
+            c3 = cpu()
+            prof = None
+            if os.environ.get("FPTMPC_BENCH_PROFILE"):  # cProfile of the run loop
+                import cProfile
+
+                prof = cProfile.Profile()
+                prof.enable()
+            w0 = time.perf_counter()
+            rep = run_study(scenarios, store, client, run_fn=Replay(str(RESULTS), scenario_s),
+                            batch_size=batch_size, progress_stream=quiet)
+            wall = time.perf_counter() - w0
+            if prof is not None:
+                prof.disable()
+                prof.dump_stats(os.environ["FPTMPC_BENCH_PROFILE"] + f".{n}")
+            c4 = cpu()
+            main_cpu = _thread_cpu(True)
+        c5 = cpu()
+    size = os.path.getsize(out)
+    return {"n": n, "expand": c1 - c0, "connect": c2 - c1, "open": c3 - c2, "run": c4 - c3,
+            "close": c5 - c4, "total": c5 - c0, "main_thread": main_cpu, "wall": wall,
+            "tasks": rep.n_tasks, "bytes": size, "write_s": rep.write_s, "counts": rep.counts}
+
+
+def _thread_cpu(main: bool) -> float:
+    """CPU seconds of this process's main thread (``main``) or of its other threads
+    (the Dask client's communication thread among them)."""
+    import threading
+
+    import psutil
+
+    me = threading.main_thread().native_id
+    return sum(t.user_time + t.system_time for t in psutil.Process().threads()
+               if (t.id == me) == main)
+
+
+def _client_subprocess(address: str, n: int, level: str, out: Path,
+                       batch_size: int | None, sched_pid: int, scenario_s: float) -> dict:
+    s0 = proc_cpu(sched_pid)
+    args = [sys.executable, __file__, "--client-run", address, "--n", str(n), "--level",
+            level, "--out", str(out), "--scenario-s", str(scenario_s)]
+    if batch_size:
+        args += ["--batch-size", str(batch_size)]
+    res = subprocess.run(args, capture_output=True, text=True, timeout=1800)
+    if res.returncode != 0:
+        raise RuntimeError(res.stderr[-3000:])
+    row = json.loads(res.stdout.strip().splitlines()[-1])
+    row["sched"] = proc_cpu(sched_pid) - s0
+    return row
+
+
+def idle_rate(pid: int, secs: float = 3.0) -> float:
+    """CPU seconds per second process ``pid`` uses meanwhile (e.g. an idle scheduler's
+    heartbeats and bookkeeping)."""
+    c0 = proc_cpu(pid)
+    time.sleep(secs)
+    return (proc_cpu(pid) - c0) / secs
+
+
+def marginal(workers: int, sizes: tuple[int, int], level: str, rounds: int,
+             batch_size: int | None, scenario_s: float) -> None:
+    precompute()
+    cl = ExternalCluster(workers)
+    try:
+        cl.wait()
+        with tempfile.TemporaryDirectory(prefix="fptmpc-ingest-") as tmp:
+            _client_subprocess(cl.address, sizes[0], level, Path(tmp) / "w.h5",
+                               batch_size, cl.sched.pid, 0.0)  # workers load the results
+            for r in range(rounds):
+                idle = idle_rate(cl.sched.pid)
+                small, big = (_client_subprocess(cl.address, n, level, Path(tmp) / f"m{n}.h5",
+                                                 batch_size, cl.sched.pid, scenario_s)
+                              for n in sizes)
+                dn = big["n"] - small["n"]
+                per = {k: 1e6 * (big[k] - small[k]) / dn
+                       for k in ("expand", "open", "run", "close", "total", "sched", "main_thread")}
+                beyond = per["sched"] - 1e6 * idle * (big["wall"] - small["wall"]) / dn
+                print(f"round {r + 1}, level {level}, {workers} workers: marginal CPU per "
+                      f"scenario [us]: client total {per['total']:.0f} (expand "
+                      f"{per['expand']:.0f}, file creation {per['open']:.0f}, run loop "
+                      f"{per['run']:.0f}, close {per['close']:.0f}; main thread over the whole "
+                      f"process {per['main_thread']:.0f}), scheduler "
+                      f"{per['sched']:.0f} ({beyond:.0f} beyond its idle {1e3 * idle:.0f} ms/s); "
+                      f"{big['tasks']} tasks for {big['n']}, wall "
+                      f"{big['wall']:.2f} s ({big['n'] / big['wall']:.0f} scenarios/s), "
+                      f"{big['counts']}", flush=True)
+    finally:
+        cl.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--part", choices=("marginal", "ingest", "bigfile"), default="marginal")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--n", type=int, default=1000)
+    ap.add_argument("--level", default="summary")
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--batch-size", type=int)
+    ap.add_argument("--scenario-s", type=float, default=0.019,
+                    help="seconds each replayed scenario takes on its worker (a sleep; "
+                         "default 0.019, a paper scenario's cost before lanes)")
+    ap.add_argument("--client-run")
+    ap.add_argument("--out")
+    args = ap.parse_args(argv)
+    if args.client_run:
+        print(json.dumps(client_run(args.client_run, args.n, args.level, args.out,
+                                    args.batch_size, args.scenario_s)))
+        return 0
+    print(f"python {sys.version.split()[0]}, {os.cpu_count()} CPUs, load average at start "
+          f"{os.getloadavg()[0]:.2f}", flush=True)
+    if args.part == "marginal":
+        marginal(args.workers, (10, args.n), args.level, args.rounds, args.batch_size,
+                 args.scenario_s)
+    print(f"load average at end {os.getloadavg()[0]:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
