@@ -276,6 +276,136 @@ def marginal(workers: int, sizes: tuple[int, int], level: str, rounds: int,
         cl.close()
 
 
+def build_big_file(path: Path, n: int, level: str = "summary", block: int = 500) -> dict:
+    """A study file of ``n`` scenarios written through the real writer: the results
+    (precomputed, row i = result i mod 20) packed into blocks as workers pack them and
+    written 20 blocks per write, as the client groups them."""
+    from fptmpc.store.block import pack_batch
+    from fptmpc.store.writer import StudyStore
+    from fptmpc.studies.spec import parse_study
+
+    results = precompute()
+    t0 = time.perf_counter()
+    study = parse_study(study_text(n, level), source=f"ingest{n}.toml")
+    scenarios = study.expand()
+    t1 = time.perf_counter()
+    configs = {s.index: s.config for s in scenarios}
+    pack = write = 0.0
+    with StudyStore.open(path, study, scenarios, overwrite=True) as store:
+        t2 = time.perf_counter()
+        for a in range(0, n, 20 * block):
+            p0 = time.perf_counter()
+            batches = [pack_batch([(i, results[i % len(results)], 0.01)
+                                   for i in range(b, min(n, b + block))], configs, study.store)
+                       for b in range(a, min(n, a + 20 * block), block)]
+            p1 = time.perf_counter()
+            store.write_blocks([blk for bt in batches for blk in bt.blocks])
+            pack += p1 - p0
+            write += time.perf_counter() - p1
+    return {"expand_s": t1 - t0, "create_s": t2 - t1, "pack_s": pack, "write_s": write,
+            "bytes": path.stat().st_size}
+
+
+#: scenario costs [s] of the capacity table: a paper scenario with lanes and today, and
+#: longer scenarios
+COSTS = (0.010, 0.019, 0.1, 1.0)
+
+
+def ingest(workers: int, sizes: dict[str, int], scenario_s: float,
+           batch_size: int | None) -> None:
+    """Every store level on one simulated cluster: rates, CPU per scenario, capacity."""
+    precompute()
+    cl = ExternalCluster(workers)
+    rows = []
+    try:
+        cl.wait()
+        with tempfile.TemporaryDirectory(prefix="fptmpc-ingest-") as tmp:
+            _client_subprocess(cl.address, 10, "summary", Path(tmp) / "w.h5", None,
+                               cl.sched.pid, 0.0)  # workers load the results
+            for level, n in sizes.items():
+                idle = idle_rate(cl.sched.pid)
+                out = Path(tmp) / f"{level}.h5"
+                small = _client_subprocess(cl.address, 10, level, out, batch_size,
+                                           cl.sched.pid, scenario_s)
+                big = _client_subprocess(cl.address, n, level, out, batch_size,
+                                         cl.sched.pid, scenario_s)
+                dn = big["n"] - small["n"]
+                r = {"level": level, "n": n, "rate": n / big["wall"],
+                     "mb_s": (big["bytes"] - small["bytes"]) / big["wall"] / 1e6,
+                     "kb": (big["bytes"] - small["bytes"]) / dn / 1e3,
+                     "client_us": 1e6 * (big["run"] - small["run"]) / dn,
+                     "sched_us": 1e6 * (big["sched"] - small["sched"]) / dn,
+                     "idle_us": 1e6 * idle * (big["wall"] - small["wall"]) / dn,
+                     "tasks": big["tasks"], "write_us": 1e6 * big["write_s"] / n}
+                rows.append(r)
+                print(f"{level}: {n} scenarios on {workers} replaying workers "
+                      f"({1e3 * scenario_s:g} ms each): {r['rate']:.0f} scenarios/s, "
+                      f"{r['mb_s']:.1f} MB/s into the file ({r['kb']:.1f} kB per scenario), "
+                      f"client run loop {r['client_us']:.0f} us CPU per scenario (HDF5 writes "
+                      f"{r['write_us']:.0f} us wall), scheduler {r['sched_us']:.0f} us "
+                      f"({r['sched_us'] - r['idle_us']:.0f} beyond its idle rate), "
+                      f"{r['tasks']} tasks, {big['counts']}", flush=True)
+    finally:
+        cl.close()
+    print("\nworker cores one client (and one scheduler) can feed, from the CPU per "
+          "scenario above (the larger of the client's run loop and the scheduler's "
+          "beyond-idle cost)")
+    print("| level | " + " | ".join(f"{1e3 * c:g} ms scenario" for c in COSTS) + " |")
+    print("|---|" + "---:|" * len(COSTS))
+    for r in rows:
+        per = max(r["client_us"], r["sched_us"] - r["idle_us"], 1.0) * 1e-6
+        print(f"| {r['level']} | " + " | ".join(f"{c / per:,.0f}" for c in COSTS) + " |")
+
+
+#: timed in a fresh interpreter each: what a user does with a finished large file
+BIG_STEPS = {
+    "open": "from fptmpc.analysis import open_study\nst = open_study(P)\n",
+    "status": "from fptmpc.store.read import read_status\nread_status(P)\n",
+    "table": "from fptmpc.analysis import open_study\nopen_study(P).to_dataframe()\n",
+    "check": "from fptmpc.store.read import check_study\ncheck_study(P, thorough=False)\n",
+    "check_thorough": "from fptmpc.store.read import check_study\ncheck_study(P)\n",
+}
+
+
+def time_fresh(code: str, path: Path) -> tuple[float, float]:
+    """(seconds of ``code`` alone, seconds of the whole fresh interpreter)."""
+    script = ("import time\nt0 = time.perf_counter()\nP = " + repr(str(path)) + "\n" + code
+              + "print(time.perf_counter() - t0)\n")
+    w0 = time.perf_counter()
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=600)
+    wall = time.perf_counter() - w0
+    if res.returncode != 0:
+        raise RuntimeError(res.stderr[-2000:])
+    return float(res.stdout.strip().splitlines()[-1]), wall
+
+
+def bigfile(n: int, keep: str | None) -> None:
+    from fptmpc.store.writer import StudyStore
+    from fptmpc.studies.spec import parse_study
+
+    with tempfile.TemporaryDirectory(prefix="fptmpc-big-") as tmp:
+        path = Path(keep) if keep else Path(tmp) / f"big{n}.h5"
+        b = build_big_file(path, n)
+        print(f"built {n} scenarios at the summary level: {b['bytes'] / 1e9:.2f} GB "
+              f"({b['bytes'] / n / 1e3:.1f} kB per scenario); expand {b['expand_s']:.1f} s, "
+              f"create {b['create_s']:.1f} s, pack (worker side) {b['pack_s']:.1f} s, "
+              f"write {b['write_s']:.1f} s ({1e6 * b['write_s'] / n:.0f} us per scenario, "
+              f"{b['bytes'] / b['write_s'] / 1e6:.0f} MB/s)", flush=True)
+        for name, code in BIG_STEPS.items():
+            inner, whole = time_fresh(code, path)
+            print(f"{name}: {inner:.2f} s ({whole:.2f} s for the fresh interpreter, imports "
+                  f"included)", flush=True)
+        study = parse_study(study_text(n), source=f"ingest{n}.toml")
+        scenarios = study.expand()
+        t0 = time.perf_counter()
+        with StudyStore.open(path, study, scenarios) as store:
+            t1 = time.perf_counter()
+            pending = len(store.pending())
+        print(f"resume check (StudyStore.open of the finished file, expansion apart): "
+              f"{t1 - t0:.2f} s, {pending} pending", flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--part", choices=("marginal", "ingest", "bigfile"), default="marginal")
@@ -296,6 +426,11 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     print(f"python {sys.version.split()[0]}, {os.cpu_count()} CPUs, load average at start "
           f"{os.getloadavg()[0]:.2f}", flush=True)
+    if args.part == "ingest":
+        ingest(args.workers, {"metrics": args.n, "summary": args.n,
+                              "full": max(20, args.n // 8)}, args.scenario_s, args.batch_size)
+    if args.part == "bigfile":
+        bigfile(args.n, args.out)
     if args.part == "marginal":
         marginal(args.workers, (10, args.n), args.level, args.rounds, args.batch_size,
                  args.scenario_s)

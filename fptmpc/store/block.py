@@ -53,8 +53,9 @@ class ResultBlock:
     ``reason`` (n, REASON_BYTES) netCDF char arrays; ``diverged_step`` (n,) int64;
     ``wall`` (n,) float64 [s]; ``metrics`` name -> (n,) float64 (per-coordinate copies
     as ``"name[coord]"``; NaN where a row lacks it); ``arrays`` stored name -> (n, *row
-    shape) in the stored dtype, with x_nominal per row and ``t`` (sampled) and
-    ``t_horizon`` for the group checks; ``stored_as`` = (level, k).
+    shape) in the stored dtype, with x_nominal per row, and ``t`` (sampled) and
+    ``t_horizon`` for the group checks: (n, len) or, when every row has the same values,
+    (1, len); ``stored_as`` = (level, k).
     """
 
     index: np.ndarray
@@ -140,10 +141,10 @@ def _block(members: list[tuple[int, Any, float, int]], options: Any,
             for j in range(1, n):
                 out[j] = to_stored(spec, reduce_array(spec, results[j].arrays[spec.source], k))
             arrays[spec.name] = out
-        arrays["t"] = np.stack([np.asarray(r.arrays["t"], dtype=np.float64)[::k]
-                                for r in results])
-        arrays["t_horizon"] = np.stack([np.asarray(r.arrays["t_horizon"], dtype=np.float64)
-                                        for r in results])
+        for name, step in (("t", k), ("t_horizon", 1)):
+            rows = [np.asarray(r.arrays[name], dtype=np.float64)[::step] for r in results]
+            same = all(np.array_equal(v, rows[0]) for v in rows[1:])  # the usual case
+            arrays[name] = np.stack(rows[:1] if same else rows)
     return ResultBlock(
         index=np.array([m[0] for m in members], dtype=np.int64),
         status=encode_text([r.status for r in results], STATUS_BYTES),

@@ -504,14 +504,15 @@ def _check(f: h5py.File, rep: CheckReport, thorough: bool) -> CheckReport:
                     continue
                 if name not in _FINITE_WHEN_OK and name != "grad_norm":
                     continue
-                for i, r in zip(members[sel], member_rows[sel], strict=True):
-                    if not ok[i]:
-                        continue
-                    v = from_stored(name, block[int(r) - lo])
-                    if name == "grad_norm":
-                        v = v[..., 0]
-                    if not np.isfinite(v).all():
-                        problem(i, f"{name} has non-finite values in an ok row")
+                who = members[sel][ok[members[sel]]]  # the block's ok rows, all at once
+                if who.size == 0:
+                    continue
+                v = from_stored(name, block[member_rows[sel][ok[members[sel]]] - lo])
+                if name == "grad_norm":
+                    v = v[..., 0]
+                finite = np.isfinite(v).reshape(who.size, -1).all(axis=1)
+                for i in who[~finite]:
+                    problem(i, f"{name} has non-finite values in an ok row")
     return rep
 
 

@@ -613,16 +613,18 @@ class StudyStore:
         if bad:
             why[sel] = f"result arrays do not match result_shapes: {'; '.join(bad)}"
             return
-        t, th = arrays["t"][sel], arrays["t_horizon"][sel]
+        t, th = (arrays[name] if arrays[name].shape[0] == 1 else arrays[name][sel]
+                 for name in ("t", "t_horizon"))  # one row: the same for every row
         if not grp.committed:  # the first row (in index order) with a whole time grid
             for j in range(sel.size):
-                self._commit_shared_values(grp, t[j], th[j])
+                self._commit_shared_values(grp, t[min(j, len(t) - 1)],
+                                           th[min(j, len(th) - 1)])
                 if grp.committed:
                     break
-        for j in np.flatnonzero(~_agree_rows(t, grp.time)):
+        for j in _disagreeing(t, grp.time, sel.size):
             why[sel[j]] = "t differs from the time grid of its array group (stored once " \
                           "per group)"
-        for j in np.flatnonzero(~_agree_rows(th, grp.t_horizon)):
+        for j in _disagreeing(th, grp.t_horizon, sel.size):
             if not why[sel[j]]:
                 why[sel[j]] = "t_horizon differs from the horizon times of its array group"
         spec = next((v for v in grp.shared if v.name == "x_nominal"), None)
@@ -775,6 +777,15 @@ def _merged(parts: list[np.ndarray], order: np.ndarray | None) -> np.ndarray:
     :func:`_merged_order`)."""
     out = parts[0] if len(parts) == 1 else np.concatenate(parts)
     return out if order is None else out[order]
+
+
+def _disagreeing(values: np.ndarray, reference: np.ndarray, n: int) -> np.ndarray:
+    """Rows (of ``n``) whose ``values`` differ from ``reference`` (:func:`_agrees`);
+    ``values`` of one row stand for all ``n``."""
+    agree = _agree_rows(values, reference)
+    if values.shape[0] == 1 and n != 1:
+        return np.arange(n) if not agree[0] else np.zeros(0, dtype=np.int64)
+    return np.flatnonzero(~agree)
 
 
 def _agree_rows(values: np.ndarray, reference: np.ndarray) -> np.ndarray:
