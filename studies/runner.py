@@ -30,6 +30,7 @@ import contextlib
 import logging
 import math
 import os
+import pickle
 import sys
 import time
 from collections import deque
@@ -124,13 +125,14 @@ def _execute(items: list[tuple[int, ScenarioConfig]],
     return rows
 
 
-def run_batch(items: list[tuple[int, ScenarioConfig]],
+def run_batch(items: list[tuple[int, ScenarioConfig]] | bytes,
               run_fn: Callable[[ScenarioConfig], ScenarioResult] | None = None,
               plants: Mapping[str, type] | None = None, expected: str | None = None,
               store: Any = None,
               ) -> tuple[list[tuple[int, ScenarioResult, float]] | Batch, float, int]:
     """Dask task: run ``(index, cfg)`` items; returns ``(rows or batch, warmup_s, pid)``.
 
+    ``items`` may come pickled (bytes, :func:`_pack_items`).
     ``plants`` is the study's :func:`fptmpc.engine.registry.snapshot` of user-registered
     plant kinds: visible only while this task runs (nothing a study registers outlives
     it in a worker).  ``expected`` is the client's :func:`package_fingerprint`; a worker
@@ -147,6 +149,8 @@ def run_batch(items: list[tuple[int, ScenarioConfig]],
     check_package(expected)
     fn = run_fn or _default_run_fn()
     with registry.scope(plants):
+        if isinstance(items, bytes):  # pickled by the client (see _pack_items)
+            items = pickle.loads(items)
         warm = sum(_ensure_warm(cfg, fn) for _, cfg in items)
         rows = _execute(items, fn)
         if store is None:
@@ -566,6 +570,7 @@ class _DaskTasks:
         return max(1, sum(usable.values()))
 
     def submit(self, key: str, args: tuple):
+        args = (_pack_items(args[0]), *args[1:])
         where = {}
         if self.excluded:
             where = {"workers": sorted(self.usable()), "allow_other_workers": True}
@@ -579,6 +584,17 @@ class _DaskTasks:
     def cancel(self, handles: list) -> None:
         with contextlib.suppress(Exception):
             self.client.cancel(handles)
+
+
+def _pack_items(items: list[tuple[int, ScenarioConfig]]) -> list | bytes:
+    """A task's ``(index, cfg)`` items pickled into one bytes object, so neither this
+    client's graph building nor the scheduler walks the configs' fields (that walk was
+    most of the scheduler's work per scenario); the items as they are if a config does
+    not pickle by reference (Dask's cloudpickle then sends it)."""
+    try:
+        return pickle.dumps(items, protocol=pickle.HIGHEST_PROTOCOL)
+    except (pickle.PicklingError, AttributeError, TypeError):
+        return items
 
 
 def study_plants(scenarios: list[ScenarioSpec]) -> dict[str, type]:

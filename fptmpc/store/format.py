@@ -34,7 +34,8 @@ __all__ = ["SCHEMA", "SCHEMA_VERSION", "READABLE_VERSIONS", "LEVELS", "FINISHED"
            "coordinate_values", "decimation", "TRAJECTORIES", "LEVEL_OF_ARRAY",
            "cf_units", "plant_units", "var_shape", "reduce_result", "var_bytes",
            "reduce_array", "reduce_block", "INTEGER_ARRAYS", "to_stored", "from_stored",
-           "absent_optional", "decode_text", "encode_text", "cf_unit_comment", "TIME_UNITS",
+           "absent_optional", "decode_text", "decode_many", "encode_text", "cf_unit_comment",
+           "TIME_UNITS",
            "TIME_CALENDAR", "reader_units", "COORD_AXIS", "INPUT_AXIS", "COORD_METRICS",
            "INPUT_METRICS", "per_coord_metric", "var_dims"]
 
@@ -261,13 +262,33 @@ def decode_text(values: np.ndarray) -> Any:
         flat = flat.reshape(a.shape[:-1])
         if flat.ndim == 0:
             return flat.item().decode(errors="replace")
-        return np.array([v.decode(errors="replace") for v in flat.ravel()],
-                        dtype=object).reshape(flat.shape)
+        return decode_many(flat.ravel()).reshape(flat.shape)
     if a.ndim == 0:
         v = a.item()
         return v.decode(errors="replace") if isinstance(v, bytes) else str(v)
-    return np.array([v.decode(errors="replace") if isinstance(v, bytes) else str(v)
-                     for v in a.ravel()], dtype=object).reshape(a.shape)
+    return decode_many(a.ravel()).reshape(a.shape)
+
+
+def decode_many(values: Any) -> np.ndarray:
+    """A 1-D object array of str from bytes (UTF-8, errors replaced; trailing NULs
+    dropped) or other values (``str``).  Each distinct value is decoded once, found by a
+    sort in C: table columns repeat a few values, and 100,000 Python decodes per column
+    were most of the time a large file's table took."""
+    a = np.asarray(values)
+    if a.dtype.kind == "O" and a.size:
+        try:  # bytes as they are, ASCII str and numbers as their text
+            a = a.astype("S")
+        except (ValueError, TypeError, UnicodeEncodeError):
+            pass
+    if a.dtype.kind == "S" and a.size:
+        uniq, inverse = np.unique(a.ravel(), return_inverse=True)
+        decoded = np.empty(len(uniq), dtype=object)
+        decoded[:] = [v.decode(errors="replace") for v in uniq]
+        return decoded[inverse.ravel()]
+    out = np.empty(a.size, dtype=object)
+    out[:] = [v.decode(errors="replace") if isinstance(v, bytes) else str(v)
+              for v in a.ravel()]
+    return out
 
 
 @dataclass(frozen=True)

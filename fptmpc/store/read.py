@@ -34,6 +34,7 @@ from fptmpc.store.format import (
     OPTIONAL_ARRAYS,
     READABLE_VERSIONS,
     SCHEMA,
+    decode_many,
     decode_text,
     from_stored,
     group_variables,
@@ -240,6 +241,11 @@ def text(ds: h5py.Dataset, index: Any = slice(None)) -> Any:
     array (schema 3) or a fixed- or variable-length string dataset (schema 1 and 2)."""
     if _is_char(ds):
         return decode_text(ds[index])
+    info = h5py.check_string_dtype(ds.dtype)
+    if info is not None and info.length is None and info.encoding == "utf-8":
+        raw = ds[index]  # variable-length: bytes objects, decoded once per distinct value
+        return decode_many(raw.ravel()).reshape(raw.shape) if isinstance(raw, np.ndarray) \
+            else raw.decode(errors="replace")
     return ds.asstr()[index]
 
 
