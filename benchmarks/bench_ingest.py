@@ -27,7 +27,7 @@ Parts (``--part``):
 
     python benchmarks/bench_ingest.py --part marginal [--workers 2]
     python benchmarks/bench_ingest.py --part ingest [--workers 8] [--n 4000]
-    python benchmarks/bench_ingest.py --part bigfile [--n 100000]
+    python benchmarks/bench_ingest.py --part bigfile [--n 100000] [--out F.h5 [--reuse]]
 
 This VM has 2 cores shared with other jobs: replaying workers, the scheduler and the
 client compete for them, so every rate here is a lower bound of what one client core
@@ -380,24 +380,28 @@ def time_fresh(code: str, path: Path) -> tuple[float, float]:
     return float(res.stdout.strip().splitlines()[-1]), wall
 
 
-def bigfile(n: int, keep: str | None) -> None:
+def bigfile(n: int, keep: str | None, reuse: bool = False) -> None:
     from fptmpc.store.writer import StudyStore
     from fptmpc.studies.spec import parse_study
 
     with tempfile.TemporaryDirectory(prefix="fptmpc-big-") as tmp:
         path = Path(keep) if keep else Path(tmp) / f"big{n}.h5"
-        b = build_big_file(path, n)
-        print(f"built {n} scenarios at the summary level: {b['bytes'] / 1e9:.2f} GB "
-              f"({b['bytes'] / n / 1e3:.1f} kB per scenario); expand {b['expand_s']:.1f} s, "
-              f"create {b['create_s']:.1f} s, pack (worker side) {b['pack_s']:.1f} s, "
-              f"write {b['write_s']:.1f} s ({1e6 * b['write_s'] / n:.0f} us per scenario, "
-              f"{b['bytes'] / b['write_s'] / 1e6:.0f} MB/s)", flush=True)
+        b = None if reuse and path.exists() else build_big_file(path, n)
+        if b is not None:
+                print(f"built {n} scenarios at the summary level: {b['bytes'] / 1e9:.2f} GB "
+                  f"({b['bytes'] / n / 1e3:.1f} kB per scenario); expand "
+                  f"{b['expand_s']:.1f} s, create {b['create_s']:.1f} s, pack (worker side) "
+                  f"{b['pack_s']:.1f} s, write {b['write_s']:.1f} s "
+                  f"({1e6 * b['write_s'] / n:.0f} us per scenario, "
+                  f"{b['bytes'] / b['write_s'] / 1e6:.0f} MB/s)", flush=True)
         for name, code in BIG_STEPS.items():
             inner, whole = time_fresh(code, path)
             print(f"{name}: {inner:.2f} s ({whole:.2f} s for the fresh interpreter, imports "
                   f"included)", flush=True)
+        e0 = time.perf_counter()
         study = parse_study(study_text(n), source=f"ingest{n}.toml")
         scenarios = study.expand()
+        print(f"study expansion for the resume: {time.perf_counter() - e0:.1f} s", flush=True)
         t0 = time.perf_counter()
         with StudyStore.open(path, study, scenarios) as store:
             t1 = time.perf_counter()
@@ -417,6 +421,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenario-s", type=float, default=0.019,
                     help="seconds each replayed scenario takes on its worker (a sleep; "
                          "default 0.019, a paper scenario's cost before lanes)")
+    ap.add_argument("--reuse", action="store_true",
+                    help="bigfile: time the file given by --out without building it again")
     ap.add_argument("--client-run")
     ap.add_argument("--out")
     args = ap.parse_args(argv)
@@ -430,7 +436,7 @@ def main(argv: list[str] | None = None) -> int:
         ingest(args.workers, {"metrics": args.n, "summary": args.n,
                               "full": max(20, args.n // 8)}, args.scenario_s, args.batch_size)
     if args.part == "bigfile":
-        bigfile(args.n, args.out)
+        bigfile(args.n, args.out, args.reuse)
     if args.part == "marginal":
         marginal(args.workers, (10, args.n), args.level, args.rounds, args.batch_size,
                  args.scenario_s)

@@ -373,15 +373,20 @@ def per_row_datasets(group: h5py.Group, version: int = 2) -> list[str]:
 
 
 def _blocks(rows: np.ndarray, chunk: int, max_rows: int) -> Iterator[tuple[int, int]]:
-    """Contiguous row ranges covering ``rows`` (sorted), aligned to ``chunk``."""
+    """Contiguous row ranges covering ``rows`` (sorted), each starting at a chunk
+    boundary, at most ``max_rows`` (rounded to chunks) long and ending after its last
+    row: only the chunks that hold one of ``rows`` are read (a resume's quick check of
+    a group's first and last rows reads two small ranges, not the whole array)."""
     if rows.size == 0:
         return
     step = max(chunk, (max_rows // chunk) * chunk)
-    lo = int(rows[0]) // chunk * chunk
-    hi = int(rows[-1]) + 1
-    while lo < hi:
-        yield lo, min(lo + step, hi)
-        lo += step
+    i = 0
+    while i < rows.size:
+        lo = int(rows[i]) // chunk * chunk
+        j = int(np.searchsorted(rows, lo + step, side="left"))  # rows[i:j] fit
+        hi = int(rows[j - 1]) + 1
+        yield lo, hi
+        i = j
 
 
 def check_study(path: str | Path, *, thorough: bool = True) -> CheckReport:
