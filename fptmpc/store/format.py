@@ -281,10 +281,15 @@ def decode_many(values: Any) -> np.ndarray:
         except (ValueError, TypeError, UnicodeEncodeError):
             pass
     if a.dtype.kind == "S" and a.size:
-        uniq, inverse = np.unique(a.ravel(), return_inverse=True)
-        decoded = np.empty(len(uniq), dtype=object)
-        decoded[:] = [v.decode(errors="replace") for v in uniq]
-        return decoded[inverse.ravel()]
+        a = a.ravel()
+        out = np.full(a.size, "", dtype=object)
+        filled = np.flatnonzero(a != b"")  # e.g. the reasons of ok rows: no sort for them
+        if filled.size:
+            uniq, inverse = np.unique(a[filled], return_inverse=True)
+            decoded = np.empty(len(uniq), dtype=object)
+            decoded[:] = [v.decode(errors="replace") for v in uniq]
+            out[filled] = decoded[inverse.ravel()]
+        return out
     out = np.empty(a.size, dtype=object)
     out[:] = [v.decode(errors="replace") if isinstance(v, bytes) else str(v)
               for v in a.ravel()]
