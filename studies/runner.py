@@ -235,7 +235,8 @@ def cost_units(cfg: ScenarioConfig) -> float:
     8 x unknowns; ipopt: a Python call per horizon) and, if recorded, the JᵀJ eigenvalues;
     plus every plant/controller step and a fixed cost per scenario.  Within about 2x of
     measured times on one machine; the seconds per unit differ between machines
-    (``fptmpc show --calibrate``).
+    (``fptmpc show --calibrate``).  The run remembers it by the fields read here
+    (:func:`_units`): a new field read here belongs in that key too.
     """
     H = horizon_count(cfg.n_steps, cfg.steps_per_interval, cfg.N, cfg.chaining)
     n3 = 3 * (cfg.N - 2)
