@@ -27,14 +27,15 @@ plant's theta.  Second derivatives of f enter through the plant's λ-weighted He
 (Hqq[j, m] = Σ_i λ_i ∂²f_i/∂q_j∂q_m, …), so one call per constraint gives all of J.
 
 Each evaluation allocates one (10, d, d) scratch array for the plant's outputs and
-one (3, d) for q_i, q_{i+1}, v_i; everything else is written into the given buffers.
+one (5, d) for q_i, q_{i+1}, v_i, u_i, λ_i (views of it are made once, and each
+constraint copies its values in, so no array is made per constraint); everything else
+is written into the given buffers.
 """
 
 import numpy as np
 from numba import njit
 
 from fptmpc.engine.costs import VC_HEAD, VC_KIND, VC_M, VC_W, h_d12, h_value
-from fptmpc.engine.linalg import band_ldlt_blocks
 
 # isort: split
 # >>> plant binding: generated modules replace this block
@@ -69,8 +70,50 @@ def _badd(band, r, c, val):
 
 @njit(cache=CACHE, nogil=True)
 def band_ldlt(band, shift_x, shift_l, W, piv_tol):
-    """linalg.band_ldlt with this layout's λ rows (index mod 3d ≥ 2d).  Modified: W."""
-    return band_ldlt_blocks(band, shift_x, shift_l, W, piv_tol, DOF)
+    """J + diag(shift_x on q/u rows, −shift_l on λ rows (index mod 3d ≥ 2d)) = L D Lᵀ into
+    W in linalg.band_ldlt's layout (W[0, j] = D_j, W[r, j] = L[j + r, j]), the pivots
+    clamped and counted as there; returns (n_pos, n_neg, n_small).  Modified: W.
+
+    Right-looking on a column-major copy of the band (C[j, r] = J[j + r, j]): column j's
+    rank-one update of the columns below is a contiguous, vectorisable loop without a
+    reduction chain, and a zero multiplier (the band's structural zeros) skips its
+    column.  The same pivots as linalg.band_ldlt_blocks up to round-off (the updates are
+    summed in another order)."""
+    nb = band.shape[0] - 1
+    n = band.shape[1]
+    b3 = 3 * DOF
+    b2 = 2 * DOF
+    C = np.empty((n, nb + 1))
+    for j in range(n):
+        for r in range(nb + 1):
+            C[j, r] = band[r, j]
+        C[j, 0] += shift_x if j % b3 < b2 else -shift_l
+    lcol = np.empty(nb + 1)
+    npos = 0
+    nneg = 0
+    nsmall = 0
+    for j in range(n):
+        s = C[j, 0]
+        if abs(s) <= piv_tol:
+            nsmall += 1
+            s = piv_tol if s >= 0 else -piv_tol
+        if s > 0:
+            npos += 1
+        else:
+            nneg += 1
+        W[0, j] = s
+        m = min(nb, n - 1 - j)
+        for r in range(1, m + 1):
+            lr = C[j, r] / s
+            lcol[r] = lr
+            W[r, j] = lr
+        for r2 in range(1, m + 1):
+            a = C[j, r2]
+            if a != 0.0:
+                c2 = j + r2
+                for r1 in range(r2, m + 1):
+                    C[c2, r1 - r2] -= a * lcol[r1]
+    return npos, nneg, nsmall
 
 
 @njit(cache=CACHE, nogil=True, inline="always")
@@ -102,10 +145,12 @@ def evaluate(z, x1, x2, xn, cp, th, dt, grad, band, want_band, want_phi=True):
     dt2 = dt * dt
     idt = 1.0 / dt
     fw = np.empty((10, d, d))
-    qv = np.empty((3, d))
+    qv = np.empty((5, d))
     F = fw[0, 0]
     Fq, Fv, Fu = fw[1], fw[2], fw[3]
     Hqq, Hqv, Hqu, Hvv, Hvu, Huu = fw[4], fw[5], fw[6], fw[7], fw[8], fw[9]
+    # the plant's arguments are views made once; each constraint copies its values in
+    qa, qb, va, u, lam = qv[0], qv[1], qv[2], qv[3], qv[4]
     phi = 0.0
     for k in range(n):
         ic = 3 * d * k  # q_{k+3}
@@ -114,11 +159,12 @@ def evaluate(z, x1, x2, xn, cp, th, dt, grad, band, want_band, want_phi=True):
         ib = ic - 3 * d  # q_{k+2} (valid if k >= 1)
         ia = ic - 6 * d  # q_{k+1} (valid if k >= 2)
         _grid3(z, x1, x2, k, qv, dt)
-        u = z[iu:iu + d]
-        lam = z[il:il + d]
-        vderivs(qv[0], qv[2], u, lam, th, F, Fq, Fv, Fu, Hqq, Hqv, Hqu, Hvv, Hvu, Huu)
+        for c in range(d):
+            u[c] = z[iu + c]
+            lam[c] = z[il + c]
+        vderivs(qa, va, u, lam, th, F, Fq, Fv, Fu, Hqq, Hqv, Hqu, Hvv, Hvu, Huu)
         for i in range(d):
-            g = dt2 * F[i] - (z[ic + i] - 2.0 * qv[1, i] + qv[0, i])
+            g = dt2 * F[i] - (z[ic + i] - 2.0 * qb[i] + qa[i])
             phi += lam[i] * g
             grad[il + i] = g
         for j in range(d):
@@ -187,14 +233,17 @@ def constraints(z, x1, x2, xn, th, dt, out):
     d = DOF
     n = xn.shape[0]
     dt2 = dt * dt
-    qv = np.empty((3, d))
+    qv = np.empty((4, d))
+    qa, qb, va, u = qv[0], qv[1], qv[2], qv[3]
     F = np.empty(d)
     for k in range(n):
         ic = 3 * d * k
         _grid3(z, x1, x2, k, qv, dt)
-        vf(qv[0], qv[2], z[ic + d:ic + 2 * d], th, F)
+        for c in range(d):
+            u[c] = z[ic + d + c]
+        vf(qa, va, u, th, F)
         for i in range(d):
-            out[d * k + i] = dt2 * F[i] - (z[ic + i] - 2.0 * qv[1, i] + qv[0, i])
+            out[d * k + i] = dt2 * F[i] - (z[ic + i] - 2.0 * qb[i] + qa[i])
 
 
 @njit(cache=CACHE, nogil=True)
@@ -204,7 +253,8 @@ def objective(z, x1, x2, xn, cp, th, dt):
     n = xn.shape[0]
     kind, M = cp[VC_KIND], cp[VC_M]
     dt2 = dt * dt
-    qv = np.empty((3, d))
+    qv = np.empty((4, d))
+    qa, qb, va, u = qv[0], qv[1], qv[2], qv[3]
     F = np.empty(d)
     cost = 0.0
     g1 = 0.0
@@ -213,9 +263,11 @@ def objective(z, x1, x2, xn, cp, th, dt):
         ic = 3 * d * k
         iu = ic + d
         _grid3(z, x1, x2, k, qv, dt)
-        vf(qv[0], qv[2], z[iu:iu + d], th, F)
         for c in range(d):
-            g = dt2 * F[c] - (z[ic + c] - 2.0 * qv[1, c] + qv[0, c])
+            u[c] = z[iu + c]
+        vf(qa, va, u, th, F)
+        for c in range(d):
+            g = dt2 * F[c] - (z[ic + c] - 2.0 * qb[c] + qa[c])
             g1 += abs(g)
             g2 += g * g
             wq = cp[_BX + c] + (cp[_BT + c] if k == n - 1 else 0.0)
