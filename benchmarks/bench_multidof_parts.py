@@ -69,7 +69,8 @@ def parts(prob: engine.HorizonProblem, loops: int, repeat: int) -> list[str]:
                     loops, repeat)
     t_ld = per_call(lambda: k.band_ldlt(band, 0.0, 0.0, W, 1e-13), loops, repeat)
     band_ldlt_blocks(band, 0.0, 0.0, W, 1e-13, prob.d)
-    t_l0 = per_call(lambda: band_ldlt_blocks(band, 0.0, 0.0, W, 1e-13, prob.d), loops, repeat)
+    t_l0 = per_call(lambda: band_ldlt_blocks(band, 0.0, 0.0, W, 1e-13, prob.d), loops,
+                    repeat)
     t_so = per_call(lambda: k.band_ldlt_solve(W, r), loops, repeat)
     t_ob = per_call(lambda: k.objective(z, x1, x2, xn, cp, th, dt), loops, repeat)
     s = engine.HorizonSolver(prob, "newton", u_ini=0.5)
@@ -92,7 +93,8 @@ def main() -> None:
     for name, plant in plants:
         for N in (6, 17, 30):
             rows.append([name, str(N)] + parts(problem(plant, N), args.loops, args.repeat))
-    print(table(["plant", "N", "∇Φ + J", "∇Φ", "LDLᵀ", "LDLᵀ (linalg.band_ldlt_blocks)", "LDLᵀ solve", "objective",
+    print(table(["plant", "N", "∇Φ + J", "∇Φ", "LDLᵀ", "LDLᵀ (linalg.band_ldlt_blocks)",
+                 "LDLᵀ solve", "objective",
                  "newton solve"], rows))
     print("\n(µs per call)")
 
