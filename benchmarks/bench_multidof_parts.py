@@ -76,7 +76,8 @@ def parts(prob: engine.HorizonProblem, loops: int, repeat: int) -> list[str]:
     s = engine.HorizonSolver(prob, "newton", u_ini=0.5)
     res = s.solve()
     t_nw = per_call(s.solve, max(1, loops // 50), repeat)
-    return [f"{t_ev:.2f}", f"{t_gr:.2f}", f"{t_ld:.2f}", f"{t_l0:.2f}", f"{t_so:.2f}", f"{t_ob:.2f}",
+    return [f"{t_ev:.2f}", f"{t_gr:.2f}", f"{t_ld:.2f}", f"{t_l0:.2f}", f"{t_so:.2f}",
+            f"{t_ob:.2f}",
             f"{t_nw:.1f} ({res.iterations} it, {t_nw / max(res.iterations, 1):.1f}/it)"]
 
 
