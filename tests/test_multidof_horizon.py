@@ -39,13 +39,14 @@ def _random_z(rng, prob):
                      rng.normal(size=(n, d)) * 3, rng.normal(size=(n, d)))
 
 
-def _casadi_phi(prob):
-    """Φ(z) built in CasADi from the plant's vf (traced) and the exact |e|: the test's own
-    construction, in the engine's interleaved order."""
+def _casadi_phi(prob, f=None):
+    """Φ(z) built in CasADi from the plant's vf (traced, unless ``f`` is given as a CasADi
+    Function of (q, v, u, θ)) and the exact |e|: the test's own construction, in the
+    engine's interleaved order."""
     from fptmpc.engine.ipopt import casadi_vf
 
     d, n, dt = prob.d, prob.n, prob.dt
-    f = casadi_vf(ca, prob.model)
+    f = casadi_vf(ca, prob.model) if f is None else f
     z = ca.SX.sym("z", prob.size)
     blk = [(z[3 * d * k:3 * d * k + d], z[3 * d * k + d:3 * d * k + 2 * d],
             z[3 * d * k + 2 * d:3 * d * (k + 1)]) for k in range(n)]
@@ -274,3 +275,54 @@ def test_power_cost_and_pinned_api():
     assert np.array_equal(prob.x1, [1, 1]) and np.array_equal(prob.x_nominal, xn * 2)
     res = engine.solve_horizon(prob, "newton", u_ini=0.5)
     assert res.converged and res.is_minimum
+
+
+def _random_expression_plant(rng, d):
+    """A fully actuated expression plant (generated vf/vderivs) with random parameters,
+    and its f as a CasADi Function of (q, v, u, θ) built from the same text by the test
+    (CasADi's sin/cos on symbols): springs, sin/cos coupling, cubic and cross terms, an
+    input gain that depends on q, and terms in u² and u·q̇ (not affine in u: every
+    Hessian block of λᵀf is nonzero).  The text is the same for every call with the same
+    d (one generated module)."""
+    q = [f"q{i + 1}" for i in range(d)]
+    params, f = {}, []
+    for i in range(d):
+        j, k = (i + 1) % d, (i + 2) % d
+        for n in ("k", "c", "s", "b", "g", "h"):
+            params[f"{n}{i + 1}"] = float(rng.uniform(0.2, 2.0))
+        f.append(f"-k{i + 1}*{q[i]} + c{i + 1}*sin({q[j]} - {q[i]})*{q[k]}_dot "
+                 f"- s{i + 1}*{q[i]}**3 - b{i + 1}*{q[i]}_dot*cos({q[k]}) "
+                 f"+ 0.1*{q[j]}_dot*{q[k]}_dot + u{i + 1}*(1 + 0.3*cos({q[j]}))/g{i + 1} "
+                 f"+ 0.01*h{i + 1}*u{i + 1}**2 + 0.02*u{i + 1}*{q[i]}_dot")
+    plant = engine.ExpressionPlant(f=f, coords=q, inputs=[f"u{i + 1}" for i in range(d)],
+                                   params=params)
+    sq, sv, su = ca.SX.sym("q", d), ca.SX.sym("v", d), ca.SX.sym("u", d)
+    sth = ca.SX.sym("theta", plant.theta.shape[0])
+    names = {"sin": ca.sin, "cos": ca.cos}
+    for i in range(d):
+        names[q[i]], names[f"{q[i]}_dot"], names[f"u{i + 1}"] = sq[i], sv[i], su[i]
+    # θ's order: the plant's parameters, located by their values (all distinct)
+    for name, value in params.items():
+        names[name] = sth[int(np.flatnonzero(plant.theta == value)[0])]
+    F = ca.vertcat(*(eval(text, {"__builtins__": {}}, names) for text in f))  # noqa: S307
+    return plant, ca.Function("f", [sq, sv, su, sth], [F])
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_expression_plant_gradient_and_jacobian_equal_casadi(d):
+    """The same check on expression plants (SymPy-generated vderivs), random parameters
+    for every horizon, N from 4 to 30."""
+    rng = np.random.default_rng(300 + d)
+    for N in (4, int(rng.integers(5, 16)), int(rng.integers(16, 30)), 30):
+        plant, f = _random_expression_plant(rng, d)
+        prob, _ = _horizon(rng, d, N, plant=plant)
+        fn = _casadi_phi(prob, f)
+        for _ in range(2):
+            z = _random_z(rng, prob)
+            phi_c, g_c, H_c = (np.asarray(v) for v in fn(z))
+            g_c, H_c = g_c.ravel(), np.asarray(H_c)
+            g, J = prob.gradient(z), prob.jacobian(z)
+            assert abs(prob.phi(z) - phi_c.item()) <= 1e-10 * max(1.0, abs(phi_c.item()))
+            assert np.max(np.abs(g - g_c)) <= 1e-10 * max(1.0, np.max(np.abs(g_c)))
+            assert np.max(np.abs(J - H_c)) <= 1e-10 * max(1.0, np.max(np.abs(H_c)))
+            assert np.count_nonzero(H_c) > 0
