@@ -11,7 +11,9 @@ Per paper scenario (docs/method.md §8, numbering of the §1.3 scenario table):
 every horizon, (c) the eigenvalues of JᵀJ over time.  A file of store level summary keeps
 (b) and (c) only as per-horizon summaries (final ‖∇Φ‖, smallest and largest eigenvalue):
 those figures are then drawn from them and say so in their titles, and the sampled
-trajectories say what their samples are.
+trajectories say what their samples are.  A plant with d > 1 coordinates gets (a) as one
+row of panels per coordinate (trajectories, tracking error), labelled by the file's
+coordinate names and units; (b) and (c) are drawn as for d = 1.
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ __all__ = [
     "KIND_ARRAYS",
     "save_figure_set",
     "final_grad_norm",
+    "coordinate_labels",
 ]
 
 #: the 8 paper scenarios in the paper's figure order (= engine.presets.PAPER_SCENARIOS)
@@ -247,9 +250,16 @@ def plot_trajectories(data: Any, *, title: str | None = None,
 
     Uses ``t`` (S+1,) [s] and ``x_nominal``, ``x_optimized``, ``x_realized``
     (S+1,) [m].  Returns ``(fig, axes)`` with ``axes = [top, bottom]``.
+
+    A plant with d > 1 coordinates (arrays (S+1, d)) gets one row of panels per
+    coordinate: its trajectories (left) and its tracking errors (right), labelled by the
+    file's coordinate names and units (:func:`coordinate_labels`); ``axes`` is then
+    (d, 2) and ``figsize`` is ignored (the figure grows with d).
     """
     t = _array(data, "t")
     xn, xo, xr = (_array(data, k) for k in ("x_nominal", "x_optimized", "x_realized"))
+    if xr.ndim == 2:
+        return _plot_coordinate_trajectories(data, t, xn, xo, xr, title=title)
     fig = Figure(figsize=figsize, layout="constrained")
     top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(3, 2))
     top.plot(t, xn, label="nominal xᴺ", **_NOMINAL)
@@ -281,6 +291,68 @@ def plot_trajectories(data: Any, *, title: str | None = None,
         _no_data(top, "trajectories")
     _title(fig, title, data, sampled_arrays=True)
     return fig, np.array([top, bottom])
+
+
+def coordinate_labels(data: Any, d: int) -> tuple[list[str], list[str]]:
+    """(names, units) of the d coordinates of stored data: a stored Scenario's ``coord``
+    and ``coord_units`` axes, else ``q1 … qd`` and the arrays' common unit."""
+    names = list(getattr(data, "coords", None) or []) if not isinstance(data, Mapping) else []
+    units = list(getattr(data, "coord_units", None) or []) if names else []
+    if len(names) != d:
+        names = [f"q{c + 1}" for c in range(d)]
+    if len(units) != d:
+        units = [_unit(data, "x_realized", "")] * d
+    return names, units
+
+
+def _plot_coordinate_trajectories(data: Any, t: np.ndarray, xn: np.ndarray, xo: np.ndarray,
+                                  xr: np.ndarray, *, title: str | None
+                                  ) -> tuple[Figure, np.ndarray]:
+    """plot_trajectories for d > 1: row c holds coordinate c's trajectories (left) and
+    tracking errors xᴺ − xᴼ, xᴺ − x, x − xᴼ (right)."""
+    d = xr.shape[1]
+    names, units = coordinate_labels(data, d)
+    fig = Figure(figsize=(11.0, 1.2 + 2.4 * d), layout="constrained")
+    axes = np.asarray(fig.subplots(d, 2, sharex=True, squeeze=False))
+    step = _meta(data).get("diverged_step", -1)
+    diverged = isinstance(step, (int, np.integer)) and 0 <= step < t.size \
+        and np.isfinite(t[step])
+    for c in range(d):
+        left, right = axes[c]
+        unit = f" [{units[c]}]" if units[c] else ""
+        left.plot(t, xn[:, c], label="nominal xᴺ", **_NOMINAL)
+        left.plot(t, xo[:, c], label="optimized xᴼ", **_OPTIMIZED)
+        left.plot(t, xr[:, c], label="realized x", **_REALIZED)
+        left.set_ylabel(f"{names[c]}{unit}")
+        left.set_title(f"{names[c]}: trajectories", fontsize=9, loc="left")
+        right.plot(t, xn[:, c] - xo[:, c], color="tab:blue", lw=1.2,
+                   label="xᴺ − xᴼ (nominal − optimized)")
+        right.plot(t, xn[:, c] - xr[:, c], color="tab:red", lw=0.9, ls=(0, (4, 2)),
+                   label="xᴺ − x (nominal − realized)")
+        right.plot(t, xr[:, c] - xo[:, c], color="tab:green", lw=1.0,
+                   label="x − xᴼ (realized − optimized)")
+        right.axhline(0.0, color="0.6", lw=0.6)
+        right.set_ylabel(f"error in {names[c]}{unit}")
+        right.set_title(f"{names[c]}: tracking error", fontsize=9, loc="left")
+        if c == 0:
+            left.legend(loc="upper right", ncols=3, fontsize=7, framealpha=0.85)
+            right.legend(loc="upper right", fontsize=7, framealpha=0.85)
+        for ax in (left, right):
+            ax.grid(True, lw=0.4, alpha=0.5)
+            if diverged:
+                ax.axvline(t[step], color="k", lw=0.8, ls=":")
+        if diverged:
+            left.annotate("diverged", (t[step], 1.0), xycoords=("data", "axes fraction"),
+                          ha="right", va="top", fontsize=8)
+        if not np.isfinite(xr[:, c]).any():
+            _no_data(left, "trajectories")
+    for ax in axes[-1]:
+        ax.set_xlabel("time t [s]")
+    finite_t = t[np.isfinite(t)]
+    if finite_t.size:
+        axes[0, 0].set_xlim(finite_t[0], finite_t[-1])
+    _title(fig, title, data, sampled_arrays=True)
+    return fig, axes
 
 
 # ---------------------------------------------------------------------------- (b)

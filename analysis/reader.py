@@ -774,6 +774,24 @@ class Scenario:
         return self.study.level
 
     @property
+    def coords(self) -> list[str]:
+        """The plant's coordinate names along the ``coord`` axis of this scenario's arrays
+        (d > 1), ``[]`` for a d = 1 scenario or one without stored arrays."""
+        return self._axis("coord")
+
+    @property
+    def coord_units(self) -> list[str]:
+        """The unit of each coordinate (``coord_units``, as :attr:`coords`; ``[]`` for
+        d = 1)."""
+        return [reader_units(u) for u in self._axis("coord_units")]
+
+    def _axis(self, name: str) -> list[str]:
+        grp = self.arrays._group
+        if grp is None or name not in grp:
+            return []
+        return [_label(v) for v in grp[name][:]]
+
+    @property
     def trajectory_step(self) -> float | None:
         """Sample step [s] of the stored trajectories if they are sampled (summary
         level), None if they are at full resolution or not stored."""

@@ -386,3 +386,61 @@ def test_metric_grid_legend_has_only_the_combinations_that_exist(tmp_path):
     labels = panels[0].get_legend_handles_labels()[1]
     assert labels == ["A = -3, A_x = 0.1", "A = -1, A_x = 0.05"], labels
     assert by_width[0].get_xlabel() == "cost.A_x [m]" and panels[0].get_xlabel() == "N"
+
+
+# ---------------------------------------------------------------------------- d > 1
+class _VectorScenario:
+    """Stored-scenario stand-in with d = 3 coordinates of different units (the reader's
+    Scenario gives ``coords``/``coord_units`` from the file's ``coord`` axis)."""
+
+    coords = ["shoulder", "elbow", "slide"]
+    coord_units = ["rad", "rad", "m"]
+    name = "chain"
+    status = "ok"
+
+    def __init__(self):
+        rng = np.random.default_rng(5)
+        t = np.linspace(0.0, 1.0, 51)
+        self._a = {"t": t, "x_nominal": np.sin(np.outer(t, [1.0, 2.0, 3.0])),
+                   "x_optimized": rng.normal(size=(51, 3)), "x_realized": rng.normal(size=(51, 3))}
+
+    def keys(self):
+        return list(self._a)
+
+    def __getitem__(self, name):
+        return self._a[name]
+
+
+def test_d_gt_1_trajectories_get_one_row_of_panels_per_coordinate():
+    scn = _VectorScenario()
+    fig, axes = F.plot_trajectories(scn, title="three coordinates")
+    assert axes.shape == (3, 2)
+    xn, xo, xr = scn["x_nominal"], scn["x_optimized"], scn["x_realized"]
+    for c, (name, unit) in enumerate(zip(scn.coords, scn.coord_units, strict=True)):
+        left, right = axes[c]
+        assert left.get_ylabel() == f"{name} [{unit}]"
+        assert right.get_ylabel() == f"error in {name} [{unit}]"
+        assert name in left.get_title(loc="left")
+        assert "tracking error" in right.get_title(loc="left")
+        got = [ln.get_ydata() for ln in left.get_lines()]
+        for want, line in zip((xn, xo, xr), got, strict=True):
+            np.testing.assert_array_equal(line, want[:, c])
+        diffs = [ln.get_ydata() for ln in right.get_lines()][:3]
+        for want, line in zip((xn[:, c] - xo[:, c], xn[:, c] - xr[:, c], xr[:, c] - xo[:, c]),
+                              diffs, strict=True):
+            np.testing.assert_array_equal(line, want)
+    assert axes[-1, 0].get_xlabel() == "time t [s]"
+    assert fig.get_suptitle() == "three coordinates"
+
+
+def test_d_gt_1_plain_arrays_are_labelled_q1_to_qd(tmp_path):
+    arrays = dict(_VectorScenario()._a)
+    fig, axes = F.plot_trajectories(arrays)
+    assert [ax.get_ylabel() for ax in axes[:, 0]] == ["q1", "q2", "q3"]
+    path = tmp_path / "d3.png"
+    fig.savefig(path, dpi=60)
+    assert_not_blank(path)
+    # the d = 1 figure keeps its two panels
+    one = {k: v[:, 0] for k, v in arrays.items() if k != "t"} | {"t": arrays["t"]}
+    _, axes1 = F.plot_trajectories(one)
+    assert axes1.shape == (2,) and axes1[0].get_ylabel() == "position x [m]"

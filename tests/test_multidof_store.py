@@ -130,14 +130,36 @@ def test_reduce_result_keeps_the_trailing_axis():
                for lev in ("summary", "full") for v in row_variables(lev, False, True))
 
 
-def test_per_scenario_figures_refuse_a_d2_file_in_one_line(tmp_path, capsys):
+@pytest.mark.parametrize("level", ["summary", "full"])
+def test_per_scenario_figures_draw_a_d2_file_per_coordinate(tmp_path, level):
+    """``fptmpc figures --all`` on an arm file: one row of panels per coordinate in the
+    trajectory figure, labelled by the file's coord names and units, the plotted data the
+    stored data; the solver figures as for d = 1."""
+    import matplotlib.image as mpimg
+
+    from fptmpc.analysis import figures as F
+    from fptmpc.analysis.reader import open_study
     from fptmpc.cli import main
 
-    out = _run(tmp_path, "summary")
-    capsys.readouterr()
-    assert main(["figures", str(out), "-o", str(tmp_path / "figs"), "--all"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "2 coordinates" in err and "q1, q2" in err
+    out = _run(tmp_path, level)
+    figs = tmp_path / "figs"
+    assert main(["figures", str(out), "-o", str(figs), "--all", "--formats", "png"]) == 0
+    names = sorted(p.name for p in figs.iterdir())
+    assert names == sorted(f"arm-0000{i}_{k}.png" for i in (0, 1) for k in F.FIGURE_KINDS)
+    for p in figs.iterdir():
+        img = mpimg.imread(p)[..., :3].mean(axis=2)
+        assert img.var() > 1e-3, p
+    with open_study(out) as st:
+        scn = st.scenario("arm-00000")
+        assert scn.coords == list(COORDS) and scn.coord_units == ["rad", "rad"]
+        fig, axes = F.plot_trajectories(scn)
+        assert axes.shape == (2, 2)
+        assert [ax.get_ylabel() for ax in axes[:, 0]] == ["q1 [rad]", "q2 [rad]"]
+        for c in range(2):
+            np.testing.assert_array_equal(axes[c, 0].get_lines()[2].get_ydata(),
+                                          scn["x_realized"][:, c])
+        kinds = F.figure_set(scn)
+        assert set(kinds) == set(F.FIGURE_KINDS)
 
 
 @pytest.mark.subprocess
@@ -190,3 +212,30 @@ def test_a_killed_d2_run_resumes_without_losing_finished_rows(tmp_path):
         for i, (x, rms) in before.items():
             np.testing.assert_array_equal(st[i]["x_realized"], x)
             assert st.column("rms_realized_nominal[q2]")[i] == rms
+
+
+@pytest.mark.cluster
+@pytest.mark.subprocess
+def test_the_arm_study_runs_through_the_cli_on_two_workers(tmp_path):
+    """``fptmpc run arm.toml --workers 2`` (a local Dask cluster of two worker processes):
+    every scenario ok, the rows equal the serial run's, and xarray reads the file with
+    ``coord`` labels."""
+    from fptmpc.analysis.reader import open_study
+
+    study = tmp_path / "arm.toml"
+    study.write_text(ARM_STUDY)
+    out = tmp_path / "arm2w.h5"
+    cmd = [sys.executable, "-m", "fptmpc.cli", "run", str(study), "--workers", "2", "-o",
+           str(out), "--store", "summary"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=1200,
+                         env=dict(os.environ))
+    assert res.returncode == 0, res.stderr[-2000:]
+    ref = _run(tmp_path, "summary")
+    with open_study(out) as st, open_study(ref) as sr:
+        assert list(st.column("status")) == ["ok", "ok"]
+        for name in ("arm-00000", "arm-00001"):
+            np.testing.assert_array_equal(st.scenario(name)["x_realized"],
+                                          sr.scenario(name)["x_realized"])
+        ds = st.to_xarray(group=0)
+        assert list(ds["coord"].values) == list(COORDS)
+        assert ds["x_realized"].sel(coord="q1").dims == ("scenario", "time")

@@ -94,12 +94,6 @@ def write_figures(h5_path: str | Path, out_dir: str | Path, *,
     paths: list[Path] = []
     with open_study(h5_path) as study:
         is_paper = all(n in study for n in _PAPER)
-        if (scenarios or all_scenarios) and study.coords:
-            raise ValueError(f"{h5_path}: the plant has {len(study.coords)} coordinates "
-                             f"({', '.join(study.coords)}), and the per-scenario figures "
-                             f"draw one-coordinate plants only; read its arrays with "
-                             f"open_study(...).to_xarray(group=g), or drop --scenario/--all "
-                             f"for the study-level figure")
         if scenarios:
             missing = [n for n in scenarios if n not in study]
             if missing:
