@@ -8,12 +8,14 @@ N/m between neighbours, the Table 1 generator's m, k, l, b on every coordinate),
 tamed cost, x^N_c = 0.4 sin(5t + c), start at rest.  Per-iteration time of fpt (tol = 0,
 safe A_opt): (t(2k) − t(k))/k.  newton from u = 0.5 (its default tolerance 1e-10), best of
 --repeat.  newton vs IPOPT: random chain parameters and nominal (tests/multidof_chain.py
-random_chain), N uniform in 6..30, both from the same start; the time of each is
-``HorizonSolution.time_s`` (IPOPT: its call, without building the NLP), best of 3.
+random_chain), N uniform in 6..30, both from the same start; the time of each is the CPU
+time of this thread for the solver call (:func:`cpu_times`; on a shared machine a wall
+clock charges the other jobs' time slices to the longer IPOPT solves) and, for
+comparison, the wall-clock ``HorizonSolution.time_s``, best of --repeat each.
 
 One thread.  Run:
 
-    python benchmarks/bench_multidof.py [--repeat 5]
+    python benchmarks/bench_multidof.py [--repeat 5] [--only scaling|ipopt]
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 import argparse  # noqa: E402
 import datetime  # noqa: E402
+import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 from bench_common import COST, DT, best_time, fmt_t, loglog_slope, paper_problem, table  # noqa: E402
@@ -65,9 +68,18 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--horizons", type=int, default=25)
+    ap.add_argument("--only", choices=("scaling", "ipopt"), default=None,
+                    help="run one of the two parts")
     args = ap.parse_args()
     print(f"# bench_multidof {datetime.date.today()}  load average "
           f"{os.getloadavg()[0]:.1f}\n")
+    if args.only != "ipopt":
+        scaling(args)
+    if args.only != "scaling":
+        against_ipopt(args)
+
+
+def scaling(args: argparse.Namespace) -> None:
     rows = []
     fits = {}
     for N, k in ((6, 200), (1000, 10)):
@@ -86,8 +98,30 @@ def main() -> None:
     print(table(["N", "p (fpt iteration ∝ d^p)", "p (newton solve ∝ d^p)"],
                 [[str(N), f"{a:.2f}", f"{b:.2f}"] for N, (a, b) in fits.items()]))
     print()
+
+
+def cpu_times(s: engine.HorizonSolver, repeat: int) -> float:
+    """Best-of-``repeat`` CPU time [s] of this thread for the solver call alone, from the
+    start HorizonSolver.solve uses: the newton kernel, or IPOPT's solve (without building
+    its NLP and without the engine's re-evaluation of IPOPT's iterates afterwards)."""
+    prob = s.prob
+    best = np.inf
+    for _ in range(repeat):
+        z = prob.initial_guess(s._u_ini)
+        if s._ipopt is not None:
+            t0 = time.thread_time()
+            s._ipopt.solve(z, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th, prob.dt)
+        else:
+            t0 = time.thread_time()
+            prob._k.solve(s._code, z, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th,
+                          prob.dt, s._opts, s._hist, s._ws, s._wb, s._wm, s._info)
+        best = min(best, time.thread_time() - t0)
+    return best
+
+
+def against_ipopt(args: argparse.Namespace) -> None:
     rng = np.random.default_rng(2020)
-    ratios, rows = [], []
+    ratios, wall_ratios, rows = [], [], []
     for h in range(args.horizons):
         N = int(rng.integers(6, 31))
         plant = random_chain(rng, 2)
@@ -98,18 +132,21 @@ def main() -> None:
         sn = engine.HorizonSolver(prob, "newton", u_ini=0.5)
         si = engine.HorizonSolver(prob, "ipopt", u_ini=0.5)
         rn, ri = sn.solve(), si.solve()
-        tn = min([rn.time_s] + [sn.solve().time_s for _ in range(2)])
-        ti = min([ri.time_s] + [si.solve().time_s for _ in range(2)])
+        wn = min([rn.time_s] + [sn.solve().time_s for _ in range(args.repeat - 1)])
+        wi = min([ri.time_s] + [si.solve().time_s for _ in range(args.repeat - 1)])
+        tn, ti = cpu_times(sn, args.repeat), cpu_times(si, args.repeat)
         same = (rn.converged and ri.converged
                 and np.max(np.abs(rn.z - ri.z)) <= 1e-7 * max(1.0, np.abs(ri.z).max()))
         ratios.append(ti / tn)
+        wall_ratios.append(wi / wn)
         rows.append([str(h), str(N), f"{rn.message} ({rn.iterations})",
                      f"{ri.message} ({ri.iterations})", "yes" if same else "no", fmt_t(tn),
-                     fmt_t(ti), f"{ti / tn:.0f}"])
-    print(table(["#", "N", "newton", "ipopt", "same z", "newton", "ipopt", "ipopt/newton"],
-                rows))
-    print(f"\nmedian ipopt/newton time per horizon: {np.median(ratios):.0f}× "
-          f"(min {min(ratios):.0f}×, max {max(ratios):.0f}×)")
+                     fmt_t(ti), f"{ti / tn:.0f}", f"{wi / wn:.0f}"])
+    print(table(["#", "N", "newton", "ipopt", "same z", "newton CPU", "ipopt CPU",
+                 "ipopt/newton CPU", "ipopt/newton wall"], rows))
+    print(f"\nmedian ipopt/newton CPU time per horizon: {np.median(ratios):.1f}× "
+          f"(min {min(ratios):.1f}×, max {max(ratios):.0f}×); wall-clock "
+          f"{np.median(wall_ratios):.1f}×")
 
 
 if __name__ == "__main__":

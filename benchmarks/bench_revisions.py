@@ -4,8 +4,10 @@ Each revision is exported (``git archive``) into a temporary directory, laid out
 ``fptmpc`` package and given its own numba and kernel caches; a first process per revision
 compiles its kernels.  Then every round starts one process per revision in turn, pinned to
 the core this script runs on; each runs the 8 presets warm, best of ``--repeat`` each, and
-reports the mean over the presets.  Printed last: each revision's best round, and the median
-over the rounds of the baseline's time / the revision's time in the same round.  On a shared
+reports the mean over the presets of the wall-clock and of the CPU time of its thread (on a
+machine shared with other jobs the CPU time leaves out their time slices).  Printed last:
+each revision's best round, and the median over the rounds of the baseline's time / the
+revision's time in the same round, for both clocks.  On a shared
 VM whose speed changes by tens of percent within minutes, alternating rounds (and comparing
 within a round) is what makes two revisions comparable.  The arrays of the presets are
 compared too: a speed-up must not change them.
@@ -30,26 +32,44 @@ ROOT = Path(__file__).resolve().parents[1]
 
 CHILD = r"""
 import hashlib, json, sys, time
+src, repeat = sys.argv[1], int(sys.argv[2])
+
+
+def _elsewhere(finder):
+    # a development install's meta-path finder (from a .pth file) that maps the package
+    # to another checkout; dropped, so that the exported tree on PYTHONPATH is imported
+    if isinstance(finder, type):
+        return False
+    try:
+        spec = finder.find_spec("fptmpc", None)
+    except Exception:
+        return False
+    return spec is not None and not str(spec.origin).startswith(src)
+
+
+sys.meta_path[:] = [f for f in sys.meta_path if not _elsewhere(f)]
 import numpy as np
 from fptmpc.engine.closed_loop import run_scenario
 from fptmpc.engine.presets import PAPER_SCENARIOS, paper_scenario
 import fptmpc.engine
-src, repeat = sys.argv[1], int(sys.argv[2])
 assert fptmpc.engine.__file__.startswith(src), fptmpc.engine.__file__
-times, digest = [], hashlib.sha256()
+times, cpus, digest = [], [], hashlib.sha256()
 for name in PAPER_SCENARIOS:
     cfg = paper_scenario(name)
     res = run_scenario(cfg)
     for key in sorted(res.arrays):
         digest.update(key.encode())
         digest.update(np.ascontiguousarray(res.arrays[key]).tobytes())
-    best = float("inf")
+    best = cpu = float("inf")
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         run_scenario(cfg)
         best = min(best, time.perf_counter() - t0)
+        cpu = min(cpu, time.thread_time() - c0)
     times.append(best)
-print(json.dumps({"mean_ms": 1e3 * sum(times) / len(times), "arrays": digest.hexdigest()}))
+    cpus.append(cpu)
+print(json.dumps({"mean_ms": 1e3 * sum(times) / len(times),
+                  "cpu_ms": 1e3 * sum(cpus) / len(cpus), "arrays": digest.hexdigest()}))
 """
 
 
@@ -62,10 +82,11 @@ def export(rev: str, dest: Path) -> Path:
     with tarfile.open(archive) as tar:
         tar.extractall(tree, filter="data")
     pkg = dest / "src" / "fptmpc"
-    pkg.mkdir(parents=True)
-    (tree / "fptmpc" / "__init__.py").rename(pkg / "__init__.py")
+    pkg.parent.mkdir(parents=True)
+    (tree / "fptmpc").rename(pkg)  # fptmpc/__init__.py and the packages kept there (store, cli)
     for sub in ("engine", "studies", "analysis"):
-        (tree / sub).rename(pkg / sub)
+        if (tree / sub).is_dir():
+            (tree / sub).rename(pkg / sub)
     return dest / "src"
 
 
@@ -98,23 +119,27 @@ def main() -> None:
         print(f"load average {os.getloadavg()[0]:.2f}; core {cpu}; mean over the 8 presets "
               f"of the best of {args.repeat} [ms]")
         times: dict[str, list[float]] = {rev: [] for rev in trees}
+        cpus: dict[str, list[float]] = {rev: [] for rev in trees}
         arrays: dict[str, str] = {}
         for r in range(args.rounds):
             cells = []
             for rev, (commit, src, d) in trees.items():
                 res = run(src, d, args.repeat, cpu)
                 times[rev].append(res["mean_ms"])
+                cpus[rev].append(res["cpu_ms"])
                 arrays[rev] = res["arrays"]
-                cells.append(f"{rev} ({commit}) {res['mean_ms']:.2f}")
+                cells.append(f"{rev} ({commit}) {res['mean_ms']:.2f} (CPU {res['cpu_ms']:.2f})")
             print(f"round {r + 1}: " + ", ".join(cells))
         base = args.revisions[0]
         for rev in args.revisions:
             same = "same arrays as" if arrays[rev] == arrays[base] else "DIFFERENT arrays from"
-            paired = statistics.median(b / t for b, t in zip(times[base], times[rev],
-                                                              strict=True))
-            print(f"best {rev} ({trees[rev][0]}): {min(times[rev]):.2f} ms, "
-                  f"{min(times[base]) / min(times[rev]):.2f}x the baseline's best; median "
-                  f"of the rounds' ratios {paired:.3f}x; {same} {base}")
+            for what, series in (("wall", times), ("CPU", cpus)):
+                paired = statistics.median(b / t for b, t in zip(series[base], series[rev],
+                                                                  strict=True))
+                print(f"{what}: best {rev} ({trees[rev][0]}): {min(series[rev]):.2f} ms, "
+                      f"{min(series[base]) / min(series[rev]):.3f}x the baseline's best; "
+                      f"median of the rounds' ratios {paired:.3f}x")
+            print(f"{rev}: {same} {base}")
 
 
 if __name__ == "__main__":
