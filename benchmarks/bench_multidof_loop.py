@@ -1,7 +1,8 @@
 """Closed-loop benchmark for plants with d > 1 coordinates (engine.closed_loop_vec).
 
 Times, warm (the first run, which compiles the arm's vector kernels in this process, is
-reported apart), best of --repeat:
+reported apart), best of --repeat, by the wall clock and by the CPU time of this thread (on
+a shared machine the latter leaves out other jobs' time slices):
   * one two-link arm scenario of 10 s (examples/two_link_arm.py's: Table-1-like mismatch,
     Newton-KKT horizons, Δt = 1 ms, Δt_h = 50 ms, N = 6, eigenvalues on), split by
     simulate's timings into solver, eigenvalues, controller/plant tracking and the rest
@@ -43,12 +44,12 @@ def arm(T: float = 10.0, **changes) -> engine.ScenarioConfig:
     return engine.config_replace(engine.ScenarioConfig(), ch)
 
 
-def best(fn, repeat: int) -> float:
+def best(fn, repeat: int, clock=time.perf_counter) -> float:
     out = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        out.append(time.perf_counter() - t0)
+        out.append(clock() - t0)
     return min(out)
 
 
@@ -61,7 +62,8 @@ def main() -> None:
     paper = paper_scenario("fast-loose-sharp")
     engine.run_scenario(paper)
     print(f"d = 1 paper scenario fast-loose-sharp (10 s): "
-          f"{best(lambda: engine.run_scenario(paper), args.repeat):.3f} s")
+          f"{best(lambda: engine.run_scenario(paper), args.repeat):.3f} s (CPU "
+          f"{best(lambda: engine.run_scenario(paper), args.repeat, time.thread_time):.3f} s)")
     if args.d1_only:
         return
     for label, cfg in (("arm, newton", arm()), ("arm, fpt 100 it", arm(**{
@@ -70,6 +72,7 @@ def main() -> None:
         r = engine.run_scenario(cfg)
         first = time.perf_counter() - t0
         wall = best(lambda cfg=cfg: engine.run_scenario(cfg), args.repeat)
+        cpu = best(lambda cfg=cfg: engine.run_scenario(cfg), args.repeat, time.thread_time)
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
         engine.simulate(cfg, timings=timings)
@@ -77,7 +80,7 @@ def main() -> None:
         rest = total - sum(timings.values())
         H = r.arrays["t_horizon"].shape[0]
         print(f"{label} (10 s, {H} horizons, status {r.status}): first run {first:.1f} s, "
-              f"warm {wall:.3f} s; split of one run {total:.3f} s: solver "
+              f"warm {wall:.3f} s (CPU {cpu:.3f} s); split of one run {total:.3f} s: solver "
               f"{timings['solver']:.3f}, eigenvalues {timings['eigenvalues']:.3f}, tracking "
               f"{timings['controller']:.3f}, Python loop {rest:.3f} s "
               f"({rest / H * 1e6:.0f} us per horizon)")

@@ -6,7 +6,8 @@ before), its solve, one line-search trial (``objective``: cost and ‖g‖) and 
 Plants: the two-link arm (engine/arm.py, generated ``vderivs``) and the d = 2, 3 Duffing
 chains of tests/multidof_chain.py (hand-written); N = 6, 17, 30; Δt_h = 50 ms, the tamed
 cost, nominal 0.3 sin(5t + c), start x = nominal, u = 0.5.  Each time is the best of
---repeat runs of a loop of --loops calls (µs per call).  One thread.  Run:
+--repeat runs of a loop of --loops calls, in CPU time of this thread (µs per call; the
+Python call of a jitted function, ~0.3-1 µs, included).  One thread.  Run:
 
     python benchmarks/bench_multidof_parts.py [--repeat 5] [--loops 2000]
 """
@@ -47,10 +48,10 @@ def problem(plant: engine.Plant, N: int) -> engine.HorizonProblem:
 def per_call(fn, loops: int, repeat: int) -> float:
     best = np.inf
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         for _ in range(loops):
             fn()
-        best = min(best, (time.perf_counter() - t0) / loops)
+        best = min(best, (time.thread_time() - t0) / loops)
     return best * 1e6
 
 

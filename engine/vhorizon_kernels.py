@@ -32,10 +32,12 @@ constraint copies its values in, so no array is made per constraint); everything
 is written into the given buffers.
 """
 
+import math
+
 import numpy as np
 from numba import njit
 
-from fptmpc.engine.costs import VC_HEAD, VC_KIND, VC_M, VC_W, h_d12, h_value
+from fptmpc.engine.costs import VC_HEAD, VC_KIND, VC_M, VC_W, soft_sign
 
 # isort: split
 # >>> plant binding: generated modules replace this block
@@ -49,6 +51,58 @@ CACHE = True
 BANDWIDTH = 9 * DOF - 1
 # blocks of the cost vector: cp[VC_HEAD + slot·DOF + c] (costs.VCOST_FIELDS order)
 _AX, _ALX, _BX, _BT, _AU, _ALU, _BU = (VC_HEAD + s * DOF for s in range(7))
+
+
+@njit(cache=CACHE, nogil=True, inline="always")
+def _pw(z, a):
+    # z**a for z > 0 (h_value: z >= 0); small integer exponents (the usual α = 2, 4, 6)
+    # by products instead of libm's pow, which dominated the cost terms' time
+    if a == 2.0:
+        return z * z
+    if a == 0.0:
+        return 1.0
+    if a == 1.0:
+        return z
+    if a == 3.0:
+        return z * z * z
+    if a == 4.0:
+        z2 = z * z
+        return z2 * z2
+    if a == 6.0:
+        z2 = z * z
+        return z2 * z2 * z2
+    return z**a
+
+
+@njit(cache=CACHE, nogil=True, inline="always")
+def h_value(e, kind, A, alpha, M):
+    """costs.h_value with :func:`_pw` (the same value up to round-off)."""
+    z_true = abs(e) / A
+    if kind == 0.0:
+        return math.log1p(M * _pw(z_true, alpha))
+    return _pw(z_true, alpha)
+
+
+@njit(cache=CACHE, nogil=True, inline="always")
+def h_d12(e, kind, A, alpha, M, w):
+    """costs.h_d12 with :func:`_pw` (the same values up to round-off)."""
+    s = soft_sign(e / w)
+    z = s * e / A
+    if z <= 0.0:
+        return 0.0, 0.0
+    za2 = _pw(z, alpha - 2.0)
+    za1 = za2 * z
+    if kind == 0.0:
+        D = 1.0 + M * za1 * z
+        c1 = M * alpha / A
+        d1 = c1 * s * za1 / D
+        s2 = s * s
+        d2 = (M * alpha * (alpha - 1.0) / (A * A)) * s2 * za2 / D
+        d2 -= c1 * c1 * s2 * za1 * za1 / (D * D)
+    else:
+        d1 = (alpha / A) * s * za1
+        d2 = (alpha * (alpha - 1.0) / (A * A)) * s * s * za2
+    return d1, d2
 
 
 @njit(cache=CACHE, nogil=True, inline="always")
