@@ -23,18 +23,20 @@ def paper_problem(N: int) -> HorizonProblem:
     return HorizonProblem(model=MODEL, cost=COST, dt=DT, x_init=(0.0, 0.0), x_nominal=xn)
 
 
-def best_time(fn: Callable[[], object], repeat: int, min_time: float = 0.05) -> float:
-    """Best-of-``repeat`` seconds per call of fn; each run loops ≥ min_time seconds."""
-    t0 = time.perf_counter()
+def best_time(fn: Callable[[], object], repeat: int, min_time: float = 0.05,
+              clock: Callable[[], float] = time.perf_counter) -> float:
+    """Best-of-``repeat`` seconds per call of fn; each run loops ≥ min_time seconds of
+    ``clock`` (the wall clock; ``time.thread_time`` counts this thread's CPU time only)."""
+    t0 = clock()
     fn()
-    t1 = time.perf_counter() - t0
+    t1 = clock() - t0
     loops = max(1, math.ceil(min_time / max(t1, 1e-9)))
     best = math.inf
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = clock()
         for _ in range(loops):
             fn()
-        best = min(best, (time.perf_counter() - t0) / loops)
+        best = min(best, (clock() - t0) / loops)
     return best
 
 

@@ -7,7 +7,8 @@ kernels); d > 1 the chain of d Duffing oscillators of tests/multidof_chain.py (k
 N/m between neighbours, the Table 1 generator's m, k, l, b on every coordinate), the same
 tamed cost, x^N_c = 0.4 sin(5t + c), start at rest.  Per-iteration time of fpt (tol = 0,
 safe A_opt): (t(2k) − t(k))/k.  newton from u = 0.5 (its default tolerance 1e-10), best of
---repeat.  newton vs IPOPT: random chain parameters and nominal (tests/multidof_chain.py
+--repeat; both in CPU time of this thread (the Python call of solve included).  newton
+vs IPOPT: random chain parameters and nominal (tests/multidof_chain.py
 random_chain), N uniform in 6..30, both from the same start; the time of each is the CPU
 time of this thread for the solver call (:func:`cpu_times`; on a shared machine a wall
 clock charges the other jobs' time slices to the longer IPOPT solves) and, for
@@ -55,13 +56,15 @@ def problem(d: int, N: int) -> engine.HorizonProblem:
 def per_iteration(prob: engine.HorizonProblem, k: int, repeat: int) -> float:
     s1 = engine.HorizonSolver(prob, "fpt", iterations=k)
     s2 = engine.HorizonSolver(prob, "fpt", iterations=2 * k)
-    return (best_time(s2.solve, repeat) - best_time(s1.solve, repeat)) / k
+    return (best_time(s2.solve, repeat, clock=time.thread_time)
+            - best_time(s1.solve, repeat, clock=time.thread_time)) / k
 
 
 def newton_time(prob: engine.HorizonProblem, repeat: int) -> tuple[float, str]:
     s = engine.HorizonSolver(prob, "newton", u_ini=0.5)
     res = s.solve()
-    return best_time(s.solve, repeat), f"{res.message}, {res.iterations} it"
+    return best_time(s.solve, repeat, clock=time.thread_time), \
+        f"{res.message}, {res.iterations} it"
 
 
 def main() -> None:
