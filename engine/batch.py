@@ -1,9 +1,16 @@
 """Many scenarios at once: :func:`run_scenarios`.
 
-Every study batch runs through here.  Today each scenario runs alone
-(:func:`fptmpc.engine.closed_loop.run_scenario`); grouping scenarios of the same
-shape into SIMD lanes happens here, and never changes a scenario's bits.
+Every study batch runs through here.  Scenarios of one shape (fptmpc.engine.lanes.lane_key:
+the fpt method, the same plants, N, steps and time grid, every field outside the lanes'
+list at its default) run L at a time in one lane group (fptmpc.engine.lanes), the others
+alone (:func:`fptmpc.engine.closed_loop.run_scenario`).  Grouping never changes a
+scenario's bits: each result equals ``run_scenario(cfg)`` but for ``wall_time_s`` (a
+lane group's wall time shared equally by its scenarios).  A group that cannot run in
+lanes (a plant kernel that raises, a division the scalar kernel refuses) runs its
+scenarios alone.  ``FPTMPC_LANES=0`` turns lanes off.
 """
+
+from __future__ import annotations
 
 from collections.abc import Sequence
 
@@ -13,5 +20,31 @@ from fptmpc.engine.result import ScenarioResult
 
 
 def run_scenarios(configs: Sequence[ScenarioConfig]) -> list[ScenarioResult]:
-    """Results of ``configs`` in their order, each equal to ``run_scenario(cfg)`` bit for bit."""
-    return [run_scenario(cfg) for cfg in configs]
+    """Results of ``configs`` in their order, each equal to ``run_scenario(cfg)`` bit for bit
+    (``wall_time_s`` aside); scenarios of one lane key run in lane groups of L."""
+    from fptmpc.engine import lanes
+
+    configs = list(configs)
+    out: list[ScenarioResult | None] = [None] * len(configs)
+    groups: dict[tuple, list[int]] = {}
+    if lanes.lanes_enabled() and len(configs) > 1:
+        for i, cfg in enumerate(configs):
+            key = lanes.lane_key(cfg)
+            if key is not None:
+                groups.setdefault(key, []).append(i)
+    L = lanes.lane_count()
+    for idxs in groups.values():
+        for g in range(0, len(idxs), L):
+            chunk = idxs[g:g + L]
+            if len(chunk) < 2:
+                continue
+            try:
+                results = lanes.run_lane_group([configs[i] for i in chunk], L)
+            except Exception:  # noqa: BLE001 - the scenarios then run alone
+                continue
+            for i, res in zip(chunk, results, strict=True):
+                out[i] = res
+    for i, cfg in enumerate(configs):
+        if out[i] is None:
+            out[i] = run_scenario(cfg)
+    return out  # type: ignore[return-value]
