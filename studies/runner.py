@@ -101,8 +101,50 @@ def _ensure_warm(cfg: ScenarioConfig, fn: Callable[[ScenarioConfig], ScenarioRes
     except ValueError:  # e.g. a plant kind this process does not know: the scenario's own
         return 0.0      # run records the reason; a warm-up never takes the batch down
     _guarded(fn, warm_cfg)
+    if _lanes_for(fn):  # the lanes kernels of these plants too (fptmpc.engine.lanes)
+        from fptmpc.engine import lanes
+        from fptmpc.engine.batch import run_scenarios
+
+        if lanes.lane_key(warm_cfg) is not None:
+            run_scenarios([warm_cfg, warm_cfg])
     _WARMED.add(key)
     return time.perf_counter() - t0
+
+
+def _lanes_for(fn: Callable[[ScenarioConfig], ScenarioResult]) -> bool:
+    """Whether a batch run by ``fn`` goes through lane groups: ``fn`` is the engine's
+    run_scenario (a custom run function runs scenario by scenario) and lanes are on."""
+    from fptmpc.engine import lanes
+    from fptmpc.engine.closed_loop import run_scenario
+
+    return fn is run_scenario and lanes.lanes_enabled()
+
+
+def _execute(items: list[tuple[int, ScenarioConfig]],
+             fn: Callable[[ScenarioConfig], ScenarioResult]
+             ) -> list[tuple[int, ScenarioResult, float]]:
+    """Run a batch's ``(index, cfg)`` items; rows ``(index, result, wall_time_s)`` in their
+    order.  With the engine's run_scenario the whole batch goes through
+    :func:`fptmpc.engine.batch.run_scenarios` (scenarios of one shape in SIMD lanes, bit
+    for bit as alone), and a row's wall time is its result's ``wall_time_s``: a lane group's
+    wall time divided equally among its scenarios.  Otherwise each item runs alone under
+    ``fn``, timed around the call."""
+    if _lanes_for(fn) and len(items) > 1:
+        from fptmpc.engine.batch import run_scenarios
+
+        try:
+            results = run_scenarios([cfg for _, cfg in items])
+        except Exception:  # noqa: BLE001 - never expected; the items then run one by one
+            results = None
+        if results is not None:
+            return [(idx, res, float(res.metrics.get("wall_time_s", math.nan)))
+                    for (idx, _), res in zip(items, results, strict=True)]
+    rows = []
+    for idx, cfg in items:
+        t0 = time.perf_counter()
+        res = _guarded(fn, cfg)
+        rows.append((idx, res, time.perf_counter() - t0))
+    return rows
 
 
 def run_batch(items: list[tuple[int, ScenarioConfig]],
@@ -127,14 +169,10 @@ def run_batch(items: list[tuple[int, ScenarioConfig]],
     fn = run_fn or _default_run_fn()
     with registry.scope(plants):
         warm = sum(_ensure_warm(cfg, fn) for _, cfg in items)
-        rows = []
-        for idx, cfg in items:
-            t0 = time.perf_counter()
-            res = _guarded(fn, cfg)
-            wall = time.perf_counter() - t0
-            if store is not None:
-                res = reduce_result(res, cfg, store)
-            rows.append((idx, res, wall))
+        rows = _execute(items, fn)
+        if store is not None:
+            rows = [(idx, reduce_result(res, cfg, store), wall)
+                    for (idx, res, wall), (_, cfg) in zip(rows, items, strict=True)]
     return rows, warm, os.getpid()
 
 
