@@ -6,7 +6,8 @@ scenarios in lane groups, against the scalar kernels in the same process.
    (fptmpc.engine.random_horizons), solved by the scalar ``solve`` kernel one by one and
    by ``lanes_kernels.lane_fpt`` L at a time; every lane checked bit for bit (z, ‖∇Φ‖
    history, status, iterations) against the scalar solve; ns per horizon-iteration
-   (100 iterations each), best of ``--repeat`` rounds, alternating scalar and lanes.
+   (100 iterations each), best of ``--repeat`` rounds, alternating scalar and lanes;
+   times are the thread's CPU time (``time.thread_time``), not wall time.
 2. Scenarios: the 8 paper presets by ``run_scenario`` one by one and by
    ``run_scenarios`` (lane groups of L), alternating, best of ``--repeat``; scenarios/s.
 3. The assembly of ``lane_fpt`` (``inspect_asm``, needs a fresh compile: ``--asm`` uses
@@ -96,7 +97,7 @@ class Lanes:
             xs[1] = [p.x2 for p in ps]
             xn = np.ascontiguousarray(np.stack([p.x_nominal for p in ps], axis=1))
             cp = np.ascontiguousarray(np.stack([p._cp for p in ps], axis=1))
-            th = np.ascontiguousarray(np.stack([p._th for p in ps]))
+            th = np.ascontiguousarray(np.stack([p._th for p in ps], axis=1))
             dt = np.array([p.dt for p in ps])
             self.groups.append((z0, xs, xn, cp, th, dt))
         f = np.full
@@ -139,9 +140,11 @@ def same_result(a, b) -> bool:
 
 
 def timed(fn) -> float:
-    t0 = time.perf_counter()
+    """CPU seconds of this thread in ``fn()`` (the machine is shared: wall time would count
+    the run-queue waits of other processes)."""
+    t0 = time.thread_time()
     fn()
-    return time.perf_counter() - t0
+    return time.thread_time() - t0
 
 
 def horizon_part(probs: list[HorizonProblem], label: str, lane_list: list[int],

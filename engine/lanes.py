@@ -64,9 +64,14 @@ _MODULES: dict[tuple, ModuleType | None] = {}
 
 
 def lanes_enabled() -> bool:
-    """False when ``FPTMPC_LANES`` is 0/off/no/false (every scenario then runs alone)."""
-    return os.environ.get("FPTMPC_LANES", "").strip().lower() not in ("0", "off", "no",
-                                                                        "false")
+    """False when ``FPTMPC_LANES`` is 0/off/no/false (every scenario then runs alone), and
+    where numba uses Intel's SVML: its vector tanh and pow are not libm's, so packed lanes
+    could differ from the scalar kernels."""
+    if os.environ.get("FPTMPC_LANES", "").strip().lower() in ("0", "off", "no", "false"):
+        return False
+    from numba.core import config
+
+    return not config.USING_SVML
 
 
 def lane_count() -> int:
@@ -208,7 +213,7 @@ def solve_lanes(problems: Sequence[Any], iterations: int = 100, A_opt: float | s
     xs[1] = [p.x2 for p in problems]
     xn = np.ascontiguousarray(np.stack([p.x_nominal for p in problems], axis=1))
     cp = np.ascontiguousarray(np.stack([p._cp for p in problems], axis=1))
-    th = np.ascontiguousarray(np.stack([p._th for p in problems], axis=0))
+    th = np.ascontiguousarray(np.stack([p._th for p in problems], axis=1))
     dt = np.array([p.dt for p in problems], dtype=np.float64)
     xi, dphi = phi_fixed_point(phi, phi_gain)
     full = np.full
@@ -298,7 +303,8 @@ def run_lane_group(configs: Sequence[ScenarioConfig], lanes: int | None = None) 
     codes = np.empty(L, dtype=np.int64)
     err = np.zeros(1, dtype=np.int64)
     with slp_vectorize():
-        mod.run_lanes(tuple(i.scalars for i in inputs), lopts, cpl, cps, g_ths, a_ths, e_ths,
+        mod.run_lanes(tuple(i.scalars for i in inputs), lopts, cpl, cps,
+                      np.ascontiguousarray(g_ths.T), g_ths, a_ths, e_ths,
                       params, xnl, xn_hs, tuple(i.out for i in inputs), metrics, infos, codes,
                       err)
     if err[0]:

@@ -28,7 +28,6 @@ import math
 import numpy as np
 from numba import njit
 
-from fptmpc.engine.costs import h_d12
 from fptmpc.engine.linalg import norm2
 from fptmpc.engine.loop_common import finite_all, loop_metrics, shift_iterate_into
 from fptmpc.engine.phi import phi_value
@@ -123,19 +122,21 @@ def lane_matvec(band, v, out):
 def lane_power_steps(band, v, w, steps, alive, lam, nw):
     """linalg.power_steps per lane: ``steps`` steps from the unit vectors v; lam[l]
     receives ‖J v‖² of lane l's last step, 0 where a J v vanished (that lane's v then
-    stays).  Only lanes with alive[l] move; alive, lam, v, w, nw modified in place."""
+    stays).  Only lanes with alive[l] > 0 move (masks are floats, 1.0 or 0.0, so that the
+    selects pack); alive, lam, v, w, nw modified in place."""
     n = v.shape[0]
     for _ in range(steps):
         lane_matvec(band, v, w)
         lane_norm(w, nw)
         for l in range(L):
-            pa = alive[l]
+            pa = alive[l] > 0.0
             zero = nw[l] == 0.0
             lam[l] = (0.0 if zero else nw[l] * nw[l]) if pa else lam[l]
-            alive[l] = pa and not zero
+            alive[l] = 1.0 if (pa and not zero) else 0.0
         for i in range(n):
             for l in range(L):
-                v[i, l] = w[i, l] / nw[l] if alive[l] else v[i, l]
+                q = w[i, l] / nw[l]
+                v[i, l] = q if alive[l] > 0.0 else v[i, l]
 
 
 @njit(**_JIT)
@@ -143,7 +144,7 @@ def lane_evaluate(z, xs, xn, cp, th, dt, grad, band, want_band):
     """∇Φ into grad (3n, L) and, if want_band, J into band (9, 3n, L) of L horizons at z
     (3n, L): horizon_kernels.evaluate per lane (want_phi off).  xs (n+2, L): rows 0, 1
     hold each lane's x_1, x_2 (the caller's), rows 2.. receive z's x entries; xn (n, L)
-    nominal; cp (N_COST, L) costs; th (L, n_theta) plant parameters; dt (L,) grid steps."""
+    nominal; cp (N_COST, L) costs; th (n_theta, L) plant parameters; dt (L,) grid steps."""
     n = xn.shape[0]
     n3 = 3 * n
     for i in range(n3):
@@ -174,7 +175,7 @@ def lane_evaluate(z, xs, xn, cp, th, dt, grad, band, want_band):
             dt2 = dtl * dtl
             v = (xb - xa) / dtl
         for l in range(L):
-            f, fx, fv, fu, fxx, fxv, fxu, fvv, fvu, fuu = derivs(xa, v, u, th[l])
+            f, fx, fv, fu, fxx, fxv, fxu, fvv, fvu, fuu = derivs(xa, v, u, th[:, l])
         for l in range(L):
             g = dt2 * f - (xc - 2.0 * xb + xa)
             ga = dt2 * fx - dtl * fv - 1.0
@@ -218,12 +219,62 @@ def lane_evaluate(z, xs, xn, cp, th, dt, grad, band, want_band):
                     band[iu - ib, ib, l] += s * h_bu
             for l in range(L):
                 band[0, iu, l] += s * fuu
+        # costs.h_d12 of the tracking (q) and effort (u) terms, per lane: its operations
+        # in its order, its branches as selects; tanh and pow stay one call per lane
         for l in range(L):
             wq = cp[C_B_X, l] + (cp[C_B_TERMINAL, l] if last else 0.0)
-            hq1, hq2 = h_d12(xn[k, l] - xc, cp[C_KIND, l], cp[C_A_X, l], cp[C_ALPHA_X, l],
-                             cp[C_M, l], cp[C_W, l])
-            hu1, hu2 = h_d12(u, cp[C_KIND, l], cp[C_A_U, l], cp[C_ALPHA_U, l], cp[C_M, l],
-                             cp[C_W, l])
+            kind = cp[C_KIND, l]
+            M = cp[C_M, l]
+            w = cp[C_W, l]
+            eq = xn[k, l] - xc
+            xq = eq / w
+            xu = u / w
+        for l in range(L):
+            tq = math.tanh(xq) if not (xq >= 22.0 or xq <= -22.0) else 0.0
+        for l in range(L):
+            tu = math.tanh(xu) if not (xu >= 22.0 or xu <= -22.0) else 0.0
+        for l in range(L):
+            sq = 1.0 if xq >= 22.0 else (-1.0 if xq <= -22.0 else tq)
+            su = 1.0 if xu >= 22.0 else (-1.0 if xu <= -22.0 else tu)
+            Aq = cp[C_A_X, l]
+            aq = cp[C_ALPHA_X, l]
+            Au = cp[C_A_U, l]
+            au = cp[C_ALPHA_U, l]
+            zq = sq * eq / Aq
+            zu = su * u / Au
+            pq = aq - 2.0
+            pu = au - 2.0
+            offq = zq <= 0.0
+            offu = zu <= 0.0
+        for l in range(L):
+            powq = zq ** pq if not (offq or pq == 0.0 or pq == 1.0) else 1.0
+        for l in range(L):
+            powu = zu ** pu if not (offu or pu == 0.0 or pu == 1.0) else 1.0
+        for l in range(L):
+            za2q = 1.0 if pq == 0.0 else (zq if pq == 1.0 else powq)
+            za1q = za2q * zq
+            Dq = 1.0 + M * za1q * zq
+            c1q = M * aq / Aq
+            s2q = sq * sq
+            t1q = c1q * sq * za1q / Dq
+            t2q = (M * aq * (aq - 1.0) / (Aq * Aq)) * s2q * za2q / Dq
+            t2q = t2q - c1q * c1q * s2q * za1q * za1q / (Dq * Dq)
+            p1q = (aq / Aq) * sq * za1q
+            p2q = (aq * (aq - 1.0) / (Aq * Aq)) * sq * sq * za2q
+            hq1 = 0.0 if offq else (t1q if kind == 0.0 else p1q)
+            hq2 = 0.0 if offq else (t2q if kind == 0.0 else p2q)
+            za2u = 1.0 if pu == 0.0 else (zu if pu == 1.0 else powu)
+            za1u = za2u * zu
+            Du = 1.0 + M * za1u * zu
+            c1u = M * au / Au
+            s2u = su * su
+            t1u = c1u * su * za1u / Du
+            t2u = (M * au * (au - 1.0) / (Au * Au)) * s2u * za2u / Du
+            t2u = t2u - c1u * c1u * s2u * za1u * za1u / (Du * Du)
+            p1u = (au / Au) * su * za1u
+            p2u = (au * (au - 1.0) / (Au * Au)) * su * su * za2u
+            hu1 = 0.0 if offu else (t1u if kind == 0.0 else p1u)
+            hu2 = 0.0 if offu else (t2u if kind == 0.0 else p2u)
         for l in range(L):
             grad[ic, l] -= wq * hq1
             grad[iu, l] += cp[C_B_U, l] * hu1
@@ -238,7 +289,7 @@ def lane_safe_lambda(z, xs, xn, cp, th, dt, band, gn, hv, hn, pkind, gain, xi, k
                      live, pv, work, zt, gt, bt, lam, srch, nv, tn, err):
     """solver_kernels.safe_lambda at the first iteration, per lane: λ_max(JᵀJ) from 60
     cold power steps, doubled while the first step would raise ‖∇Φ‖ (at most 60 times).
-    Lanes search only while live[l]; lam (L,) receives every lane's λ.  Modified in
+    Lanes search only while live[l] > 0; lam (L,) receives every lane's λ.  Modified in
     place: pv, work, zt, gt, bt, lam, srch, nv, tn, err."""
     n3 = z.shape[0]
     eflag = np.zeros(L, dtype=np.bool_)
@@ -248,13 +299,13 @@ def lane_safe_lambda(z, xs, xn, cp, th, dt, band, gn, hv, hn, pkind, gain, xi, k
             pv[i, l] = start
     lane_norm(pv, nv)
     for l in range(L):
-        eflag[l] = live[l] and nv[l] == 0.0
+        eflag[l] = live[l] > 0.0 and nv[l] == 0.0
     _raise_if(eflag, err)
     for i in range(n3):
         for l in range(L):
             pv[i, l] = pv[i, l] / nv[l]
     for l in range(L):
-        srch[l] = True
+        srch[l] = 1.0
         lam[l] = 0.0
     lane_power_steps(band, pv, work, 60, srch, lam, nv)
     for l in range(L):
@@ -263,12 +314,12 @@ def lane_safe_lambda(z, xs, xn, cp, th, dt, band, gn, hv, hn, pkind, gain, xi, k
     for _ in range(60):
         anyl = False
         for j in range(L):
-            anyl = anyl or srch[j]
+            anyl = anyl or srch[j] > 0.0
         if not anyl:
             break
         for l in range(L):
             den = dphi[l] * lam_l
-            eflag[l] = srch[l] and den == 0.0
+            eflag[l] = srch[l] > 0.0 and den == 0.0
             A = -kappa[l] / den
             step = (phi_value(pkind[l], gain[l], A * hn[l] + xi[l]) - xi[l]) / hn[l]
         _raise_if(eflag, err)
@@ -278,9 +329,9 @@ def lane_safe_lambda(z, xs, xn, cp, th, dt, band, gn, hv, hn, pkind, gain, xi, k
         lane_evaluate(zt, xs, xn, cp, th, dt, gt, bt, False)
         lane_norm(gt, tn)
         for l in range(L):
-            more = srch[l] and not (tn[l] <= gn[l])
+            more = srch[l] > 0.0 and not (tn[l] <= gn[l])
             lam_l = lam_l * 2.0 if more else lam_l
-            srch[l] = more
+            srch[l] = 1.0 if more else 0.0
     for l in range(L):
         lam[l] = lam_l
 
@@ -300,22 +351,22 @@ def lane_fpt(z, xs, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, d
     grad, hv, work, pv, zt, gt = ws[0], ws[1], ws[2], ws[3], ws[4], ws[5]
     band, bt = wb[0], wb[1]
     gn, hn, nv, nw, lamv, tn = wl[0], wl[1], wl[2], wl[3], wl[4], wl[5]
-    live = np.empty(L, dtype=np.bool_)
+    live = np.empty(L)  # masks: 1.0 or 0.0
     eflag = np.zeros(L, dtype=np.bool_)
-    alive = np.empty(L, dtype=np.bool_)
-    srch = np.empty(L, dtype=np.bool_)
+    alive = np.empty(L)
+    srch = np.empty(L)
     for i in range(hist.shape[0]):
         for l in range(L):
             hist[i, l] = np.nan if act[l] else hist[i, l]
     for l in range(L):
         A = A_opt[l]
         lam_seen = 0.0
-        live[l] = act[l]
+        live[l] = 1.0 if act[l] else 0.0
     for it in range(iters + 1):
         lane_evaluate(z, xs, xn, cp, th, dt, grad, band, it < iters)
         lane_norm(grad, gn)
         for l in range(L):
-            lv = live[l]
+            lv = live[l] > 0.0
             g = gn[l]
             hist[it, l] = g if lv else hist[it, l]
             bad = not math.isfinite(g)
@@ -323,19 +374,19 @@ def lane_fpt(z, xs, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, d
             status[l] = (STATUS_NONFINITE if bad else STATUS_CONVERGED) if stop else status[l]
             its[l] = it if stop else its[l]
             A_out[l] = A if stop else A_out[l]
-            live[l] = lv and not stop
+            live[l] = 1.0 if (lv and not stop) else 0.0
         if it == iters:
             break
         anyl = False
         for j in range(L):
-            anyl = anyl or live[j]
+            anyl = anyl or live[j] > 0.0
         if not anyl:
             return
         warm = safe and it > 0
         if warm:
             lane_norm(pv, nv)
             for l in range(L):
-                eflag[l] = live[l] and nv[l] == 0.0
+                eflag[l] = live[l] > 0.0 and nv[l] == 0.0
             _raise_if(eflag, err)
             for i in range(n3):
                 for l in range(L):
@@ -346,25 +397,26 @@ def lane_fpt(z, xs, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, d
             lane_matvec(band, grad, hv)
         lane_norm(hv, hn)
         for l in range(L):
-            lv = live[l]
+            lv = live[l] > 0.0
             stop = lv and hn[l] == 0.0
             status[l] = STATUS_STATIONARY if stop else status[l]
             its[l] = it if stop else its[l]
             A_out[l] = A if stop else A_out[l]
-            live[l] = lv and not stop
+            live[l] = 1.0 if (lv and not stop) else 0.0
         if warm:
             lane_norm(work, nw)
             for l in range(L):
-                alive[l] = nw[l] != 0.0
+                alive[l] = 1.0 if nw[l] != 0.0 else 0.0
                 lamv[l] = 0.0
             for i in range(n3):
                 for l in range(L):
-                    pv[i, l] = work[i, l] / nw[l] if alive[l] else pv[i, l]
+                    q = work[i, l] / nw[l]
+                    pv[i, l] = q if alive[l] > 0.0 else pv[i, l]
             lane_power_steps(band, pv, work, 2, alive, lamv, nw)
             for l in range(L):
                 lam_seen = max(lam_seen, lamv[l], 1e-300)
                 den = dphi[l] * lam_seen
-                eflag[l] = live[l] and den == 0.0
+                eflag[l] = live[l] > 0.0 and den == 0.0
                 A = -kappa[l] / den
             _raise_if(eflag, err)
         elif safe:
@@ -373,16 +425,17 @@ def lane_fpt(z, xs, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, d
             for l in range(L):
                 lam_seen = lamv[l]
                 den = dphi[l] * lam_seen
-                eflag[l] = live[l] and den == 0.0
+                eflag[l] = live[l] > 0.0 and den == 0.0
                 A = -kappa[l] / den
             _raise_if(eflag, err)
         for l in range(L):
             step = (phi_value(pkind[l], gain[l], A * hn[l] + xi[l]) - xi[l]) / hn[l]
         for i in range(n3):
             for l in range(L):
-                z[i, l] = z[i, l] + step * hv[i, l] if live[l] else z[i, l]
+                zn = z[i, l] + step * hv[i, l]
+                z[i, l] = zn if live[l] > 0.0 else z[i, l]
     for l in range(L):
-        lv = live[l]
+        lv = live[l] > 0.0
         status[l] = STATUS_MAX_ITER if lv else status[l]
         its[l] = iters if lv else its[l]
         A_out[l] = A if lv else A_out[l]
@@ -396,7 +449,7 @@ def lane_workspace(n3, K):
 
 
 @njit(**_JIT)
-def run_lanes(scs, lopts, cpl, cps, g_ths, a_ths, e_ths, params, xnl, xn_hs, ress,
+def run_lanes(scs, lopts, cpl, cps, g_thl, g_ths, a_ths, e_ths, params, xnl, xn_hs, ress,
               metrics, infos, codes, err):
     """L closed-loop scenarios of one shape in lockstep: loop_kernels._loop per lane, every
     horizon's fpt solve laned (lane_fpt), everything else (start, plan record, residual,
@@ -404,7 +457,8 @@ def run_lanes(scs, lopts, cpl, cps, g_ths, a_ths, e_ths, params, xnl, xn_hs, res
 
     scs : tuple of L LoopScalars (shared: method fpt, dt_h, n_steps, N, spi, n_int,
     want_eig; per lane: warm, bound, accel_mode, q0, v0); lopts (N_LOPTS, L) per-lane fpt
-    options (rows LO_*); cpl (N_COST, L) and cps (L, N_COST) costs; g_ths, a_ths, e_ths
+    options (rows LO_*); cpl (N_COST, L) and cps (L, N_COST) costs; g_thl (n_theta, L)
+    the generator's parameters lane last; g_ths, a_ths, e_ths
     (L, n_theta) plant parameters; params (L, N_PARAMS) controller parameters; xnl
     (H, n, L) and xn_hs (L, H, n) nominal at each horizon's grid; ress : tuple of L
     ResultArrays (NaN-initialised, filled in place); metrics (L, N_METRICS); infos (L, 2);
@@ -470,7 +524,7 @@ def run_lanes(scs, lopts, cpl, cps, g_ths, a_ths, e_ths, params, xnl, xn_hs, res
                     z[3 * k, j] = xnl[h, k, j]
                     z[3 * k + 1, j] = u_ini[j]
                     z[3 * k + 2, j] = 0.0
-        lane_fpt(z, xs, xnl[h], cpl, g_ths, dt, iters, tol, pkind, gain, xi, A_opt, kappa,
+        lane_fpt(z, xs, xnl[h], cpl, g_thl, dt, iters, tol, pkind, gain, xi, A_opt, kappa,
                  dphi, safe, run, hist, status, its, A_out, ws, wb, wl, err)
         if err[0] != 0:
             return
