@@ -75,8 +75,8 @@ def lanes_enabled() -> bool:
 
 
 def lane_count() -> int:
-    """Lanes per group L: ``FPTMPC_LANES`` if it is 2, 4 or 8, else 8 (measured best on
-    AVX2; benchmarks/RESULTS.md, "Scenarios in SIMD lanes")."""
+    """Lanes per group L: ``FPTMPC_LANES`` if it is 2, 4 or 8, else 4 (the machine's
+    choice, :func:`_machine_lanes`)."""
     value = os.environ.get("FPTMPC_LANES", "").strip()
     if value in ("2", "4", "8"):
         return int(value)
@@ -84,11 +84,11 @@ def lane_count() -> int:
 
 
 def _machine_lanes() -> int:
-    """8: on the AVX2 development machine (4 doubles per ymm register) two registers per
-    operation beat one (more independent work while a division or a libm call is in
-    flight): 1.43× the scalar iteration at L = 8 against 1.36× at L = 4
-    (benchmarks/RESULTS.md)."""
-    return 8
+    """4, one AVX2 register of doubles per operation: on the development machine L = 8
+    was only a little faster (1.43× the scalar iteration against 1.36×, 1.16× against
+    1.13× per paper scenario) and its kernels take twice as long to compile (69 s of CPU
+    against 32 s; benchmarks/RESULTS.md, "Scenarios in SIMD lanes")."""
+    return 4
 
 
 def _matches(path: str, patterns: Sequence[str]) -> bool:
