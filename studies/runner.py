@@ -107,15 +107,45 @@ def _ensure_warm(cfg: ScenarioConfig, fn: Callable[[ScenarioConfig], ScenarioRes
     except ValueError:  # e.g. a plant kind this process does not know: the scenario's own
         return 0.0      # run records the reason; a warm-up never takes the batch down
     _guarded(fn, warm_cfg)
+    from fptmpc.engine import lanes
+
+    if _lanes_for(fn) and lanes.lanes_enabled():  # the lanes kernels of these plants too
+        from fptmpc.engine.batch import run_scenarios
+
+        if lanes.lane_key(warm_cfg) is not None:
+            run_scenarios([warm_cfg, warm_cfg])
     _WARMED.add(key)
     return time.perf_counter() - t0
+
+
+def _lanes_for(fn: Callable[[ScenarioConfig], ScenarioResult]) -> bool:
+    """Whether a batch run by ``fn`` goes through :func:`fptmpc.engine.batch.run_scenarios`
+    (lane groups where lanes are on): ``fn`` is the engine's run_scenario (a custom run
+    function runs scenario by scenario)."""
+    from fptmpc.engine.closed_loop import run_scenario
+
+    return fn is run_scenario
 
 
 def _execute(items: list[tuple[int, ScenarioConfig]],
              fn: Callable[[ScenarioConfig], ScenarioResult]
              ) -> list[tuple[int, ScenarioResult, float]]:
-    """Run every ``(index, cfg)`` item with ``fn``: ``(index, result, wall_s)`` in item
-    order; a scenario that raises becomes a ``failed`` result (:func:`_guarded`)."""
+    """Run a batch's ``(index, cfg)`` items; rows ``(index, result, wall_time_s)`` in their
+    order.  With the engine's run_scenario the whole batch goes through
+    :func:`fptmpc.engine.batch.run_scenarios` (scenarios of one shape in SIMD lanes, bit
+    for bit as alone), and a row's wall time is its result's ``wall_time_s``: a lane group's
+    wall time divided equally among its scenarios.  Otherwise each item runs alone under
+    ``fn``, timed around the call."""
+    if _lanes_for(fn):
+        from fptmpc.engine.batch import run_scenarios
+
+        try:
+            results = run_scenarios([cfg for _, cfg in items])
+        except Exception:  # noqa: BLE001 - never expected; the items then run one by one
+            results = None
+        if results is not None:
+            return [(idx, res, float(res.metrics.get("wall_time_s", math.nan)))
+                    for (idx, _), res in zip(items, results, strict=True)]
     rows = []
     for idx, cfg in items:
         t0 = time.perf_counter()
