@@ -657,6 +657,10 @@ def run_study(scenarios: list[ScenarioSpec], store: StudyStore, client: Client |
     (used by tests to disturb a run).  Returns a :class:`RunReport`.
     """
     t_start = time.perf_counter()
+    for k, s in enumerate(scenarios):  # rows are addressed by position: a reordered list
+        if s.index != k:               # would write results into other scenarios' rows
+            raise ValueError(f"scenarios: entry {k} is row {s.index} of its study; pass the "
+                             "study's scenarios in row order (study.expand())")
     todo = deque(store.pending())
     report = RunReport(total=len(scenarios), skipped=len(scenarios) - len(todo))
     sizer = _Sizer(target_task_s, batch_size)

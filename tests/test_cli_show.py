@@ -49,14 +49,17 @@ def test_show_on_each_shipped_study(path, capsys):
     assert [c["name"] for c in o["configs"]] == [s.name for s in sc[:3 * study.repeats:
                                                                    study.repeats]]
     e = o["estimate"]
-    assert not e["sampled"] and e["workers"] == 3
+    # above EXACT_LIMIT configurations the estimate evaluates an even sample of them
+    exact = len(sc) // study.repeats <= EXACT_LIMIT
+    assert e["sampled"] == (not exact) and e["workers"] == 3
     compute = sum(cost_units(s.config) for s in sc) * SECONDS_PER_UNIT
-    assert e["compute_s"] == pytest.approx(compute, rel=1e-9)
+    assert e["compute_s"] == pytest.approx(compute, rel=1e-9 if exact else 0.05)
     overhead = RUN_START_S + len(sc) * SCENARIO_OVERHEAD_S
     assert e["overhead_s"] == pytest.approx(overhead, rel=1e-9)
     assert e["wall_s"] == pytest.approx(compute / 3 + overhead, rel=1e-9)
     assert e["compile_s"] == COMPILE_S * e["kernel_sets"] > 0
-    assert e["file_bytes"] == sum(estimate_scenario_bytes(s.config, study.store) for s in sc)
+    size = sum(estimate_scenario_bytes(s.config, study.store) for s in sc)
+    assert e["file_bytes"] == pytest.approx(size, rel=0 if exact else 0.05)
     # the text form says the same things
     rc, text, _ = show(capsys, str(path))
     assert rc == 0

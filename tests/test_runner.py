@@ -253,3 +253,17 @@ def test_a_worker_is_left_out_only_for_another_fptmpc():
     assert why == ("worker tcp://b:2 cannot import fptmpc (ModuleNotFoundError(\"No module "
                    "named 'fptmpc'\")) and the client runs fptmpc 0.2.0 (source abc); install "
                    "the client's fptmpc on every worker machine and restart the workers")
+
+
+def test_scenarios_out_of_row_order_are_refused_before_any_work(tmp_path):
+    """Rows are addressed by position: a reordered scenario list would store results in
+    other scenarios' rows, so run_study refuses it with one line naming the argument."""
+    from fptmpc.studies.runner import InProcess
+
+    study = parse_study('[study]\nname = "order"\n[base]\nT = 0.1\n'
+                        '[grid]\n"controller.A" = [-3.0, -0.3]\n', source="order.toml")
+    sc = study.expand()
+    with StudyStore.open(tmp_path / "order.h5", study, sc) as store:
+        with pytest.raises(ValueError, match=r"^scenarios: entry 0 is row 1"):
+            run_study(sc[::-1], store, InProcess(), progress_every_s=1e9)
+        assert list(store.pending()) == [0, 1]  # nothing ran
