@@ -346,8 +346,8 @@ def add_robustness_parser(subparsers: argparse._SubParsersAction
     p = subparsers.add_parser(
         "robustness", help="metric quantiles and divergence rates per group of an axis",
         description="Per value of --by (default: the whole study): scenario counts, the "
-                    "fractions diverged and failed with Wilson 95 %% intervals, and the "
-                    "5/25/50/75/95 %% quantiles of each metric over the ok scenarios. "
+                    "fractions diverged and failed with Wilson 95 % intervals, and the "
+                    "5/25/50/75/95 % quantiles of each metric over the ok scenarios. "
                     "Without -o a Markdown table goes to stdout; with -o DIR "
                     "robustness.csv, robustness.md, ECDF and metric-vs-sampled-field "
                     "figures are written.")
