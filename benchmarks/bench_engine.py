@@ -92,8 +92,8 @@ class KernelRun:
     def __call__(self) -> tuple[int, int]:
         s = self.solver
         np.copyto(s._z, self.z0)
-        return s.prob._k.solve(s._code, s._z, *self.args, s._opts, s._hist, s._ws, s._wb,
-                               s._wm, s._info)
+        return s._sk.solve(s._code, s._z, *self.args, s._opts, s._hist, s._ws, s._wb,
+                           s._wm, s._info)
 
     def is_minimum(self) -> bool:
         n = self.prob.n

@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 import time
 import traceback
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -39,7 +39,6 @@ from fptmpc.engine.adaptive import ACCEL_MODEL, ACCEL_SECOND_DIFFERENCE, control
 from fptmpc.engine.config import (
     NominalConfig,
     ScenarioConfig,
-    config_replace,
     plant_coordinates,
 )
 from fptmpc.engine.costs import cost_from_config
@@ -219,7 +218,8 @@ def run_scenario(cfg: ScenarioConfig) -> ScenarioResult:
         return _run_python_loop(cfg, t0)
     try:
         inp = loop_inputs(cfg)
-        kern = loop_kernels(inp.gen.derivs, inp.approx.derivs, inp.exact.derivs)
+        kern = loop_kernels(inp.gen.derivs, inp.approx.derivs, inp.exact.derivs,
+                            *kernel_variant_of(cfg))
         a = inp.arrays
         n3 = 3 * (cfg.N - 2)
         z_hist = np.full((inp.xn_h.shape[0], n3), np.nan) if (cfg.eigenvalues and
@@ -245,62 +245,44 @@ def run_scenario(cfg: ScenarioConfig) -> ScenarioResult:
 @dataclass
 class KernelReport:
     """What :func:`compile_kernels` did: seconds spent, kernels compiled (cache misses) and
-    kernels loaded from the on-disk cache (hits)."""
+    kernels loaded from the on-disk cache (hits), and the parts
+    (fptmpc.engine.prepare.PartReport) in the order they ran."""
 
     seconds: float
     compiled: int
     loaded: int
+    parts: list = field(default_factory=list)
+
+
+def kernel_variant_of(cfg: ScenarioConfig) -> tuple[tuple[str, ...], bool]:
+    """(methods, certificate) the scenario's kernels compile (fptmpc.engine.kernels.
+    kernel_variant): its own solver method only, the certificate only if it asks for one."""
+    return (cfg.solver.method,), bool(cfg.solver.certificate)
 
 
 def kernel_key(cfg: ScenarioConfig) -> tuple:
     """Scenarios with the same key run the same compiled scenario kernel (one per triple of
-    plant derivs; solver method and options are runtime arguments)."""
-    return tuple((pc.kind, pc.f) for pc in (cfg.generator, cfg.approximate, cfg.exact))
+    plant derivs, solver method and certificate on/off; the other solver options are
+    runtime arguments)."""
+    return tuple((pc.kind, pc.f) for pc in (cfg.generator, cfg.approximate, cfg.exact)) + \
+        kernel_variant_of(cfg)
 
 
-def _stats(module) -> tuple[int, int]:
-    hits = misses = 0
-    for name in dir(module):
-        obj = getattr(module, name)
-        st = getattr(obj, "stats", None)
-        if st is not None and hasattr(st, "cache_hits") and \
-                getattr(obj, "__module__", "") == module.__name__:
-            hits += sum(st.cache_hits.values())
-            misses += sum(st.cache_misses.values())
-    return hits, misses
-
-
-def compile_kernels(configs) -> KernelReport:
+def compile_kernels(configs, notify=None) -> KernelReport:
     """Compile, or load from the on-disk cache, every kernel the scenarios ``configs`` need,
-    by running a two-horizon copy of one scenario per :func:`kernel_key`.  Cheap when the
-    cache is warm (a fresh process then loads instead of compiling)."""
-    t0 = time.perf_counter()
-    seen: dict[tuple, ScenarioConfig] = {}
-    for cfg in configs:
-        seen.setdefault(kernel_key(cfg), cfg)
-    hits = misses = 0
-    for cfg in seen.values():
-        span = cfg.dt_h * (1 if cfg.chaining == "first-interval" else cfg.N - 2)
-        changes = {"T": min(cfg.T, 2 * span)}
-        if cfg.solver.method == "ipopt":  # the compiled loop is what needs compiling
-            changes["solver.method"] = "fpt"
-        try:
-            short = config_replace(cfg, changes)
-        except ValueError:
-            short = config_replace(cfg, {"T": changes["T"]})
-        if short.d > 1:  # the vector controller is compiled per process, not cached on disk
-            from fptmpc.engine.closed_loop_vec import _TRACK
+    in this process: per kernel set (:func:`kernel_key`) its parts
+    (fptmpc.engine.prepare: the solver, the loop, then the scenario kernel).  Cheap when
+    the cache is warm.  ``notify(text)`` hears from a compile longer than 2 s (what, how
+    long), then every 5 s."""
+    from fptmpc.engine.prepare import compile_part, kernel_groups, parts_of
 
-            before = len(_TRACK)
-            run_scenario(short)
-            misses += len(_TRACK) - before
-            continue
-        run_scenario(short)
-        inp = loop_inputs(short)
-        for module in {loop_kernels(inp.gen.derivs, inp.approx.derivs, inp.exact.derivs)}:
-            h, m = _stats(module)
-            hits, misses = hits + h, misses + m
-    return KernelReport(time.perf_counter() - t0, misses, hits)
+    t0 = time.perf_counter()
+    parts = []
+    for cfg in kernel_groups(configs):
+        for part in parts_of(cfg) + ("scenario",):
+            parts.append(compile_part(cfg, part, notify))
+    return KernelReport(time.perf_counter() - t0, sum(p.compiled for p in parts),
+                        sum(p.loaded for p in parts), parts)
 
 
 def _run_python_loop(cfg: ScenarioConfig, t0: float) -> ScenarioResult:
@@ -433,7 +415,8 @@ def simulate(cfg: ScenarioConfig, planner: Planner | None = None,
     spi, n_int = cfg.steps_per_interval, inp.n_int
     span = spi * n_int
     H, K = arrays["grad_norm"].shape
-    kern = loop_kernels(inp.gen.derivs, inp.approx.derivs, inp.exact.derivs)
+    kern = loop_kernels(inp.gen.derivs, inp.approx.derivs, inp.exact.derivs,
+                        *kernel_variant_of(cfg))
     a = arrays
     state = np.array([cfg.q0, cfg.v0, 0.0, 0.0])
     a["x_realized"][0], a["v_realized"][0] = cfg.q0, cfg.v0

@@ -24,7 +24,8 @@ from typing import Any
 
 from fptmpc.engine import codegen
 
-__all__ = ["plan_kernels", "vplan_kernels", "loop_kernels", "engine_source_hash", "plant_binding"]
+__all__ = ["plan_kernels", "vplan_kernels", "loop_kernels", "engine_source_hash", "plant_binding",
+           "kernel_variant", "ALL_METHODS", "SOLVER_FLAGS"]
 
 _ENGINE_DIR = Path(__file__).resolve().parent
 _BEGIN = "# >>> plant binding: generated modules replace this block"
@@ -81,7 +82,7 @@ def _load(prefix: str, template: str, binding: str, key: str,
         text = _bind(_template(template), f"# key {key}\n{binding}\nCACHE = True")
         name = f"{prefix}_{codegen.source_hash(text)}"
         return codegen.load_module(name, text)
-    text = _bind(_template(template), f"# key {key} (in memory)\nCACHE = False")
+    text = _bind(_template(template), f"# key {key} (in memory)\n{binding}\nCACHE = False")
     name = f"{prefix}_mem_{codegen.source_hash(text, *map(str, map(id, injected.values())))}"
     if name in sys.modules:
         return sys.modules[name]
@@ -97,23 +98,54 @@ def _import_line(ref: str, alias: str) -> str:
     return f"from {mod} import {attr} as {alias}"
 
 
-def plan_kernels(derivs: Any) -> ModuleType:
+#: the solver methods a kernel module can compile, as (name, flag of the solver template)
+SOLVER_FLAGS = (("fpt", "WITH_FPT"), ("anderson", "WITH_ANDERSON"), ("newton", "WITH_NEWTON"),
+                ("fpt-scaled", "WITH_FPT_SCALED"), ("fpt-newton", "WITH_FPT_NEWTON"))
+ALL_METHODS = tuple(name for name, _ in SOLVER_FLAGS)
+
+
+def kernel_variant(methods: Any = None, certificate: bool = True) -> tuple[tuple[str, ...], bool]:
+    """The normalised (methods, certificate) of a solver module: ``methods`` a collection of
+    solver names (None: every kernel method; "ipopt" has no kernel and is dropped), in
+    :data:`ALL_METHODS` order; ``certificate`` whether the contraction certificate is
+    compiled.  A module leaves everything else out, so a study compiles only what it runs."""
+    if methods is None:
+        return ALL_METHODS, bool(certificate)
+    wanted = set(methods)
+    unknown = wanted - set(ALL_METHODS) - {"ipopt"}
+    if unknown:
+        raise ValueError(f"methods: unknown solver method(s) {sorted(unknown)}; expected some "
+                         f"of {list(ALL_METHODS)}")
+    return tuple(m for m in ALL_METHODS if m in wanted), bool(certificate)
+
+
+def _flags(variant: tuple[tuple[str, ...], bool]) -> str:
+    methods, cert = variant
+    lines = [f"{flag} = {int(name in methods)}" for name, flag in SOLVER_FLAGS]
+    return "\n".join(lines + [f"WITH_CERTIFICATE = {int(cert)}"])
+
+
+def plan_kernels(derivs: Any, methods: Any = None, certificate: bool = True) -> ModuleType:
     """The horizon and solver kernels of one plant (a generated solver_kernels module;
     its globals include the plant's ``evaluate``, ``objective``, ``constraints`` and
-    ``cost_gradient``)."""
-    memo = ("plan", derivs)
+    ``cost_gradient``).  ``methods``/``certificate`` (:func:`kernel_variant`): the solver
+    methods its ``solve`` compiles (default all); a left-out method returns STATUS_FAILED."""
+    variant = kernel_variant(methods, certificate)
+    memo = ("plan", derivs, variant)
     if memo in _MEMO:
         return _MEMO[memo]
     ref = plant_binding(derivs)
     eh = engine_source_hash()
+    flags = _flags(variant)
     if ref is None:
         hk = _load("fptmpc_hk", "horizon_kernels", "", f"engine {eh}", {"derivs": derivs})
-        sk = _load("fptmpc_sk", "solver_kernels", "", f"engine {eh}",
+        sk = _load("fptmpc_sk", "solver_kernels", flags, f"engine {eh}",
                    {n: getattr(hk, n) for n in _SOLVER_NAMES})
     else:
         key = f"engine {eh}; plant {ref[0]} {ref[1]}"
         hk = _load("fptmpc_hk", "horizon_kernels", _import_line(ref[0], "derivs"), key, None)
-        sk = _load("fptmpc_sk", "solver_kernels", _solver_binding(hk.__name__), key, None)
+        sk = _load("fptmpc_sk", "solver_kernels", _solver_binding(hk.__name__) + "\n" + flags,
+                   key, None)
     _MEMO[memo] = sk
     return sk
 
@@ -127,17 +159,21 @@ def _solver_binding(module: str) -> str:
     return f"from {module} import (\n" + "".join(f"    {n},\n" for n in _SOLVER_NAMES) + ")"
 
 
-def vplan_kernels(vf: Any, vderivs: Any, d: int) -> ModuleType:
+def vplan_kernels(vf: Any, vderivs: Any, d: int, methods: Any = None,
+                  certificate: bool = True) -> ModuleType:
     """The horizon and solver kernels of a plant with d > 1 coordinates: the solver
     template (fptmpc.engine.solver_kernels) bound to the d > 1 horizon template
     (fptmpc.engine.vhorizon_kernels) of the plant's jitted ``vf`` and ``vderivs``, with
     the block size DOF = d a compile-time constant.  The generated module's ``solve``,
     ``evaluate``, ``objective``, ``constraints`` take x1, x2 of shape (d,), xn (N−2, d),
-    z (3d(N−2),) and the per-coordinate cost vector (fptmpc.engine.costs.VCOST_FIELDS)."""
+    z (3d(N−2),) and the per-coordinate cost vector (fptmpc.engine.costs.VCOST_FIELDS).
+    ``methods``/``certificate``: what its ``solve`` compiles (:func:`kernel_variant`)."""
     d = int(d)
     if d < 2:
         raise ValueError(f"d: vplan_kernels is for plants with d >= 2 coordinates, got {d}")
-    memo = ("vplan", vf, vderivs, d)
+    variant = kernel_variant(methods, certificate)
+    flags = _flags(variant)
+    memo = ("vplan", vf, vderivs, d, variant)
     if memo in _MEMO:
         return _MEMO[memo]
     refs = [plant_binding(fn) for fn in (vf, vderivs)]
@@ -145,25 +181,29 @@ def vplan_kernels(vf: Any, vderivs: Any, d: int) -> ModuleType:
     if any(r is None for r in refs):
         hk = _load("fptmpc_vhk", "vhorizon_kernels", f"DOF = {d}", f"engine {eh}; d {d}",
                    {"vf": vf, "vderivs": vderivs, "DOF": d})
-        sk = _load("fptmpc_vsk", "solver_kernels", "", f"engine {eh}; d {d}",
+        sk = _load("fptmpc_vsk", "solver_kernels", flags, f"engine {eh}; d {d}",
                    {n: getattr(hk, n) for n in _SOLVER_NAMES})
     else:
         key = f"engine {eh}; d {d}; plant " + "; ".join(f"{r[0]} {r[1]}" for r in refs)
         lines = [_import_line(refs[0][0], "vf"), _import_line(refs[1][0], "vderivs"),
                  f"DOF = {d}"]
         hk = _load("fptmpc_vhk", "vhorizon_kernels", "\n".join(lines), key, None)
-        sk = _load("fptmpc_vsk", "solver_kernels", _solver_binding(hk.__name__), key, None)
+        sk = _load("fptmpc_vsk", "solver_kernels", _solver_binding(hk.__name__) + "\n" + flags,
+                   key, None)
     _MEMO[memo] = sk
     return sk
 
 
-def loop_kernels(gen_derivs: Any, approx_derivs: Any, exact_derivs: Any) -> ModuleType:
+def loop_kernels(gen_derivs: Any, approx_derivs: Any, exact_derivs: Any, methods: Any = None,
+                 certificate: bool = True) -> ModuleType:
     """The controller, plant stepping and whole-scenario kernels for one triple of plants
-    (generator, approximate, exact): a generated loop_kernels module."""
-    memo = ("loop", gen_derivs, approx_derivs, exact_derivs)
+    (generator, approximate, exact): a generated loop_kernels module whose horizon solver
+    compiles ``methods``/``certificate`` only (:func:`kernel_variant`; default all)."""
+    variant = kernel_variant(methods, certificate)
+    memo = ("loop", gen_derivs, approx_derivs, exact_derivs, variant)
     if memo in _MEMO:
         return _MEMO[memo]
-    sk = plan_kernels(gen_derivs)
+    sk = plan_kernels(gen_derivs, *variant)
     refs = [plant_binding(d) for d in (gen_derivs, approx_derivs, exact_derivs)]
     eh = engine_source_hash()
     aliases = ("gen_derivs", "approx_derivs", "exact_derivs")

@@ -87,6 +87,10 @@ from fptmpc.engine.horizon_kernels import (
 )
 
 CACHE = True
+# which methods this copy compiles (1) or leaves out (0): fptmpc.engine.kernels writes them;
+# numba prunes the branches of a left-out method before typing, so it is never compiled
+WITH_FPT = WITH_ANDERSON = WITH_NEWTON = WITH_FPT_SCALED = WITH_FPT_NEWTON = 1
+WITH_CERTIFICATE = 1
 # <<< plant binding
 
 #: solver method codes (fptmpc.engine.solvers.METHODS maps names to them); IPOPT has no
@@ -727,13 +731,14 @@ def certificate(method, z, x1, x2, xn, cp, th, dt, opts, A, ws, wb):
     evaluate(z, x1, x2, xn, cp, th, dt, grad, band, True, False)
     gn = norm2(grad)
     c = opts[O_DPHI] * A
-    if method == FPT or method == ANDERSON or method == FPT_SCALED:
-        if method == FPT_SCALED:
+    if (WITH_FPT == 1 and method == FPT) or (WITH_ANDERSON == 1 and method == ANDERSON) or \
+            (WITH_FPT_SCALED == 1 and method == FPT_SCALED):
+        if WITH_FPT_SCALED == 1 and method == FPT_SCALED:
             scale_band(band, ws[W_SCALE], wb[B_AUX])
             band = wb[B_AUX]
         lo, hi = extreme_abs_eigs(band, W, 1e-10)
         rho = max(abs(1.0 + c * lo * lo), abs(1.0 + c * hi * hi))
-    elif method == FPT_NEWTON:
+    elif WITH_FPT_NEWTON == 1 and method == FPT_NEWTON:
         piv_tol = 1e-13 * max(band_scale(band), 1.0)
         delta, code = kkt_factor(band, z, xn, cp, wb[B_AUX], W, 0.0, piv_tol)
         if code == 0:
@@ -760,7 +765,8 @@ def certificate(method, z, x1, x2, xn, cp, th, dt, opts, A, ws, wb):
 @njit(cache=CACHE, nogil=True)
 def solve(method, z, x1, x2, xn, cp, th, dt, opts, hist, ws, wb, wm, info):
     """Solve one horizon in place on z with ``method`` (FPT, ANDERSON, NEWTON, FPT_SCALED,
-    FPT_NEWTON; IPOPT's code gives status STATUS_FAILED: it has no kernel).
+    FPT_NEWTON; IPOPT's code, and a method this copy leaves out (its ``WITH_*`` flag 0),
+    give status STATUS_FAILED: IPOPT has no kernel).
 
     opts (N_OPTS,) : options (layout O_*); hist (budget+1,) : receives ‖∇Φ‖ per iterate
     (NaN after the last); ws (N_WORK + 2·memory, 3n) work vectors; wb (N_BANDS, 9, 3n)
@@ -778,7 +784,7 @@ def solve(method, z, x1, x2, xn, cp, th, dt, opts, hist, ws, wb, wm, info):
     pkind = int(opts[O_PHI_KIND])
     inertia = np.zeros(3, dtype=np.int64)
     A = np.nan
-    if method == NEWTON:
+    if WITH_NEWTON == 1 and method == NEWTON:
         status, its, delta = newton(z, x1, x2, xn, cp, th, dt, int(opts[O_MAX_ITER]),
                                     opts[O_NEWTON_TOL], hist, grad, band, wb[B_FACTOR],
                                     wb[B_AUX], ws[W_P], ws[W_CG], ws[W_ZT], ws[W_HV],
@@ -787,12 +793,12 @@ def solve(method, z, x1, x2, xn, cp, th, dt, opts, hist, ws, wb, wm, info):
         info[I_NPOS] = inertia[0]
         info[I_NNEG] = inertia[1]
         info[I_NSMALL] = inertia[2]
-    elif method == FPT:
+    elif WITH_FPT == 1 and method == FPT:
         status, its, A = fpt(z, x1, x2, xn, cp, th, dt, iters, opts[O_TOL], pkind,
                              opts[O_GAIN], opts[O_XI], opts[O_A_OPT], opts[O_KAPPA],
                              opts[O_DPHI], hist, grad, band, ws[W_HV], ws[W_WORK], ws[W_PV],
                              ws[W_ZT], ws[W_GT], wb[B_TRIAL])
-    elif method == ANDERSON:
+    elif WITH_ANDERSON == 1 and method == ANDERSON:
         mem = int(opts[O_MEMORY])
         status, its, A = anderson(z, x1, x2, xn, cp, th, dt, iters, opts[O_TOL], pkind,
                                   opts[O_GAIN], opts[O_XI], opts[O_A_OPT], opts[O_KAPPA],
@@ -800,13 +806,13 @@ def solve(method, z, x1, x2, xn, cp, th, dt, opts, hist, ws, wb, wm, info):
                                   ws[W_PV], ws[W_ZT], ws[W_GT], wb[B_TRIAL],
                                   ws[N_WORK:N_WORK + mem], ws[N_WORK + mem:N_WORK + 2 * mem],
                                   ws[W_FPREV], ws[W_GPREV], ws[W_GZ], wm[:, :mem], wm[:, mem])
-    elif method == FPT_SCALED:
+    elif WITH_FPT_SCALED == 1 and method == FPT_SCALED:
         status, its, A = fpt_scaled(z, x1, x2, xn, cp, th, dt, iters, opts[O_TOL], pkind,
                                     opts[O_GAIN], opts[O_XI], opts[O_A_OPT], opts[O_KAPPA],
                                     opts[O_DPHI], hist, grad, band, ws[W_SCALE], ws[W_SG],
                                     wb[B_AUX], ws[W_HV], ws[W_WORK], ws[W_PV], ws[W_ZT],
                                     ws[W_GT], wb[B_TRIAL])
-    elif method == FPT_NEWTON:
+    elif WITH_FPT_NEWTON == 1 and method == FPT_NEWTON:
         status, its, A, delta = fpt_newton(z, x1, x2, xn, cp, th, dt, iters, opts[O_TOL],
                                            pkind, opts[O_GAIN], opts[O_XI], opts[O_A_OPT],
                                            opts[O_KAPPA], opts[O_DPHI],
@@ -827,7 +833,8 @@ def solve(method, z, x1, x2, xn, cp, th, dt, opts, hist, ws, wb, wm, info):
             info[I_NNEG] = inertia[1]
             info[I_NSMALL] = inertia[2]
     info[I_OBSERVED] = observed_contraction(hist, its)
-    if opts[O_CERTIFICATE] != 0.0 and method != NEWTON and status != STATUS_NONFINITE:
+    if WITH_CERTIFICATE == 1 and opts[O_CERTIFICATE] != 0.0 and method != NEWTON and \
+            status != STATUS_NONFINITE:
         rho, k = certificate(method, z, x1, x2, xn, cp, th, dt, opts, A, ws, wb)
         info[I_RHO] = rho
         info[I_ITERS_TO_TOL] = k

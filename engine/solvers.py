@@ -269,6 +269,17 @@ def _as_declared(name: str, value: Any) -> Any:
 # ---------------------------------------------------------------------------
 # the reusable solver
 # ---------------------------------------------------------------------------
+def _solve_kernels(prob: HorizonProblem, method: str, certificate: bool) -> Any:
+    """The plant's solver module whose ``solve`` compiles ``method`` (and the certificate if
+    asked) only: the problem's own evaluate/objective kernels, a smaller first compile."""
+    from fptmpc.engine.kernels import plan_kernels, vplan_kernels
+
+    if prob.d > 1:
+        cls = type(prob.model)
+        return vplan_kernels(cls.vf, cls.vderivs, prob.d, (method,), certificate)
+    return plan_kernels(prob.model.derivs, (method,), certificate)
+
+
 class HorizonSolver:
     """A horizon solver built once for one problem and solved many times.
 
@@ -309,8 +320,10 @@ class HorizonSolver:
 
             self._ipopt = ipopt_for(type(prob.model).derivs, prob._th.shape[0], prob.N,
                                     float(prob._cp[0]), o["tol"], o["max_iter"], history=True)
-        elif not prob._k.solve.signatures:
-            self._load_kernel()
+        else:
+            self._sk = _solve_kernels(prob, method, bool(o.get("certificate", False)))
+            if not self._sk.solve.signatures:
+                self._load_kernel()
 
     def _load_kernel(self) -> None:
         """Compile (or load from the cache) the solver kernel now, so that ``time_s`` of
@@ -320,9 +333,9 @@ class HorizonSolver:
         opts[sk.O_MAX_ITER] = 0.0
         opts[sk.O_CERTIFICATE] = 0.0
         z = prob.initial_guess(self._u_ini)
-        prob._k.solve(self._code, z, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th,
-                      prob.dt, opts, self._hist.copy(), self._ws, self._wb, self._wm,
-                      self._info.copy())
+        self._sk.solve(self._code, z, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th,
+                       prob.dt, opts, self._hist.copy(), self._ws, self._wb, self._wm,
+                       self._info.copy())
 
     def solve(self, x_init: Any = None, x_nominal: Any = None,
               z0: Any = None) -> HorizonSolution:
@@ -350,9 +363,9 @@ class HorizonSolver:
             return self._solve_ipopt(z)
         hist, info = self._hist, self._info
         t0 = time.perf_counter()
-        status, its = prob._k.solve(self._code, z, prob.x1, prob.x2, prob.x_nominal,
-                                    prob._cp, prob._th, prob.dt, self._opts, hist, self._ws,
-                                    self._wb, self._wm, info)
+        status, its = self._sk.solve(self._code, z, prob.x1, prob.x2, prob.x_nominal,
+                                     prob._cp, prob._th, prob.dt, self._opts, hist, self._ws,
+                                     self._wb, self._wm, info)
         elapsed = time.perf_counter() - t0
         status, its = int(status), int(its)
         extra = {"detail": "no usable KKT factor: the inertia correction δ exceeded 1e40 at "

@@ -53,6 +53,7 @@ from fptmpc.studies.cluster import (
 from fptmpc.studies.spec import ScenarioSpec, check_store_level, load_study
 
 __all__ = ["open_client", "run_study", "run_study_file", "run_batch", "warm_up", "RunReport",
+           "prepare_kernels", "COMPILE_TOPIC",
            "Progress", "InProcess", "cost_units", "estimate_seconds", "study_plants",
            "SECONDS_PER_UNIT", "RUN_START_S", "SCENARIO_OVERHEAD_S", "COMPILE_S", "calibrate"]
 
@@ -88,9 +89,35 @@ def _guarded(fn: Callable[[ScenarioConfig], ScenarioResult],
         return ScenarioResult("failed", f"{type(exc).__name__}: {exc}", -1, arrays, metrics)
 
 
+#: the Dask event topic of the workers' compile heartbeats (fptmpc.engine.prepare.alive)
+COMPILE_TOPIC = "fptmpc-compile"
+#: seconds between two of the client's lines of the workers' compile heartbeats
+COMPILE_LINE_S = 5.0
+
+
+def _worker_notify() -> Callable[[str], None] | None:
+    """In a Dask worker: a function that sends a text to the client (the event topic
+    :data:`COMPILE_TOPIC`, thread-safe); elsewhere None."""
+    try:
+        from distributed import get_worker
+
+        worker = get_worker()
+    except (ImportError, ValueError):
+        return None
+    name = worker.name
+
+    def send(text: str) -> None:
+        worker.loop.add_callback(worker.log_event, COMPILE_TOPIC, f"{text} (worker {name})")
+
+    return send
+
+
 def _ensure_warm(cfg: ScenarioConfig, fn: Callable[[ScenarioConfig], ScenarioResult]) -> float:
     """Run a two-horizon copy of ``cfg`` the first time this process sees its kind of
-    scenario, so numba compiles outside timed runs; returns the seconds it took."""
+    scenario, so numba compiles outside timed runs (a compile longer than 2 s is said to
+    the client, fptmpc.engine.prepare.alive); returns the seconds it took."""
+    from fptmpc.engine.prepare import alive, describe
+
     key = _warm_key(cfg)
     if key in _WARMED:
         return 0.0
@@ -100,7 +127,8 @@ def _ensure_warm(cfg: ScenarioConfig, fn: Callable[[ScenarioConfig], ScenarioRes
         warm_cfg = config_replace(cfg, {"T": short})
     except ValueError:  # e.g. a plant kind this process does not know: the scenario's own
         return 0.0      # run records the reason; a warm-up never takes the batch down
-    _guarded(fn, warm_cfg)
+    with alive(f"compiling or loading kernels ({describe(cfg)})", _worker_notify()):
+        _guarded(fn, warm_cfg)
     _WARMED.add(key)
     return time.perf_counter() - t0
 
@@ -160,6 +188,64 @@ def warm_up(client: Client, scenarios: list[ScenarioSpec],
                                 workers=[addr], allow_other_workers=False, pure=False)
             for addr in client.nthreads()}
     return {addr: f.result() for addr, f in futs.items()}
+
+
+def _compile_part_task(cfg: ScenarioConfig, part: str, plants: Mapping[str, type] | None,
+                       *after: Any) -> Any:
+    """Dask task: one part of a kernel set (fptmpc.engine.prepare.compile_part), after the
+    tasks ``after`` (the parts it loads from the cache); heartbeats go to the client."""
+    from fptmpc.engine.prepare import compile_part
+
+    with registry.scope(plants):
+        return compile_part(cfg, part, _worker_notify())
+
+
+def prepare_kernels(client: Client | InProcess, configs: list[ScenarioConfig],
+                    notify: Callable[[str], None] | None = None,
+                    plants: Mapping[str, type] | None = None) -> Any:
+    """Compile (or load) the kernel sets of ``configs`` before a run: on a cluster the
+    independent parts of every set (fptmpc.engine.prepare) run as tasks at the same time
+    on the workers, each set's scenario part after its own parts; in this process
+    (:class:`InProcess`) one after another.  ``notify`` hears what compiles for longer than
+    2 s (a worker's heartbeat, forwarded) and is the caller's line printer.  Returns a
+    :class:`fptmpc.engine.closed_loop.KernelReport`; raises the ValueError of a plant whose
+    kernels cannot be generated."""
+    from fptmpc.engine.closed_loop import KernelReport, compile_kernels
+    from fptmpc.engine.prepare import kernel_groups, parts_of
+
+    if isinstance(client, InProcess):
+        with registry.scope(plants):
+            return compile_kernels(configs, notify)
+    t0 = time.perf_counter()
+    handler = None
+    if notify is not None:
+        latest: dict[str, str] = {}
+        said = [0.0]
+
+        def handler(event: Any) -> None:  # one line for all workers, at most every 5 s
+            text = str(event[1])
+            latest[text.rsplit(" (worker ", 1)[-1]] = text
+            now = time.monotonic()
+            if now - said[0] >= COMPILE_LINE_S or len(latest) == 1 and said[0] == 0.0:
+                said[0] = now
+                notify("; ".join(latest.values()))
+                latest.clear()
+
+        client.subscribe_topic(COMPILE_TOPIC, handler)
+    try:
+        futures = []
+        for cfg in kernel_groups(configs):
+            deps = [client.submit(_compile_part_task, cfg, part, plants, pure=False)
+                    for part in parts_of(cfg)]
+            futures += deps
+            futures.append(client.submit(_compile_part_task, cfg, "scenario", plants, *deps,
+                                         pure=False))
+        parts = client.gather(futures)
+    finally:
+        if handler is not None:
+            client.unsubscribe_topic(COMPILE_TOPIC)
+    return KernelReport(time.perf_counter() - t0, sum(p.compiled for p in parts),
+                        sum(p.loaded for p in parts), parts)
 
 
 # ---------------------------------------------------------------------- client side

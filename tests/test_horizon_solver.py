@@ -194,11 +194,12 @@ def test_the_solver_kernel_is_ready_when_the_solver_is_built():
         from fptmpc import engine
         prob = engine.HorizonProblem(model=engine.Duffing(), cost=engine.TamedPowerCost(),
                                      dt=0.05, x_init=(0.0, 0.0), x_nominal=np.zeros(4) + 0.1)
-        before = bool(prob._k.solve.signatures)
+        from fptmpc.engine.kernels import plan_kernels
+        before = bool(plan_kernels(prob.model.derivs, ("fpt",), False).solve.signatures)
         t0 = time.perf_counter()
         solver = engine.HorizonSolver(prob, "fpt")
         load = time.perf_counter() - t0
-        after = bool(prob._k.solve.signatures)
+        after = bool(solver._sk.solve.signatures)
         print(before, after, solver.solve().time_s < 0.5 * load)
     """)
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,

@@ -173,11 +173,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
             print(f"fptmpc run: study {study.name!r}: {len(scenarios)} scenarios, "
                   f"{len(scenarios) - n_pending} already finished, {n_pending} to run on "
                   f"{where} -> {out}", flush=True)
-            if n_pending and not external:
-                _compile_phase([scenarios[i].config for i in store.pending()])
             if n_pending:
                 if client is None:
                     client = stack.enter_context(open_client(**cluster))
+                if not external:  # on the embedded workers (or here, --serial), in parallel
+                    _compile_phase(client, [scenarios[i].config for i in store.pending()],
+                                   [scenarios[i] for i in store.pending()])
                 try:
                     report = run_study(scenarios, store, client, batch_size=args.batch_size)
                 except StoreDiskFull as exc:  # finished rows are kept; a rerun resumes
@@ -264,20 +265,28 @@ def _check_output_path(out: Path) -> None:
                        f"disk") from None
 
 
-def _compile_phase(configs: list) -> None:
-    """Compile (first run on this machine) or load the scenario kernels in this process,
-    before the workers start: they then load them from the on-disk cache, and compile time
-    stays out of the run's rate and ETA."""
-    from fptmpc.engine.closed_loop import compile_kernels
+def _compile_phase(client, configs: list, specs: list) -> None:
+    """Compile (first run on this machine) or load the scenario kernels before the run, in
+    parts on the embedded cluster's workers at the same time (in this process for
+    --serial): the run's timed scenarios then load them from the on-disk cache, and compile
+    time stays out of the run's rate and ETA.  Says what it compiles, a heartbeat of every
+    compile longer than 2 s, and how long it took."""
+    from fptmpc.engine.prepare import describe, kernel_groups
+    from fptmpc.studies.runner import prepare_kernels, study_plants
 
-    print("fptmpc run: preparing kernels ...", end=" ", flush=True)
+    groups = kernel_groups(configs)
+    what = "; ".join(describe(c) for c in groups[:3]) + (" ..." if len(groups) > 3 else "")
+    _say(f"preparing kernels: {len(groups)} kernel set{'s' if len(groups) != 1 else ''} "
+         f"({what})")
     try:
-        rep = compile_kernels(configs)
+        rep = prepare_kernels(client, configs, _say, study_plants(specs))
     except ValueError as exc:  # a plant whose kernel cannot be generated (its f's message)
-        print(flush=True)
         raise BadInput(str(exc)) from None
+    split = ", ".join(f"{p.part} {p.seconds:.1f} s" for p in rep.parts)
     if rep.compiled:
-        print(f"compiled in {rep.seconds:.1f} s (cached on disk: later runs load them)",
+        print(f"fptmpc run: kernels compiled in {rep.seconds:.1f} s ({rep.compiled} compiled, "
+              f"{rep.loaded} loaded; {split}; cached on disk: later runs load them)",
               flush=True)
     else:
-        print(f"loaded from the on-disk cache in {rep.seconds:.1f} s", flush=True)
+        print(f"fptmpc run: kernels loaded from the on-disk cache in {rep.seconds:.1f} s",
+              flush=True)

@@ -1,0 +1,237 @@
+"""A study's kernels, compiled in independent parts so that several processes share the work.
+
+A scenario kernel set (one per :func:`fptmpc.engine.closed_loop.kernel_key`: the three
+plants, the solver method, the certificate on/off) is compiled in up to three parts:
+
+* ``"solver"``: the horizon solver ``solve`` of the generator plant for the scenario's
+  method only (fptmpc.engine.kernels.kernel_variant), with every kernel it calls;
+* ``"loop"``: the kernels the scenario loop calls besides the solver (tracking and the
+  controller, the constraint residual, eig(JᵀJ), the metrics);
+* ``"scenario"``: the whole-scenario kernel ``run_loop`` (a two-horizon copy of the
+  scenario runs), which then loads the parts from the on-disk cache instead of compiling
+  them.
+
+"solver" and "loop" are independent: two processes (the workers of ``fptmpc run``) compile
+them at the same time into the shared kernel cache, and the scenario part follows.  Each
+part is given the same argument types the scenario kernel passes, so the cache entries it
+writes are the ones the scenario kernel looks up.  A plant with d > 1 coordinates has a
+"solver" part (its horizon solver) and the scenario part; method "ipopt" (d = 1) only the
+scenario part (CasADi builds its NLP in each process).
+
+:func:`alive` is the heartbeat of a long compile: after 2 s, and every 5 s after, it tells
+``notify`` what is compiling and for how long.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from fptmpc.engine.config import ScenarioConfig, config_replace
+
+__all__ = ["PartReport", "kernel_groups", "parts_of", "compile_part", "short_config",
+           "describe", "alive", "HEARTBEAT_S"]
+
+#: a compile longer than this [s] says that it is alive, and again every HEARTBEAT_EVERY_S
+HEARTBEAT_S = 2.0
+HEARTBEAT_EVERY_S = 5.0
+
+
+@dataclass
+class PartReport:
+    """One compiled (or loaded) part: which, of what, seconds it took in its process,
+    kernels compiled (cache misses) and loaded from the on-disk cache (hits), the pid."""
+
+    part: str
+    label: str
+    seconds: float
+    compiled: int
+    loaded: int
+    pid: int = 0
+
+
+def kernel_groups(configs: Iterable[ScenarioConfig]) -> list[ScenarioConfig]:
+    """One representative config per kernel set (:func:`closed_loop.kernel_key`), in order
+    of first appearance."""
+    from fptmpc.engine.closed_loop import kernel_key
+
+    seen: dict[tuple, ScenarioConfig] = {}
+    for cfg in configs:
+        seen.setdefault(kernel_key(cfg), cfg)
+    return list(seen.values())
+
+
+def describe(cfg: ScenarioConfig) -> str:
+    """A short label of a kernel set: method, certificate, the three plants' kinds."""
+    kinds = "/".join(getattr(cfg, role).kind for role in ("generator", "approximate", "exact"))
+    cert = ", certificate" if cfg.solver.certificate else ""
+    return f"{cfg.solver.method}{cert}; plants {kinds}"
+
+
+def parts_of(cfg: ScenarioConfig) -> tuple[str, ...]:
+    """The independent parts of ``cfg``'s kernel set (before its "scenario" part)."""
+    if cfg.solver.method == "ipopt":
+        return ()
+    if cfg.d > 1:
+        return ("solver",)
+    return ("solver", "loop")
+
+
+def short_config(cfg: ScenarioConfig) -> ScenarioConfig:
+    """The two-horizon copy of ``cfg`` a warm-up runs."""
+    span = cfg.dt_h * (1 if cfg.chaining == "first-interval" else cfg.N - 2)
+    return config_replace(cfg, {"T": min(cfg.T, 2 * span)})
+
+
+@contextlib.contextmanager
+def alive(label: str, notify: Callable[[str], None] | None, first_s: float = HEARTBEAT_S,
+          every_s: float = HEARTBEAT_EVERY_S) -> Iterator[None]:
+    """While the block runs, call ``notify("<label>: <n> s")`` from a background thread
+    after ``first_s`` seconds and every ``every_s`` seconds after (nothing if ``notify`` is
+    None or the block ends first)."""
+    if notify is None:
+        yield
+        return
+    done = threading.Event()
+    t0 = time.perf_counter()
+
+    def beat() -> None:
+        wait = first_s
+        while not done.wait(wait):
+            wait = every_s
+            try:
+                notify(f"{label}: {time.perf_counter() - t0:.0f} s")
+            except Exception:  # noqa: BLE001 - a heartbeat never breaks a compile
+                return
+
+    thread = threading.Thread(target=beat, name="fptmpc-heartbeat", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        done.set()
+
+
+_REPORTED: dict[int, tuple[int, int]] = {}
+
+
+def _stats(modules: Iterable) -> tuple[int, int]:
+    """(cache hits, cache misses) of the jitted functions defined in ``modules`` since the
+    last report of this process."""
+    hits = misses = 0
+    for module in set(modules):
+        for name in dir(module):
+            obj = getattr(module, name)
+            st = getattr(obj, "stats", None)
+            if st is None or not hasattr(st, "cache_hits") or \
+                    getattr(getattr(obj, "py_func", None), "__module__", "") != module.__name__:
+                continue
+            h, m = sum(st.cache_hits.values()), sum(st.cache_misses.values())
+            h0, m0 = _REPORTED.get(id(obj), (0, 0))
+            _REPORTED[id(obj)] = (h, m)
+            hits, misses = hits + h - h0, misses + m - m0
+    return hits, misses
+
+
+def _compile(dispatcher, args: tuple) -> None:
+    """Compile (or load) ``dispatcher`` for the numba types of ``args``."""
+    import numba
+
+    dispatcher.compile(tuple(numba.typeof(a) for a in args))
+
+
+def _solver_part(short: ScenarioConfig) -> list:
+    from fptmpc.engine import solver_kernels as sk
+    from fptmpc.engine.closed_loop import kernel_variant_of, loop_inputs
+    from fptmpc.engine.kernels import plan_kernels
+
+    if short.d > 1:  # the d > 1 loop plans through a HorizonSolver: build one (compiles)
+        from fptmpc.engine.closed_loop_vec import VectorPlanner
+
+        planner = VectorPlanner(short)
+        return [planner.solver._sk]
+    inp = loop_inputs(short)
+    mod = plan_kernels(inp.gen.derivs, *kernel_variant_of(short))
+    n3 = 3 * (short.N - 2)
+    mem = int(inp.solver_opts[sk.O_MEMORY])
+    K = inp.out.grad_norm.shape[1]
+    # the types run_loop passes (fptmpc.engine.loop_kernels._loop)
+    _compile(mod.solve, (int(inp.scalars.method), np.empty(n3), 0.0, 0.0, inp.xn_h[0],
+                         inp.cost_params, inp.gen.theta, 0.0, inp.solver_opts, np.empty(K),
+                         np.empty((sk.N_WORK + 2 * mem, n3)),
+                         np.zeros((sk.N_BANDS, 9, n3)), np.empty((mem, mem + 1)),
+                         np.empty(sk.N_INFO)))
+    return [mod]
+
+
+def _loop_part(short: ScenarioConfig) -> list:
+    from fptmpc.engine import loop_common
+    from fptmpc.engine.closed_loop import kernel_variant_of, loop_inputs
+    from fptmpc.engine.kernels import loop_kernels
+
+    inp = loop_inputs(short)
+    lk = loop_kernels(inp.gen.derivs, inp.approx.derivs, inp.exact.derivs,
+                      *kernel_variant_of(short))
+    r = inp.out
+    N, n = short.N, short.N - 2
+    n3 = 3 * n
+    sc = inp.scalars
+    z, vec = np.empty(n3), np.empty(N)
+    # the types run_loop and _loop pass (fptmpc.engine.loop_kernels)
+    _compile(lk.track_plan, (vec, r.u_plan[0], sc.n_int, sc.spi, sc.dt_h, sc.accel_mode,
+                             inp.gen.theta, 0, sc.n_steps, np.empty(4), inp.params,
+                             inp.approx.theta, inp.exact.theta, sc.bound, r.x_optimized,
+                             r.x_realized, r.v_realized, r.acc_desired, r.acc_deformed,
+                             r.force_requested, r.acc_realized, r.force))
+    _compile(lk.constraints, (z, 0.0, 0.0, inp.xn_h[0], inp.gen.theta, 0.0, np.empty(n)))
+    if sc.want_eig:
+        _compile(lk.jtj_spectrum_into, (z, 0.0, 0.0, inp.xn_h[0], inp.cost_params,
+                                        inp.gen.theta, 0.0, np.empty((2, n3))[0],
+                                        np.zeros((2, 9, n3))[1], np.empty((n3, n3)), z))
+    _compile(loop_common.loop_metrics, (r.x_realized, r.x_optimized, r.x_nominal, r.force,
+                                        r.force_requested, r.grad_norm,
+                                        r.constraint_residual,
+                                        np.empty(loop_common.N_METRICS)))
+    _compile(loop_common.shift_iterate_into, (z, sc.n_int, z))
+    _compile(loop_common.finite_all, (z,))
+    return [lk, loop_common]
+
+
+def _scenario_part(short: ScenarioConfig) -> list:
+    from fptmpc.engine.closed_loop import kernel_variant_of, loop_inputs, run_scenario
+
+    res = run_scenario(short)
+    if res.status == "failed" and res.reason.startswith("ValueError"):
+        raise ValueError(res.reason.split(": ", 1)[1].rsplit(" at ", 1)[0])
+    if short.d > 1:
+        from fptmpc.engine import closed_loop_vec
+
+        return [closed_loop_vec]
+    if short.solver.method == "ipopt":
+        return []
+    from fptmpc.engine.kernels import loop_kernels
+
+    inp = loop_inputs(short)
+    return [loop_kernels(inp.gen.derivs, inp.approx.derivs, inp.exact.derivs,
+                         *kernel_variant_of(short))]
+
+
+def compile_part(cfg: ScenarioConfig, part: str,
+                 notify: Callable[[str], None] | None = None) -> PartReport:
+    """Compile (or load from the on-disk cache) one part ("solver", "loop", "scenario") of
+    ``cfg``'s kernel set in this process; ``notify`` gets the heartbeat of :func:`alive`.
+    Raises ValueError for a plant whose kernels cannot be generated."""
+    import os
+
+    fn = {"solver": _solver_part, "loop": _loop_part, "scenario": _scenario_part}[part]
+    label = f"{part} kernels ({describe(cfg)})"
+    t0 = time.perf_counter()
+    with alive(f"compiling {label}", notify):
+        modules = fn(short_config(cfg))
+    hits, misses = _stats(modules)
+    return PartReport(part, describe(cfg), time.perf_counter() - t0, misses, hits, os.getpid())

@@ -1,0 +1,114 @@
+"""A study's kernels compiled only for what it runs, in parts that processes share
+(fptmpc.engine.prepare), with a heartbeat of long compiles."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from fptmpc import engine
+from fptmpc.engine import kernels, prepare
+from fptmpc.engine.closed_loop import compile_kernels, kernel_key, kernel_variant_of
+from fptmpc.engine.config import config_replace
+from fptmpc.engine.models import Duffing
+from fptmpc.engine.solvers import STATUS_FAILED, HorizonSolver
+from fptmpc.studies.runner import InProcess, prepare_kernels
+
+
+def _prob() -> engine.HorizonProblem:
+    xn = 0.4 * np.sin(5 * 0.05 * np.arange(3, 7))
+    return engine.HorizonProblem(model=Duffing(m=0.9, k=90.0, l=0.4, b=0.7),
+                                 cost=engine.TamedPowerCost(A_x=0.1, alpha_x=6.0), dt=0.05,
+                                 x_init=(0.01, 0.02), x_nominal=xn)
+
+
+def test_kernel_variant_normalises_and_refuses_unknown_methods():
+    assert kernels.kernel_variant(None) == (kernels.ALL_METHODS, True)
+    assert kernels.kernel_variant(["newton", "fpt"], False) == (("fpt", "newton"), False)
+    assert kernels.kernel_variant(["ipopt"]) == ((), True)
+    with pytest.raises(ValueError, match="methods: unknown solver method"):
+        kernels.kernel_variant(["gauss-seidel"])
+
+
+def test_a_solver_compiles_its_own_method_only_and_solves_as_the_full_kernel():
+    prob = _prob()
+    own = HorizonSolver(prob, "fpt", iterations=40)
+    sol = own.solve()
+    assert own._sk is kernels.plan_kernels(prob.model.derivs, ("fpt",), False)
+    for other in ("newton", "anderson", "fpt_scaled", "fpt_newton", "certificate"):
+        assert getattr(own._sk, other).signatures == [], other  # pruned before typing
+    # the all-methods kernel gives the same bits
+    full = kernels.plan_kernels(prob.model.derivs)
+    z = prob.initial_guess(own._u_ini)
+    hist = np.empty(41)
+    ws, wb, wm, info = own._ws.copy(), own._wb.copy(), own._wm.copy(), own._info.copy()
+    status, its = full.solve(own._code, z, prob.x1, prob.x2, prob.x_nominal, prob._cp,
+                             prob._th, prob.dt, own._opts, hist, ws, wb, wm, info)
+    assert (z == sol.z).all() and (hist[:its + 1] == sol.grad_norm).all()
+    assert int(status) == sol.status
+    # a method the module leaves out answers STATUS_FAILED instead of running
+    z2 = prob.initial_guess(own._u_ini)
+    status, its = own._sk.solve(2, z2, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th,
+                                prob.dt, own._opts, hist, ws, wb, wm, info)
+    assert (int(status), int(its)) == (STATUS_FAILED, 0)
+
+
+def test_kernel_key_and_parts_follow_method_and_certificate():
+    cfg = engine.paper_scenario("fast-loose-sharp")
+    newton = config_replace(cfg, {"solver.method": "newton"})
+    assert kernel_key(cfg) != kernel_key(newton)
+    assert kernel_variant_of(cfg) == (("fpt",), False)
+    assert prepare.parts_of(cfg) == ("solver", "loop")
+    assert prepare.parts_of(config_replace(cfg, {"solver.method": "ipopt"})) == ()
+    assert len(prepare.kernel_groups([cfg, cfg, newton])) == 2
+
+
+@pytest.mark.slow
+def test_the_parts_compile_what_the_scenario_kernel_looks_up():
+    """After the solver and loop parts, the scenario part adds no specialisation to any of
+    their kernels: their argument types are the ones run_loop passes (a mismatch would
+    compile a second copy at the scenario part)."""
+    from fptmpc.engine import loop_common
+
+    cfg = config_replace(engine.paper_scenario("slow-strict-soft"), {"T": 0.2})
+    reports = [prepare.compile_part(cfg, part) for part in ("solver", "loop")]
+    inp = engine.closed_loop.loop_inputs(cfg)
+    lk = kernels.loop_kernels(inp.gen.derivs, inp.approx.derivs, inp.exact.derivs,
+                              *kernel_variant_of(cfg))
+    watched = [lk.solve, lk.track_plan, lk.constraints, lk.jtj_spectrum_into,
+               loop_common.loop_metrics, loop_common.shift_iterate_into, loop_common.finite_all]
+    before = [len(d.signatures) for d in watched]
+    assert all(before)
+    reports.append(prepare.compile_part(cfg, "scenario"))
+    assert [len(d.signatures) for d in watched] == before
+    assert [r.part for r in reports] == ["solver", "loop", "scenario"]
+    res = engine.run_scenario(cfg)
+    assert res.status == "ok"
+
+
+def test_compile_kernels_and_prepare_in_process_report_their_parts():
+    cfg = config_replace(engine.paper_scenario("slow-strict-soft"), {"T": 0.2})
+    rep = compile_kernels([cfg, cfg])
+    assert [p.part for p in rep.parts] == ["solver", "loop", "scenario"]
+    assert rep.compiled + rep.loaded >= 0 and rep.seconds >= 0
+    rep2 = prepare_kernels(InProcess(), [cfg])
+    assert [p.part for p in rep2.parts] == ["solver", "loop", "scenario"]
+    assert all(p.label == "fpt; plants duffing/duffing/duffing" for p in rep2.parts)
+
+
+def test_alive_beats_while_a_block_runs_and_not_after():
+    said: list[str] = []
+    with prepare.alive("compiling x", said.append, first_s=0.05, every_s=0.05):
+        time.sleep(0.3)
+    n = len(said)
+    assert n >= 2 and said[0].startswith("compiling x: ") and said[0].endswith(" s")
+    time.sleep(0.15)
+    assert len(said) == n
+    quiet: list[str] = []
+    with prepare.alive("fast", quiet.append, first_s=5.0):
+        pass
+    assert quiet == []
+    with prepare.alive("nobody listens", None):
+        pass
