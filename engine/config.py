@@ -466,6 +466,17 @@ class SolverConfig:
                                doc="ipopt: IPOPT's tol (its scaled KKT error)")
     ipopt_max_iter: int = declare(100, Integer(1, 100_000), methods=("ipopt",),
                                   api="max_iter", budget=True, doc="ipopt: IPOPT's max_iter")
+    ipopt_history: bool = declare(True, Flag(), methods=("ipopt",), api="history",
+                                  doc="ipopt: record ‖∇Φ‖ at every IPOPT iterate (a Python "
+                                  "callback per iterate); off: IPOPT runs without a "
+                                  "callback and the history holds the start's and the "
+                                  "final iterate's ‖∇Φ‖ only (NaN between)")
+    ipopt_warm_multipliers: bool = declare(False, Flag(), methods=("ipopt",),
+                                           api="warm_multipliers",
+                                           doc="ipopt: with warm_start, IPOPT also starts "
+                                           "from the previous horizon's multipliers λ, "
+                                           "shifted (its warm_start_init_point); off: its "
+                                           "own least-squares estimate")
 
     def validate(self, prefix: str) -> None:
         check_fields(self, prefix)
@@ -1045,12 +1056,26 @@ def config_replace(cfg: ScenarioConfig, changes: Mapping[str, Any]) -> ScenarioC
     return dataclasses.replace(cfg, **top)
 
 
+#: fields written by :func:`config_to_flat` only when they differ from these defaults, so
+#: that adding them kept the ids (content hashes) of every existing scenario
+_FLAT_ONLY_IF_SET = {"solver.ipopt_history": True, "solver.ipopt_warm_multipliers": False}
+
+
 def config_to_flat(cfg: ScenarioConfig) -> dict[str, Any]:
     """Dotted-path dict of every field (tuples become lists), JSON-serialisable.
 
     Plants contribute ``kind``, their ``params.<name>`` (all of them), and, for
     expression plants, ``f`` and ``units.<name>``; the exact plant also its
-    integrator and actuator limits."""
+    integrator and actuator limits.  Fields added after scenario ids were first
+    published are left out at their defaults (``_FLAT_ONLY_IF_SET``)."""
+    out = _config_to_flat(cfg)
+    for key, default in _FLAT_ONLY_IF_SET.items():
+        if key in out and out[key] == default:
+            del out[key]
+    return out
+
+
+def _config_to_flat(cfg: ScenarioConfig) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for name in _field_names(type(cfg)):
         v = getattr(cfg, name)

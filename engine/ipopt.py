@@ -218,7 +218,79 @@ class _History:
         return History()
 
 
-class IpoptHorizon:
+def _ipopt_options(tol: float, max_iter: int, warm: bool) -> dict[str, Any]:
+    """nlpsol options of the horizon NLP; ``warm``: IPOPT starts from the given
+    multipliers (its warm_start_init_point) instead of its least-squares estimate."""
+    opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                            "ipopt.tol": float(tol), "ipopt.max_iter": int(max_iter),
+                            # no multipliers of the parameters: d/dα |e|^α = |e|^α ln|e|
+                            # is NaN at e = 0 (the start, x = nominal)
+                            "calc_lam_p": False, "record_time": True}
+    if warm:
+        opts.update({"ipopt.warm_start_init_point": "yes",
+                     "ipopt.warm_start_bound_push": 1e-9,
+                     "ipopt.warm_start_mult_bound_push": 1e-9})
+    return opts
+
+
+class _HorizonNLP:
+    """What the d = 1 and d > 1 IPOPT planners share: the symbolic NLP (unknowns w, cost,
+    constraints g = 0, parameters p), its nlpsol solvers (built on first use: the cold
+    one, and the one that starts from given multipliers) and one call of them.
+
+    A solve passes ``x0``, ``p``, the constraint bounds of :meth:`_bounds` and, warm,
+    ``lam_g0``; the IPOPT options are :func:`_ipopt_options`.  The iteration callback
+    (``history``) is attached only when the ‖∇Φ‖ history is asked for: without it IPOPT
+    never calls back into Python during a solve.
+    """
+
+    def _setup(self, ca: Any, name: str, nlp: dict[str, Any], nw: int, ng: int, tol: float,
+               max_iter: int, history: bool) -> None:
+        self._ca, self._name, self._nlp = ca, name, nlp
+        self._tol, self._max_iter = float(tol), int(max_iter)
+        self._history = _History.make(ca, nw, ng, int(max_iter) + 1) if history else None
+        self._solvers: dict[bool, Any] = {}
+        self._solver = self._solver_for(False)
+
+    def _solver_for(self, warm: bool) -> Any:
+        solver = self._solvers.get(warm)
+        if solver is None:
+            opts = _ipopt_options(self._tol, self._max_iter, warm)
+            if self._history is not None:
+                opts["iteration_callback"] = self._history
+            solver = self._solvers[warm] = self._ca.nlpsol(
+                self._name + ("_warm" if warm else ""), "ipopt", self._nlp, opts)
+        return solver
+
+    def _bounds(self) -> dict[str, Any]:
+        """The bounds of the call: g = 0 (bounds on w, ``lbx``/``ubx``, would join here)."""
+        return {"lbg": 0.0, "ubg": 0.0}
+
+    def _run(self, w0: np.ndarray, p: np.ndarray, lam_g0: np.ndarray | None
+             ) -> tuple[dict[str, Any], dict[str, Any], float]:
+        """One IPOPT solve from w0 (cold, or warm from the multipliers lam_g0): (CasADi's
+        result, its stats, wall time [s])."""
+        solver = self._solver_for(lam_g0 is not None)
+        args = self._bounds()
+        args["x0"], args["p"] = w0, p
+        if lam_g0 is not None:
+            args["lam_g0"] = lam_g0
+        if self._history is not None:
+            self._history.count = 0
+        t0 = time.perf_counter()
+        res = solver(**args)
+        wall = time.perf_counter() - t0
+        return res, solver.stats(), wall
+
+    def _recorded(self) -> np.ndarray | None:
+        """The iterates' (w, λ) rows the callback recorded in the last solve (or None)."""
+        if self._history is None:
+            return None
+        rows = min(self._history.count, self._history.table.shape[0])
+        return self._history.table[:rows]
+
+
+class IpoptHorizon(_HorizonNLP):
     """IPOPT built once for horizons of N grid points of one plant function and cost kind.
 
     derivs : the plant's jitted ``derivs`` (its Python body is traced on CasADi symbols);
@@ -251,24 +323,17 @@ class IpoptHorizon:
             f_cost += B_u * _h(ca, u[i], cost_kind, A_u, al_u, M)
         w = ca.vertcat(*[ca.vertcat(x[j], u[j]) for j in range(n)])
         p = ca.vertcat(x1, x2, dt, xn, th, cp)
-        opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                                "ipopt.tol": float(tol), "ipopt.max_iter": int(max_iter),
-                                # no multipliers of the parameters: d/dα |e|^α = |e|^α ln|e|
-                                # is NaN at e = 0 (the start, x = nominal)
-                                "calc_lam_p": False, "record_time": True}
-        self._history = _History.make(ca, 2 * n, n, int(max_iter) + 1) if history else None
-        if self._history is not None:
-            opts["iteration_callback"] = self._history
-        self._solver = ca.nlpsol("fptmpc_ipopt", "ipopt",
-                                 {"x": w, "f": f_cost, "g": ca.vertcat(*g), "p": p}, opts)
+        self._setup(ca, "fptmpc_ipopt", {"x": w, "f": f_cost, "g": ca.vertcat(*g), "p": p},
+                    2 * n, n, tol, max_iter, history)
         self._p = np.empty(3 + n + n_theta + 8)
         self._w0 = np.empty(2 * n)
         self._n_theta = n_theta
 
     def solve(self, z0: np.ndarray, x1: float, x2: float, xn: np.ndarray, cp: np.ndarray,
-              th: np.ndarray, dt: float) -> IpoptResult:
-        """Solve from the (x, u) of the interleaved z0 (3n,); cp is the engine's cost
-        vector (fptmpc.engine.costs.COST_LAYOUT), th the plant's theta."""
+              th: np.ndarray, dt: float, warm: bool = False) -> IpoptResult:
+        """Solve from the (x, u) of the interleaved z0 (3n,) (``warm``: and from its λ as
+        IPOPT's starting multipliers); cp is the engine's cost vector
+        (fptmpc.engine.costs.COST_LAYOUT), th the plant's theta."""
         n = self.n
         p = self._p
         p[0], p[1], p[2] = x1, x2, dt
@@ -278,21 +343,16 @@ class IpoptHorizon:
         w0 = self._w0
         w0[0::2] = z0[0::3]
         w0[1::2] = z0[1::3]
-        if self._history is not None:
-            self._history.count = 0
-        t0 = time.perf_counter()
-        res = self._solver(x0=w0, p=p, lbg=0.0, ubg=0.0)
-        wall = time.perf_counter() - t0
-        stats = self._solver.stats()
+        res, stats, wall = self._run(w0, p, np.ascontiguousarray(z0[2::3]) if warm else None)
         w = np.asarray(res["x"]).ravel()
         lam = np.asarray(res["lam_g"]).ravel()
         z = np.empty(3 * n)
         z[0::3], z[1::3], z[2::3] = w[0::2], w[1::2], lam
         iters = int(stats.get("iter_count", 0))
         iterates = None
-        if self._history is not None:
-            rows = min(self._history.count, self._history.table.shape[0])
-            tab = self._history.table[:rows]
+        tab = self._recorded()
+        if tab is not None:
+            rows = tab.shape[0]
             iterates = np.empty((rows, 3 * n))
             iterates[:, 0::3] = tab[:, 0:2 * n:2]
             iterates[:, 1::3] = tab[:, 1:2 * n:2]
@@ -369,7 +429,7 @@ def casadi_vf(ca: Any, model: Any) -> Any:
     return f
 
 
-class VectorIpoptHorizon:
+class VectorIpoptHorizon(_HorizonNLP):
     """IPOPT for horizons of N grid points of one plant with d > 1 coordinates.
 
     The NLP of :class:`IpoptHorizon` with every grid value in R^d: unknowns w = (q_3, u_1,
@@ -417,15 +477,8 @@ class VectorIpoptHorizon:
         w = ca.vertcat(*[ca.vertcat(q[k * d:(k + 1) * d], u[k * d:(k + 1) * d])
                          for k in range(n)])
         p = ca.vertcat(x1, x2, dt, xn, th, cp)
-        opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                                "ipopt.tol": float(tol), "ipopt.max_iter": int(max_iter),
-                                "calc_lam_p": False, "record_time": True}
-        self._history = _History.make(ca, 2 * n * d, n * d, int(max_iter) + 1) \
-            if history else None
-        if self._history is not None:
-            opts["iteration_callback"] = self._history
-        self._solver = ca.nlpsol("fptmpc_vipopt", "ipopt",
-                                 {"x": w, "f": cost, "g": ca.vertcat(*g), "p": p}, opts)
+        self._setup(ca, "fptmpc_vipopt", {"x": w, "f": cost, "g": ca.vertcat(*g), "p": p},
+                    2 * n * d, n * d, tol, max_iter, history)
         self._p = np.empty(2 * d + 1 + n * d + n_theta + ncp)
         self._n_theta = n_theta
 
@@ -437,9 +490,10 @@ class VectorIpoptHorizon:
         return z.ravel()
 
     def solve(self, z0: np.ndarray, x1: np.ndarray, x2: np.ndarray, xn: np.ndarray,
-              cp: np.ndarray, th: np.ndarray, dt: float) -> IpoptResult:
-        """Solve from the (q, u) of the interleaved z0 (3dn,); x1, x2 (d,), xn (n, d), cp
-        the per-coordinate cost vector, th the plant's theta."""
+              cp: np.ndarray, th: np.ndarray, dt: float, warm: bool = False) -> IpoptResult:
+        """Solve from the (q, u) of the interleaved z0 (3dn,) (``warm``: and from its λ as
+        IPOPT's starting multipliers); x1, x2 (d,), xn (n, d), cp the per-coordinate cost
+        vector, th the plant's theta."""
         n, d = self.n, self.d
         p = self._p
         o = 0
@@ -447,18 +501,14 @@ class VectorIpoptHorizon:
             part = np.asarray(part, dtype=np.float64).ravel()
             p[o:o + part.size] = part
             o += part.size
-        w0 = z0.reshape(n, 3, d)[:, :2].ravel()
-        if self._history is not None:
-            self._history.count = 0
-        t0 = time.perf_counter()
-        res = self._solver(x0=w0, p=p, lbg=0.0, ubg=0.0)
-        wall = time.perf_counter() - t0
-        stats = self._solver.stats()
+        blocks = z0.reshape(n, 3, d)
+        w0 = blocks[:, :2].ravel()
+        res, stats, wall = self._run(w0, p, blocks[:, 2].ravel() if warm else None)
         z = self._interleave(np.asarray(res["x"]).ravel(), np.asarray(res["lam_g"]).ravel())
         iterates = None
-        if self._history is not None:
-            rows = min(self._history.count, self._history.table.shape[0])
-            tab = self._history.table[:rows]
+        tab = self._recorded()
+        if tab is not None:
+            rows = tab.shape[0]
             iterates = np.array([self._interleave(r[:2 * n * d], r[2 * n * d:]) for r in tab])
             iterates = iterates.reshape(rows, 3 * n * d)
         return IpoptResult(z=z, return_status=str(stats.get("return_status", "unknown")),

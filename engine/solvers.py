@@ -314,12 +314,13 @@ class HorizonSolver:
             from fptmpc.engine.ipopt import vipopt_for
 
             self._ipopt = vipopt_for(prob.model, prob.N, float(prob._cp[0]), o["tol"],
-                                     o["max_iter"], history=True)
+                                     o["max_iter"], history=o["history"])
         elif method == "ipopt":
             from fptmpc.engine.ipopt import ipopt_for
 
             self._ipopt = ipopt_for(type(prob.model).derivs, prob._th.shape[0], prob.N,
-                                    float(prob._cp[0]), o["tol"], o["max_iter"], history=True)
+                                    float(prob._cp[0]), o["tol"], o["max_iter"],
+                                    history=o["history"])
         else:
             self._sk = _solve_kernels(prob, method, bool(o.get("certificate", False)))
             if not self._sk.solve.signatures:
@@ -359,8 +360,8 @@ class HorizonSolver:
             z[2::3] = 0.0
         else:
             z[:] = start
-        if self._ipopt is not None:
-            return self._solve_ipopt(z)
+        if self._ipopt is not None:  # a given start's λ are IPOPT's first multipliers if asked
+            return self._solve_ipopt(z, start is not None and self.options["warm_multipliers"])
         hist, info = self._hist, self._info
         t0 = time.perf_counter()
         status, its = self._sk.solve(self._code, z, prob.x1, prob.x2, prob.x_nominal,
@@ -407,16 +408,22 @@ class HorizonSolver:
                                iterations=its, method=self.method, objective=objective,
                                time_s=elapsed, inertia=inertia, is_minimum=is_min, **extra)
 
-    def _solve_ipopt(self, z: np.ndarray) -> HorizonSolution:
+    def _solve_ipopt(self, z: np.ndarray, warm: bool = False) -> HorizonSolution:
+        """IPOPT from z (``warm``: also from its λ).  ‖∇Φ‖ at every recorded iterate; without
+        the history (option ``history`` off) at the start and the answer only, NaN between
+        (the iteration count is IPOPT's)."""
         prob = self.prob
         t0 = time.perf_counter()
         res = self._ipopt.solve(z, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th,
-                                prob.dt)
+                                prob.dt, warm=warm)
         elapsed = time.perf_counter() - t0
         grad, band = prob.grad_buf, prob.band_buf
-        rows = res.iterates if res.iterates is not None and res.iterates.shape[0] \
-            else res.z[None, :]
-        hist = np.empty(rows.shape[0])
+        if res.iterates is None:  # no callback ran: the start; the answer follows below
+            rows = z[None, :]
+            hist = np.full(res.iterations + 1, np.nan)
+        else:
+            rows = res.iterates if res.iterates.shape[0] else res.z[None, :]
+            hist = np.empty(rows.shape[0])
         for k in range(rows.shape[0]):
             prob._k.evaluate(np.ascontiguousarray(rows[k]), prob.x1, prob.x2, prob.x_nominal,
                              prob._cp, prob._th, prob.dt, grad, band, False, False)
