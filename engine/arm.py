@@ -86,6 +86,13 @@ class TwoLinkArm(VectorPlant):
         super().__init__(**params)
 
     @classmethod
+    def expression_source(cls) -> tuple[tuple[tuple, ...], tuple[str, ...]]:
+        """The trees of :data:`ARM_EQUATIONS` and the parameter names in θ's order (what
+        method "ipopt" builds its CasADi f from; the generated ``vf`` calls ``math``)."""
+        return (tuple(parse_expression(t).tree for t in ARM_EQUATIONS),
+                tuple(p.name for p in TwoLinkArm.PARAMS))
+
+    @classmethod
     def _vector_module(cls) -> Any:
         with cls._lock:
             if TwoLinkArm._module is None:

@@ -3,10 +3,11 @@
 The NLP is the one every engine solver works on (docs/method.md §2): unknowns
 w = (x_3, u_1, x_4, u_2, …), cost Σ (B_x + B_T[last]) h_q(x^N − x) + Σ B_u h_u(u) and the
 equality constraints g_i = Δt²·f(x_i, v_i, u_i) − (x_{i+2} − 2x_{i+1} + x_i) = 0.  The
-plant's f is traced symbolically by calling the Python body of its jitted ``derivs`` on
-CasADi symbols, so CasADi's automatic differentiation (not the engine's hand-written
-derivatives) gives IPOPT its exact gradients and Hessians.  CasADi's Lagrangian is
-f + λᵀg, the engine's Φ = cost + Σ λ_i g_i, so IPOPT's ``lam_g`` are the engine's λ.
+plant's f is built on CasADi symbols from its expressions (expression plants, the two-link
+arm) or traced by calling the Python body of its jitted ``derivs``/``vf`` on them, so
+CasADi's automatic differentiation (not the engine's hand-written derivatives) gives
+IPOPT its exact gradients and Hessians.  CasADi's Lagrangian is f + λᵀg, the engine's
+Φ = cost + Σ λ_i g_i, so IPOPT's ``lam_g`` are the engine's λ.
 IPOPT starts from the same (x, u) as the engine; its first multipliers are its own
 least-squares estimate (a start at λ = 0, the engine's, made it fail on the paper's
 N = 1000 horizon: restoration failed after 27 s, against 15 iterations and 0.08 s).
@@ -100,18 +101,24 @@ def _expression_f(ca: Any, text: str, names: tuple[str, ...], sx: Any, sv: Any, 
     whitelist as its numba kernel; θ ordered as the kernel's ``names``)."""
     from fptmpc.engine.expression_tree import parse_expression
 
-    fns = _casadi_functions(ca)
     var = {"x": sx, "v": sv, "u": su}
     par = {name: sth[i] for i, name in enumerate(names)}
+    return _casadi_tree(ca, parse_expression(text).tree, var, par)
+
+
+def _casadi_tree(ca: Any, tree: tuple, var: dict[str, Any], par: dict[str, Any]) -> Any:
+    """A validated expression tree (fptmpc.engine.expression_tree) on CasADi symbols: its
+    variables and parameters by name from ``var`` and ``par`` (a name is looked up in
+    ``var`` first, whatever its tag)."""
+    fns = _casadi_functions(ca)
+    names = {**par, **var}
 
     def build(node: tuple) -> Any:
         tag = node[0]
         if tag == "n":
             return node[1]
-        if tag == "var":
-            return var[node[1]]
-        if tag == "par":
-            return par[node[1]]
+        if tag in ("var", "par"):
+            return names[node[1]]
         if tag == "neg":
             return -build(node[1])
         if tag == "fn":
@@ -120,7 +127,7 @@ def _expression_f(ca: Any, text: str, names: tuple[str, ...], sx: Any, sv: Any, 
         return {"+": lambda: a + b, "-": lambda: a - b, "*": lambda: a * b,
                 "/": lambda: a / b, "**": lambda: a ** b}[tag]()
 
-    return build(parse_expression(text).tree)
+    return build(tree)
 
 
 def _traced_plant(ca: Any, derivs: Any, n_theta: int) -> Any:
@@ -381,12 +388,13 @@ def ipopt_for(derivs: Any, n_theta: int, N: int, cost_kind: float, tol: float,
 # --------------------------------------------------------------------------- d > 1
 def casadi_vf(ca: Any, model: Any) -> Any:
     """The vector f(q, v, u, θ) of a plant with d > 1 coordinates as a CasADi Function,
-    traced by calling the Python body of its jitted ``vf(q, v, u, theta, F)`` on CasADi
-    SX vectors (F an SX vector it assigns element by element) and checked against the
-    jitted ``vf`` at a few points.  Supported: bodies written with arithmetic, indexing,
-    ``q.shape[0]``, loops and numpy functions CasADi knows (np.sin, …); a body CasADi cannot
-    follow (``math.*`` on a symbol, array allocation inside, in-place numpy calls) is
-    refused naming the plant."""
+    checked against the jitted ``vf`` at a few points.  A plant written in the expression
+    language (``expression_source()``: expression plants, the two-link arm) has its f built
+    from its expression trees; any other is traced by calling the Python body of its jitted
+    ``vf(q, v, u, theta, F)`` on CasADi SX vectors (F an SX vector it assigns element by
+    element).  Traceable bodies use arithmetic, indexing, ``q.shape[0]``, loops and numpy
+    functions CasADi knows (np.sin, …); a body CasADi cannot follow (``math.*`` on a
+    symbol, array allocation inside, in-place numpy calls) is refused naming the plant."""
     vf = type(model).vf
     py = getattr(vf, "py_func", None)
     name = f"{type(model).__module__}.{type(model).__qualname__}.vf"
@@ -396,12 +404,21 @@ def casadi_vf(ca: Any, model: Any) -> Any:
     n_theta = int(model.theta.shape[0])
     sq, sv, su = ca.SX.sym("q", d), ca.SX.sym("v", d), ca.SX.sym("u", d)
     sth = ca.SX.sym("theta", n_theta)
+    source = getattr(type(model), "expression_source", lambda: None)()
     why = ""
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", FutureWarning)
-            F = ca.SX.zeros(d)
-            py(sq, sv, su, sth, F)
+            if source is not None:
+                trees, params = source
+                var = {c: sq[j] for j, c in enumerate(model.coords)}
+                var.update({f"{c}_dot": sv[j] for j, c in enumerate(model.coords)})
+                var.update({c: su[j] for j, c in enumerate(model.inputs)})
+                par = {p: sth[i] for i, p in enumerate(params)}
+                F = ca.vertcat(*[_casadi_tree(ca, t, var, par) for t in trees])
+            else:
+                F = ca.SX.zeros(d)
+                py(sq, sv, su, sth, F)
             f = ca.Function("fptmpc_vplant", [sq, sv, su, sth], [F])
         rng = np.random.default_rng(7)
         compared = 0

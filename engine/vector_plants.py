@@ -74,6 +74,15 @@ class VectorPlant(Plant):
     vf: Callable
     vderivs: Callable
 
+    @classmethod
+    def expression_source(cls) -> tuple[tuple[tuple, ...], tuple[str, ...]] | None:
+        """(the expression trees of f_1..f_d, the parameter names in θ's order) when the
+        plant's f is written in the expression language (expression plants, the two-link
+        arm): method "ipopt" builds its CasADi f from them.  None (a plant written only
+        as numba code): the Python body of ``vf`` is traced on CasADi symbols instead.
+        Velocities are named ``<coord>_dot`` in the trees."""
+        return None
+
     def __init_subclass__(cls, **kw: Any) -> None:
         super().__init_subclass__(**kw)
         if cls.COORDS:
@@ -285,6 +294,13 @@ class VectorExpressionPlant(VectorPlant):
                 cls._module = vector_module(cls._exprs, cls.COORDS, velocities, cls.INPUTS,
                                             cls._names)
         return cls._module
+
+    @classmethod
+    def expression_source(cls) -> tuple[tuple[tuple, ...], tuple[str, ...]] | None:
+        """The plant's own expression trees and parameter names (VectorPlant's method)."""
+        if not cls._exprs:
+            return None
+        return tuple(e.tree for e in cls._exprs), tuple(cls._names)
 
     @classmethod
     def param_specs(cls) -> tuple[Param, ...]:
