@@ -27,15 +27,14 @@ loop_kernels.controller_step in vector form and in the same order:
 * exact plant q̈ = f(q, q̇, u) over one step, explicit Euler or classical RK4 with u
   held (as for d = 1); f at the step's start is the next f_prev.
 
-The kernels close over the two plants' jitted functions and are compiled once per pair
-and process (:func:`vector_kernels`; not in the on-disk cache yet).
+The kernels are the template fptmpc.engine.vloop_kernels bound to the plants' jitted
+functions and kept in the on-disk kernel cache (:func:`vector_kernels`).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -170,142 +169,13 @@ def deform_into(h, r_prev, A, kind, gain, xi, out):
 
 # ----------------------------------------------------------------------------- kernels
 
-_KERNELS: dict[tuple, SimpleNamespace] = {}
-
-
-def vector_kernels(approx_affine: Any, exact_vf: Any) -> SimpleNamespace:
+def vector_kernels(approx_affine: Any, exact_vf: Any) -> Any:
     """The compiled vector controller for the approximate plant's jitted ``affine`` and
-    the exact plant's jitted ``vf``: a namespace with ``plant_step``, ``controller_step``
-    and ``track_reference`` (memoized per pair)."""
-    key = (approx_affine, exact_vf)
-    hit = _KERNELS.get(key)
-    if hit is None:
-        hit = _KERNELS[key] = _make_kernels(approx_affine, exact_vf)
-    return hit
+    the exact plant's jitted ``vf``: a module (the template fptmpc.engine.vloop_kernels,
+    cached on disk) with ``plant_step``, ``controller_step`` and ``track_reference``."""
+    from fptmpc.engine.kernels import vloop_kernels
 
-
-def _make_kernels(approx_affine: Any, exact_vf: Any) -> SimpleNamespace:
-    P_LAMBDA, P_A, P_PHI_KIND, P_GAIN, P_XI = lk.P_LAMBDA, lk.P_A, lk.P_PHI_KIND, lk.P_GAIN, \
-        lk.P_XI
-    P_FROM, P_ADAPT, P_DT, P_INTEGRATOR = lk.P_FROM, lk.P_ADAPT, lk.P_DT, lk.P_INTEGRATOR
-    EULER = lk.EULER
-
-    @njit(nogil=True)
-    def plant_step(q, v, u, dt, e_th, integrator, w, qn, vn, a1):
-        """(qn, vn) after one step of the exact plant with u held, a1 = f at the start;
-        the d = 1 plant_step's operations per coordinate.  w (7, d) work space."""
-        d = q.shape[0]
-        exact_vf(q, v, u, e_th, a1)
-        if integrator == EULER:
-            for c in range(d):
-                qn[c] = q[c] + dt * v[c]
-                vn[c] = v[c] + dt * a1[c]
-            return
-        h2 = 0.5 * dt
-        qs, v2, v3, v4, a2, a3, a4 = w[0], w[1], w[2], w[3], w[4], w[5], w[6]
-        for c in range(d):
-            qs[c] = q[c] + h2 * v[c]
-            v2[c] = v[c] + h2 * a1[c]
-        exact_vf(qs, v2, u, e_th, a2)
-        for c in range(d):
-            qs[c] = q[c] + h2 * v2[c]
-            v3[c] = v[c] + h2 * a2[c]
-        exact_vf(qs, v3, u, e_th, a3)
-        for c in range(d):
-            qs[c] = q[c] + dt * v3[c]
-            v4[c] = v[c] + dt * a3[c]
-        exact_vf(qs, v4, u, e_th, a4)
-        for c in range(d):
-            qn[c] = q[c] + dt / 6.0 * (v[c] + 2.0 * v2[c] + 2.0 * v3[c] + v4[c])
-            vn[c] = v[c] + dt / 6.0 * (a1[c] + 2.0 * a2[c] + 2.0 * a3[c] + a4[c])
-
-    @njit(nogil=True)
-    def controller_step(n, xo, vo, ao, q, v, r_prev, f_prev, params, u_lo, u_hi, a_th, e_th,
-                        w, Bw, LU, piv, acc_des, acc_def, u, acc, ua, qn, vn):
-        """One step n (0-based): writes q̈Des, q̈Def, requested u, q̈, applied u and the
-        state after the step (qn, vn); returns κ₁(B̂), and leaves the plant unstepped
-        (qn, vn, acc, ua untouched) when κ₁ > B_COND_MAX or is not finite."""
-        d = q.shape[0]
-        lam = params[P_LAMBDA]
-        for c in range(d):
-            acc_des[c] = ao[c] + 2.0 * lam * (vo[c] - v[c]) + lam * lam * (xo[c] - q[c])
-        if params[P_ADAPT] != 0.0 and n + 1 >= params[P_FROM]:
-            h = w[0]
-            for c in range(d):
-                h[c] = f_prev[c] - acc_des[c]
-            deform_into(h, r_prev, params[P_A], int(params[P_PHI_KIND]), params[P_GAIN],
-                        params[P_XI], acc_def)
-        else:
-            for c in range(d):
-                acc_def[c] = acc_des[c]
-        a_hat = w[1]
-        approx_affine(q, v, a_th, a_hat, Bw)
-        for i in range(d):
-            for j in range(d):
-                LU[i, j] = Bw[i, j]
-        if not lu_factor(LU, piv):
-            return np.inf
-        kappa = cond1(Bw, LU, piv, w[2])
-        if not (kappa <= B_COND_MAX):
-            return kappa
-        for c in range(d):
-            u[c] = acc_def[c] - a_hat[c]
-        lu_solve(LU, piv, u)
-        for c in range(d):
-            ua[c] = min(max(u[c], u_lo[c]), u_hi[c])
-        plant_step(q, v, ua, params[P_DT], e_th, int(params[P_INTEGRATOR]), w[3:10], qn, vn,
-                   acc)
-        return kappa
-
-    @njit(nogil=True)
-    def track_reference(x_ref, v_ref, a_ref, q0, v0, params, u_lo, u_hi, a_th, e_th, bound,
-                        q_out, v_out, acc_des, acc_def, force_req, acc_out, force, kappa_out,
-                        info):
-        """Track a sampled reference (x_ref, v_ref, a_ref, each (S, d)) for S steps from
-        (q0, v0).  Writes q, q̇ at steps 0..S into q_out, v_out ((S+1, d)), the per-step
-        signals into the (S, d) arrays and κ₁(B̂) into kappa_out (S,).  Returns TRACK_OK,
-        TRACK_DIVERGED (state non-finite or |q_c| > bound after step info[0]) or
-        TRACK_ILL_CONDITIONED (κ₁(B̂) = info[1] at step info[0]); outputs after the
-        stopping step stay untouched."""
-        S, d = x_ref.shape[0], x_ref.shape[1]
-        w = np.zeros((10, d))
-        Bw = np.zeros((d, d))
-        LU = np.zeros((d, d))
-        piv = np.zeros(d, dtype=np.int64)
-        r_prev = np.zeros(d)
-        f_prev = np.zeros(d)
-        for c in range(d):
-            q_out[0, c] = q0[c]
-            v_out[0, c] = v0[c]
-        info[0] = -1.0
-        info[1] = np.nan
-        for n in range(S):
-            kappa = controller_step(n, x_ref[n], v_ref[n], a_ref[n], q_out[n], v_out[n],
-                                    r_prev, f_prev, params, u_lo, u_hi, a_th, e_th, w, Bw,
-                                    LU, piv, acc_des[n], acc_def[n], force_req[n],
-                                    acc_out[n], force[n], q_out[n + 1], v_out[n + 1])
-            kappa_out[n] = kappa
-            if not (kappa <= B_COND_MAX):
-                info[0] = n
-                info[1] = kappa
-                return TRACK_ILL_CONDITIONED
-            bad = False
-            for c in range(d):
-                r_prev[c] = acc_def[n, c]
-                f_prev[c] = acc_out[n, c]
-                qc = q_out[n + 1, c]
-                if not (math.isfinite(qc) and abs(qc) <= bound) or \
-                        not math.isfinite(v_out[n + 1, c]) or \
-                        not math.isfinite(force_req[n, c]) or \
-                        not math.isfinite(acc_out[n, c]):
-                    bad = True
-            if bad:
-                info[0] = n
-                return TRACK_DIVERGED
-        return TRACK_OK
-
-    return SimpleNamespace(plant_step=plant_step, controller_step=controller_step,
-                           track_reference=track_reference)
+    return vloop_kernels(approx_affine, exact_vf, exact_vf)
 
 
 # ----------------------------------------------------------------------------- Python API

@@ -36,15 +36,12 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from types import SimpleNamespace
 from typing import Any, Protocol
 
 import numpy as np
-from numba import njit
 
-from fptmpc.engine import loop_kernels as lk
 from fptmpc.engine.adaptive import ACCEL_MODEL, ACCEL_SECOND_DIFFERENCE, controller_params
-from fptmpc.engine.adaptive_vec import B_COND_MAX, _cond_text, per_coordinate, vector_kernels
+from fptmpc.engine.adaptive_vec import B_COND_MAX, _cond_text, per_coordinate
 from fptmpc.engine.config import NominalConfig, ScenarioConfig, plant_coordinates
 from fptmpc.engine.costs import cost_from_config
 from fptmpc.engine.loop_common import plan_within as _within
@@ -56,13 +53,14 @@ from fptmpc.engine.result import (
     result_arrays,
 )
 from fptmpc.engine.status import STATUS_NONFINITE, LoopStatus
+from fptmpc.engine.vloop_kernels import TRACKED_ILL_CONDITIONED
 
 __all__ = ["nominal_trajectory_vec", "plant_from_config", "VectorPlanner", "VectorPlanOutput",
            "VectorPlannerLike", "shift_iterate_vec", "simulate_vec", "vector_metrics",
            "track_kernels", "VectorLoopInputs", "vector_loop_inputs"]
 
-#: outcome codes of the tracking kernel (info[0] when it returns a negative step)
-TRACKED_DIVERGED, TRACKED_ILL_CONDITIONED = 1.0, 2.0
+#: outcome codes of the tracking kernel (info[0] when it returns a negative step):
+#: TRACKED_DIVERGED, TRACKED_ILL_CONDITIONED of fptmpc.engine.vloop_kernels
 
 
 def nominal_trajectory_vec(nc: NominalConfig, t: np.ndarray, d: int) -> np.ndarray:
@@ -106,94 +104,20 @@ def shift_iterate_vec(z: np.ndarray, intervals: int, d: int) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- tracking
 
-_TRACK: dict[tuple, SimpleNamespace] = {}
+_TRACK: dict[tuple, Any] = {}
 
 
-def track_kernels(approx_affine: Any, exact_vf: Any, gen_vf: Any) -> SimpleNamespace:
+def track_kernels(approx_affine: Any, exact_vf: Any, gen_vf: Any) -> Any:
     """The compiled ``track_plan`` for the approximate plant's ``affine``, the exact
-    plant's ``vf`` and the generator's ``vf`` (memoized per triple and process)."""
+    plant's ``vf`` and the generator's ``vf``: a module of the template
+    fptmpc.engine.vloop_kernels, cached on disk (memoized per triple and process)."""
+    from fptmpc.engine.kernels import vloop_kernels
+
     key = (approx_affine, exact_vf, gen_vf)
     hit = _TRACK.get(key)
     if hit is None:
-        hit = _TRACK[key] = _make_track(vector_kernels(approx_affine, exact_vf), gen_vf)
+        hit = _TRACK[key] = vloop_kernels(approx_affine, exact_vf, gen_vf)
     return hit
-
-
-def _make_track(kern: SimpleNamespace, gen_vf: Any) -> SimpleNamespace:
-    controller_step = kern.controller_step
-    P_DT = lk.P_DT
-    MODEL = ACCEL_MODEL
-
-    @njit(nogil=True)
-    def track_plan(plan_x, plan_u, n_intervals, steps_per_interval, dt_h, accel_mode, g_th,
-                   n0, n_total, r_prev, f_prev, params, u_lo, u_hi, a_th, e_th, bound, x_opt,
-                   q_out, v_out, acc_des, acc_def, force_req, acc_out, force, info):
-        """Track the first ``n_intervals`` intervals of a plan (plan_x (N, d), plan_u
-        (N−2, d)) from global step n0; the state is q_out[n0], v_out[n0], r_prev and
-        f_prev (d,) run on (modified in place).  The d = 1 track_plan per coordinate.
-        Returns the next global step (≥ 0), or −(n+1) when step n stopped the run:
-        info[0] = TRACKED_DIVERGED or TRACKED_ILL_CONDITIONED, info[1] = κ₁(B̂)."""
-        d = plan_x.shape[1]
-        w = np.zeros((10, d))
-        Bw = np.zeros((d, d))
-        LU = np.zeros((d, d))
-        piv = np.zeros(d, dtype=np.int64)
-        xj = np.empty(d)
-        vj = np.empty(d)
-        aj = np.empty(d)
-        xo = np.empty(d)
-        vo = np.empty(d)
-        dt = params[P_DT]
-        n = n0
-        for j in range(n_intervals):
-            if n >= n_total:
-                break
-            for c in range(d):
-                xj[c] = plan_x[j, c]
-                vj[c] = (plan_x[j + 1, c] - xj[c]) / dt_h
-            if accel_mode == MODEL:
-                gen_vf(xj, vj, plan_u[j], g_th, aj)
-            else:
-                for c in range(d):
-                    aj[c] = (plan_x[j + 2, c] - 2.0 * plan_x[j + 1, c] + xj[c]) / (dt_h * dt_h)
-            for s in range(steps_per_interval):
-                if n >= n_total:
-                    break
-                tau = s * dt
-                for c in range(d):
-                    xo[c] = xj[c] + vj[c] * tau + 0.5 * aj[c] * tau * tau
-                    vo[c] = vj[c] + aj[c] * tau
-                    x_opt[n, c] = xo[c]
-                kappa = controller_step(n, xo, vo, aj, q_out[n], v_out[n], r_prev, f_prev,
-                                        params, u_lo, u_hi, a_th, e_th, w, Bw, LU, piv,
-                                        acc_des[n], acc_def[n], force_req[n], acc_out[n],
-                                        force[n], q_out[n + 1], v_out[n + 1])
-                if not (kappa <= B_COND_MAX):
-                    info[0] = TRACKED_ILL_CONDITIONED
-                    info[1] = kappa
-                    return -(n + 1)
-                bad = False
-                for c in range(d):
-                    r_prev[c] = acc_def[n, c]
-                    f_prev[c] = acc_out[n, c]
-                    qc = q_out[n + 1, c]
-                    if not (math.isfinite(qc) and abs(qc) <= bound) or \
-                            not math.isfinite(v_out[n + 1, c]) or \
-                            not math.isfinite(force_req[n, c]) or \
-                            not math.isfinite(acc_out[n, c]):
-                        bad = True
-                if bad:
-                    info[0] = TRACKED_DIVERGED
-                    info[1] = kappa
-                    return -(n + 1)
-                n += 1
-                if n == n_total:
-                    tau = (s + 1) * dt
-                    for c in range(d):
-                        x_opt[n, c] = xj[c] + vj[c] * tau + 0.5 * aj[c] * tau * tau
-        return n
-
-    return SimpleNamespace(track_plan=track_plan)
 
 
 # ----------------------------------------------------------------------------- planning

@@ -25,7 +25,7 @@ from typing import Any
 from fptmpc.engine import codegen
 
 __all__ = ["plan_kernels", "vplan_kernels", "loop_kernels", "engine_source_hash", "plant_binding",
-           "kernel_variant", "ALL_METHODS", "SOLVER_FLAGS"]
+           "kernel_variant", "ALL_METHODS", "SOLVER_FLAGS", "vloop_kernels"]
 
 _ENGINE_DIR = Path(__file__).resolve().parent
 _BEGIN = "# >>> plant binding: generated modules replace this block"
@@ -216,5 +216,28 @@ def loop_kernels(gen_derivs: Any, approx_derivs: Any, exact_derivs: Any, methods
         lines = [_import_line(r[0], a) for r, a in zip(refs, aliases, strict=True)]
         lines.append(f"from {sk.__name__} import constraints, evaluate, solve")
         module = _load("fptmpc_lk", "loop_kernels", "\n".join(lines), key, None)
+    _MEMO[memo] = module
+    return module
+
+
+def vloop_kernels(approx_affine: Any, exact_vf: Any, gen_vf: Any) -> ModuleType:
+    """The d > 1 controller, plant step and tracking kernels (the template
+    fptmpc.engine.vloop_kernels) for the approximate model's jitted ``affine``, the exact
+    plant's ``vf`` and the generator's ``vf``: cached on disk like the d = 1 kernels when
+    the three are importable by name, else compiled in memory."""
+    memo = ("vloop", approx_affine, exact_vf, gen_vf)
+    if memo in _MEMO:
+        return _MEMO[memo]
+    fns = (approx_affine, exact_vf, gen_vf)
+    aliases = ("approx_affine", "exact_vf", "gen_vf")
+    refs = [plant_binding(fn) for fn in fns]
+    eh = engine_source_hash()
+    if any(r is None for r in refs):
+        module = _load("fptmpc_vlk", "vloop_kernels", "", f"engine {eh}",
+                       dict(zip(aliases, fns, strict=True)))
+    else:
+        key = f"engine {eh}; plants " + "; ".join(f"{r[0]} {r[1]}" for r in refs)
+        lines = [_import_line(r[0], a) for r, a in zip(refs, aliases, strict=True)]
+        module = _load("fptmpc_vlk", "vloop_kernels", "\n".join(lines), key, None)
     _MEMO[memo] = module
     return module

@@ -209,9 +209,9 @@ def _scenario_part(short: ScenarioConfig) -> list:
     if res.status == "failed" and res.reason.startswith("ValueError"):
         raise ValueError(res.reason.split(": ", 1)[1].rsplit(" at ", 1)[0])
     if short.d > 1:
-        from fptmpc.engine import closed_loop_vec
+        from fptmpc.engine.closed_loop_vec import _TRACK
 
-        return [closed_loop_vec]
+        return list(_TRACK.values())
     if short.solver.method == "ipopt":
         return []
     from fptmpc.engine.kernels import loop_kernels
