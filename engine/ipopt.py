@@ -217,12 +217,17 @@ class _History:
 
             def eval(self, arg: list) -> list:
                 if self.count < rows:
-                    self.table[self.count, :nw] = np.asarray(arg[0]).ravel()
-                    self.table[self.count, nw:] = np.asarray(arg[4]).ravel()
+                    self.table[self.count, :nw] = arg[0].nonzeros()
+                    self.table[self.count, nw:] = arg[4].nonzeros()
                 self.count += 1
                 return [0]
 
         return History()
+
+
+def _dense(dm: Any) -> np.ndarray:
+    """A dense CasADi column vector (DM) as a float64 array (faster than np.asarray)."""
+    return np.array(dm.nonzeros(), dtype=np.float64)
 
 
 def _ipopt_options(tol: float, max_iter: int, warm: bool) -> dict[str, Any]:
@@ -232,7 +237,7 @@ def _ipopt_options(tol: float, max_iter: int, warm: bool) -> dict[str, Any]:
                             "ipopt.tol": float(tol), "ipopt.max_iter": int(max_iter),
                             # no multipliers of the parameters: d/dα |e|^α = |e|^α ln|e|
                             # is NaN at e = 0 (the start, x = nominal)
-                            "calc_lam_p": False, "record_time": True}
+                            "calc_lam_p": False}
     if warm:
         opts.update({"ipopt.warm_start_init_point": "yes",
                      "ipopt.warm_start_bound_push": 1e-9,
@@ -351,8 +356,8 @@ class IpoptHorizon(_HorizonNLP):
         w0[0::2] = z0[0::3]
         w0[1::2] = z0[1::3]
         res, stats, wall = self._run(w0, p, np.ascontiguousarray(z0[2::3]) if warm else None)
-        w = np.asarray(res["x"]).ravel()
-        lam = np.asarray(res["lam_g"]).ravel()
+        w = _dense(res["x"])
+        lam = _dense(res["lam_g"])
         z = np.empty(3 * n)
         z[0::3], z[1::3], z[2::3] = w[0::2], w[1::2], lam
         iters = int(stats.get("iter_count", 0))
@@ -521,7 +526,7 @@ class VectorIpoptHorizon(_HorizonNLP):
         blocks = z0.reshape(n, 3, d)
         w0 = blocks[:, :2].ravel()
         res, stats, wall = self._run(w0, p, blocks[:, 2].ravel() if warm else None)
-        z = self._interleave(np.asarray(res["x"]).ravel(), np.asarray(res["lam_g"]).ravel())
+        z = self._interleave(_dense(res["x"]), _dense(res["lam_g"]))
         iterates = None
         tab = self._recorded()
         if tab is not None:
