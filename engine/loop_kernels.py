@@ -245,7 +245,7 @@ def run_loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, metrics
     return code
 
 
-@njit(cache=CACHE, nogil=True)
+@njit(cache=CACHE, nogil=True, inline="always")
 def _loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, info):
     """One closed-loop scenario, in place on the (NaN-initialised) result arrays ``res``.
 

@@ -14,9 +14,11 @@
 * Each task carries the study's user-registered plant classes, active only while it
   runs, and the client's package fingerprint, which the worker checks.
 * Kernels: compiled once per machine into the on-disk kernel cache (fptmpc.engine.kernels;
-  ``fptmpc run`` fills it in the client before an embedded cluster starts, so its workers
-  only load).  Each worker loads (or, on another machine, compiles) the kernels of a
-  triple of plants in a warm-up run before timing its first scenario of that triple.
+  ``fptmpc run`` fills it before the run with :func:`prepare_kernels`: the independent
+  parts of each kernel set, fptmpc.engine.prepare, compile at the same time on the
+  embedded cluster's workers).  Each worker loads (or, on another machine, compiles) the
+  kernels of a kernel set in a warm-up run before timing its first scenario of that set; a
+  compile longer than 2 s sends a heartbeat to the client (:data:`COMPILE_TOPIC`).
 """
 
 from __future__ import annotations
@@ -646,6 +648,9 @@ def run_study(scenarios: list[ScenarioSpec], store: StudyStore, client: Client |
 
     tasks = _InProcessTasks() if isinstance(client, InProcess) else \
         _DaskTasks(client, expected, excluded)
+    if not isinstance(client, InProcess):  # a worker's compile heartbeat (warm-ups)
+        client.subscribe_topic(COMPILE_TOPIC, lambda event: print(
+            f"fptmpc: {event[1]}", file=progress.stream, flush=True))
     plants = study_plants([scenarios[i] for i in todo])
     options = getattr(store, "options", None)  # results reduced on the workers (not full)
     reduce_to = options if options is not None and options.level != "full" else None
@@ -722,6 +727,9 @@ def run_study(scenarios: list[ScenarioSpec], store: StudyStore, client: Client |
             flush_rows()
         finally:
             progress.close()
+            if not isinstance(client, InProcess):
+                with contextlib.suppress(Exception):
+                    client.unsubscribe_topic(COMPILE_TOPIC)
         if in_flight:
             tasks.cancel([h for _, _, h in in_flight.values()])
     report.wall_s = time.perf_counter() - t_start

@@ -112,3 +112,27 @@ def test_alive_beats_while_a_block_runs_and_not_after():
     assert quiet == []
     with prepare.alive("nobody listens", None):
         pass
+
+
+@pytest.mark.cluster
+def test_a_workers_compile_heartbeat_reaches_the_client(monkeypatch):
+    """prepare_kernels on a Dask cluster: the parts run as tasks, and what a part says while
+    it compiles (fptmpc.engine.prepare.alive on the worker) is forwarded to the client."""
+    from distributed import Client, LocalCluster
+
+    def fake_part(cfg, part, notify=None):
+        notify(f"compiling {part} kernels: 3 s")
+        time.sleep(0.5)  # the event reaches the client while the task still runs
+        return prepare.PartReport(part, prepare.describe(cfg), 3.0, 1, 0)
+
+    monkeypatch.setattr(prepare, "compile_part", fake_part)
+    cfg = engine.paper_scenario("fast-loose-sharp")
+    said: list[str] = []
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        rep = prepare_kernels(client, [cfg], said.append)
+    assert [p.part for p in rep.parts] == ["solver", "loop", "scenario"]
+    assert rep.compiled == 3
+    assert said, "no heartbeat reached the client"
+    assert said[0].split(": 3 s (worker ")[0] in ("compiling solver kernels",
+                                                  "compiling loop kernels"), said
