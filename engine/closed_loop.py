@@ -274,12 +274,13 @@ def compile_kernels(configs, notify=None) -> KernelReport:
     (fptmpc.engine.prepare: the solver, the loop, then the scenario kernel).  Cheap when
     the cache is warm.  ``notify(text)`` hears from a compile longer than 2 s (what, how
     long), then every 5 s."""
-    from fptmpc.engine.prepare import compile_part, kernel_groups, parts_of
+    from fptmpc.engine.prepare import compile_part, is_cached, kernel_groups, parts_of
 
     t0 = time.perf_counter()
     parts = []
     for cfg in kernel_groups(configs):
-        for part in parts_of(cfg) + ("scenario",):
+        before = () if is_cached(cfg) else parts_of(cfg)  # cached: one load is all
+        for part in before + ("scenario",):
             parts.append(compile_part(cfg, part, notify))
     return KernelReport(time.perf_counter() - t0, sum(p.compiled for p in parts),
                         sum(p.loaded for p in parts), parts)

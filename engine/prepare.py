@@ -35,7 +35,7 @@ import numpy as np
 from fptmpc.engine.config import ScenarioConfig, config_replace
 
 __all__ = ["PartReport", "kernel_groups", "parts_of", "compile_part", "short_config",
-           "describe", "alive", "HEARTBEAT_S"]
+           "describe", "alive", "is_cached", "HEARTBEAT_S", "HEARTBEAT_EVERY_S"]
 
 #: a compile longer than this [s] says that it is alive, and again every HEARTBEAT_EVERY_S
 HEARTBEAT_S = 2.0
@@ -80,6 +80,24 @@ def parts_of(cfg: ScenarioConfig) -> tuple[str, ...]:
     if cfg.d > 1:
         return ("solver",)
     return ("solver", "loop")
+
+
+def is_cached(cfg: ScenarioConfig) -> bool:
+    """True if the on-disk cache holds ``cfg``'s compiled scenario kernel (d = 1, not
+    ipopt): its machine code includes every kernel it calls, so loading it is all a process
+    needs and the other parts can be skipped.  Checked without loading or compiling."""
+    if cfg.d > 1 or cfg.solver.method == "ipopt":
+        return False
+    from fptmpc.engine.closed_loop import kernel_variant_of, loop_inputs
+    from fptmpc.engine.kernels import loop_kernels
+
+    try:
+        inp = loop_inputs(short_config(cfg))
+        lk = loop_kernels(inp.gen.derivs, inp.approx.derivs, inp.exact.derivs,
+                          *kernel_variant_of(cfg))
+        return bool(lk.run_loop._cache._cache_file._load_index())
+    except Exception:  # noqa: BLE001 - an in-memory kernel (no disk cache), a bad plant
+        return False
 
 
 def short_config(cfg: ScenarioConfig) -> ScenarioConfig:

@@ -207,18 +207,23 @@ def prepare_kernels(client: Client | InProcess, configs: list[ScenarioConfig],
                     plants: Mapping[str, type] | None = None) -> Any:
     """Compile (or load) the kernel sets of ``configs`` before a run: on a cluster the
     independent parts of every set (fptmpc.engine.prepare) run as tasks at the same time
-    on the workers, each set's scenario part after its own parts; in this process
+    on the workers, each set's scenario part after its own parts (a set already in the
+    on-disk cache is left to the workers' warm-ups, which load it); in this process
     (:class:`InProcess`) one after another.  ``notify`` hears what compiles for longer than
     2 s (a worker's heartbeat, forwarded) and is the caller's line printer.  Returns a
     :class:`fptmpc.engine.closed_loop.KernelReport`; raises the ValueError of a plant whose
     kernels cannot be generated."""
     from fptmpc.engine.closed_loop import KernelReport, compile_kernels
-    from fptmpc.engine.prepare import kernel_groups, parts_of
+    from fptmpc.engine.prepare import is_cached, kernel_groups, parts_of
 
     if isinstance(client, InProcess):
         with registry.scope(plants):
             return compile_kernels(configs, notify)
     t0 = time.perf_counter()
+    with registry.scope(plants):  # cached sets: each worker's warm-up loads them in the run
+        groups = [cfg for cfg in kernel_groups(configs) if not is_cached(cfg)]
+    if not groups:
+        return KernelReport(time.perf_counter() - t0, 0, 0, [])
     handler = None
     if notify is not None:
         latest: dict[str, str] = {}
@@ -236,7 +241,7 @@ def prepare_kernels(client: Client | InProcess, configs: list[ScenarioConfig],
         client.subscribe_topic(COMPILE_TOPIC, handler)
     try:
         futures = []
-        for cfg in kernel_groups(configs):
+        for cfg in groups:
             deps = [client.submit(_compile_part_task, cfg, part, plants, pure=False)
                     for part in parts_of(cfg)]
             futures += deps

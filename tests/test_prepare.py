@@ -89,13 +89,17 @@ def test_the_parts_compile_what_the_scenario_kernel_looks_up():
 
 
 def test_compile_kernels_and_prepare_in_process_report_their_parts():
+    """Cold: the solver, loop and scenario parts; once the scenario kernel is in the disk
+    cache (is_cached), loading it is all (its machine code holds every callee)."""
     cfg = config_replace(engine.paper_scenario("slow-strict-soft"), {"T": 0.2})
     rep = compile_kernels([cfg, cfg])
-    assert [p.part for p in rep.parts] == ["solver", "loop", "scenario"]
+    assert [p.part for p in rep.parts] in (["solver", "loop", "scenario"], ["scenario"])
     assert rep.compiled + rep.loaded >= 0 and rep.seconds >= 0
+    assert prepare.is_cached(cfg)
+    assert not prepare.is_cached(config_replace(cfg, {"solver.method": "ipopt"}))
     rep2 = prepare_kernels(InProcess(), [cfg])
-    assert [p.part for p in rep2.parts] == ["solver", "loop", "scenario"]
-    assert all(p.label == "fpt; plants duffing/duffing/duffing" for p in rep2.parts)
+    assert [p.part for p in rep2.parts] == ["scenario"]
+    assert rep2.parts[0].label == "fpt; plants duffing/duffing/duffing"
 
 
 def test_alive_beats_while_a_block_runs_and_not_after():
@@ -126,6 +130,7 @@ def test_a_workers_compile_heartbeat_reaches_the_client(monkeypatch):
         return prepare.PartReport(part, prepare.describe(cfg), 3.0, 1, 0)
 
     monkeypatch.setattr(prepare, "compile_part", fake_part)
+    monkeypatch.setattr(prepare, "is_cached", lambda cfg: False)
     cfg = engine.paper_scenario("fast-loose-sharp")
     said: list[str] = []
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,

@@ -287,6 +287,9 @@ def _compile_phase(client, configs: list, specs: list) -> None:
         print(f"fptmpc run: kernels compiled in {rep.seconds:.1f} s ({rep.compiled} compiled, "
               f"{rep.loaded} loaded; {split}; cached on disk: later runs load them)",
               flush=True)
-    else:
+    elif rep.parts:  # --serial: loaded here
         print(f"fptmpc run: kernels loaded from the on-disk cache in {rep.seconds:.1f} s",
               flush=True)
+    else:
+        print(f"fptmpc run: kernels found in the on-disk cache ({rep.seconds:.1f} s); each "
+              f"worker loads them", flush=True)
