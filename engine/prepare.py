@@ -45,7 +45,8 @@ HEARTBEAT_EVERY_S = 5.0
 @dataclass
 class PartReport:
     """One compiled (or loaded) part: which, of what, seconds it took in its process,
-    kernels compiled (cache misses) and loaded from the on-disk cache (hits), the pid."""
+    kernels compiled (cache misses) and loaded from the on-disk cache (hits), the pid, and
+    why it could not be compiled ("" if it was)."""
 
     part: str
     label: str
@@ -53,6 +54,7 @@ class PartReport:
     compiled: int
     loaded: int
     pid: int = 0
+    error: str = ""
 
 
 def kernel_groups(configs: Iterable[ScenarioConfig]) -> list[ScenarioConfig]:
@@ -223,9 +225,7 @@ def _loop_part(short: ScenarioConfig) -> list:
 def _scenario_part(short: ScenarioConfig) -> list:
     from fptmpc.engine.closed_loop import kernel_variant_of, loop_inputs, run_scenario
 
-    res = run_scenario(short)
-    if res.status == "failed" and res.reason.startswith("ValueError"):
-        raise ValueError(res.reason.split(": ", 1)[1].rsplit(" at ", 1)[0])
+    run_scenario(short)  # never raises: a failing scenario records its reason when it runs
     if short.d > 1:
         from fptmpc.engine.closed_loop_vec import _TRACK
 
@@ -243,13 +243,19 @@ def compile_part(cfg: ScenarioConfig, part: str,
                  notify: Callable[[str], None] | None = None) -> PartReport:
     """Compile (or load from the on-disk cache) one part ("solver", "loop", "scenario") of
     ``cfg``'s kernel set in this process; ``notify`` gets the heartbeat of :func:`alive`.
-    Raises ValueError for a plant whose kernels cannot be generated."""
+    Never raises for the scenario's own failures (a plant whose kernels cannot be built):
+    the report's ``error`` names it, and the scenario records it when it runs."""
     import os
 
     fn = {"solver": _solver_part, "loop": _loop_part, "scenario": _scenario_part}[part]
     label = f"{part} kernels ({describe(cfg)})"
     t0 = time.perf_counter()
+    error = ""
     with alive(f"compiling {label}", notify):
-        modules = fn(short_config(cfg))
+        try:
+            modules = fn(short_config(cfg))
+        except Exception as exc:  # noqa: BLE001 - the scenario's run says why, in its row
+            modules, error = [], f"{type(exc).__name__}: {exc}"
     hits, misses = _stats(modules)
-    return PartReport(part, describe(cfg), time.perf_counter() - t0, misses, hits, os.getpid())
+    return PartReport(part, describe(cfg), time.perf_counter() - t0, misses, hits,
+                      os.getpid(), error)

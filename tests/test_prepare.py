@@ -141,3 +141,15 @@ def test_a_workers_compile_heartbeat_reaches_the_client(monkeypatch):
     assert said, "no heartbeat reached the client"
     assert said[0].split(": 3 s (worker ")[0] in ("compiling solver kernels",
                                                   "compiling loop kernels"), said
+
+
+def test_a_part_that_cannot_compile_reports_instead_of_raising(monkeypatch):
+    """A plant whose kernels cannot be built must not stop the preparation: the part says
+    why, and the scenario records the reason when it runs."""
+    def broken(short):
+        raise TypeError("no kernel for this plant")
+
+    monkeypatch.setattr(prepare, "_solver_part", broken)
+    cfg = config_replace(engine.paper_scenario("slow-strict-soft"), {"T": 0.2})
+    rep = prepare.compile_part(cfg, "solver")
+    assert rep.error == "TypeError: no kernel for this plant" and rep.compiled == 0
