@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 import time
 import traceback
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -268,7 +269,8 @@ def kernel_key(cfg: ScenarioConfig) -> tuple:
         kernel_variant_of(cfg)
 
 
-def compile_kernels(configs, notify=None) -> KernelReport:
+def compile_kernels(configs: Iterable[ScenarioConfig],
+                    notify: Callable[[str], None] | None = None) -> KernelReport:
     """Compile, or load from the on-disk cache, every kernel the scenarios ``configs`` need,
     in this process: per kernel set (:func:`kernel_key`) its parts
     (fptmpc.engine.prepare: the solver, the loop, then the scenario kernel).  Cheap when
