@@ -374,7 +374,9 @@ class Study:
         indexed by scenario name; columns id, status (categorical: pending, ok,
         diverged, failed), reason, repeat, diverged_step, wall_time_s, every parameter
         by its dotted path (``cost.A_x``), every metric by its name (the metric
-        ``wall_time_s`` as ``metrics.wall_time_s``).  Units: ``df.attrs["units"]``."""
+        ``wall_time_s`` as ``metrics.wall_time_s``), and a sampled shared plant parameter
+        also under its [sample] name (``plants.NAME.params.X``, a copy of the role column
+        that holds it).  Units: ``df.attrs["units"]``."""
         import pandas as pd
 
         table = self.table
@@ -391,6 +393,14 @@ class Study:
             if u:
                 units[col] = u
         df = pd.DataFrame(data, index=pd.Index(names, name="scenario"))
+        from fptmpc.analysis.design import sample_design
+
+        design = sample_design(self)
+        for key, col in (design.columns.items() if design is not None else ()):
+            if key not in df.columns and col in df.columns:  # plants.NAME.params.X
+                df[key] = df[col]
+                if col in units:
+                    units[key] = units[col]
         df.attrs["units"] = units
         df.attrs["study"] = self.name
         df.attrs["store_level"] = self.level
@@ -772,6 +782,24 @@ class Scenario:
     @property
     def level(self) -> str:
         return self.study.level
+
+    @property
+    def coords(self) -> list[str]:
+        """The plant's coordinate names along the ``coord`` axis of this scenario's arrays
+        (d > 1), ``[]`` for a d = 1 scenario or one without stored arrays."""
+        return self._axis("coord")
+
+    @property
+    def coord_units(self) -> list[str]:
+        """The unit of each coordinate (``coord_units``, as :attr:`coords`; ``[]`` for
+        d = 1)."""
+        return [reader_units(u) for u in self._axis("coord_units")]
+
+    def _axis(self, name: str) -> list[str]:
+        grp = self.arrays._group
+        if grp is None or name not in grp:
+            return []
+        return [_label(v) for v in grp[name][:]]
 
     @property
     def trajectory_step(self) -> float | None:

@@ -172,7 +172,8 @@ def deform_into(h, r_prev, A, kind, gain, xi, out):
 def vector_kernels(approx_affine: Any, exact_vf: Any) -> Any:
     """The compiled vector controller for the approximate plant's jitted ``affine`` and
     the exact plant's jitted ``vf``: a module (the template fptmpc.engine.vloop_kernels,
-    cached on disk) with ``plant_step``, ``controller_step`` and ``track_reference``."""
+    cached on disk) with ``plant_step``, ``controller_step``, ``antiwindup`` and
+    ``track_reference``."""
     from fptmpc.engine.kernels import vloop_kernels
 
     return vloop_kernels(approx_affine, exact_vf, exact_vf)

@@ -24,6 +24,10 @@ reference ``simulate``) read per coordinate, choice for choice:
   solver gave up on, a non-finite residual or metric, or an approximate input matrix B̂
   too ill-conditioned to invert stops it as "failed", with the reason;
 * ``eigenvalues``: eig(JᵀJ) at each horizon's final iterate (3d(N−2) values).
+* ``controller.kind``: "computed-torque" is the controller with adaptation off, "mpc-hold"
+  applies the plan's input of each tracked interval, clipped, instead of the controller
+  (docs/method.md §11.4); measurement noise as for d = 1, per coordinate (§11.1);
+  disturbances are d = 1 only so far.
 
 This is a Python loop around compiled pieces (the horizon solver kernel, one per plant
 and d; a tracking kernel per triple of plant functions): one Python iteration per
@@ -42,10 +46,13 @@ import numpy as np
 
 from fptmpc.engine.adaptive import ACCEL_MODEL, ACCEL_SECOND_DIFFERENCE, controller_params
 from fptmpc.engine.adaptive_vec import B_COND_MAX, _cond_text, per_coordinate
+from fptmpc.engine.bounds import planner_bounds
 from fptmpc.engine.config import NominalConfig, ScenarioConfig, plant_coordinates
 from fptmpc.engine.costs import cost_from_config
 from fptmpc.engine.loop_common import plan_within as _within
 from fptmpc.engine.loop_common import record_plan
+from fptmpc.engine.loop_kernels import P_ANTIWINDUP
+from fptmpc.engine.noise import loop_signals
 from fptmpc.engine.result import (
     ScenarioResult,
     error_metrics,
@@ -172,7 +179,8 @@ class VectorPlanner:
         q1 = per_coordinate(cfg.q0, d, "q0")
         q2 = q1 + cfg.dt_h * per_coordinate(cfg.v0, d, "v0")
         self.prob = HorizonProblem(model=self.model, cost=cost_from_config(cfg.cost),
-                                   dt=cfg.dt_h, x_init=(q1, q2), x_nominal=np.zeros((n, d)))
+                                   dt=cfg.dt_h, x_init=(q1, q2), x_nominal=np.zeros((n, d)),
+                                   **planner_bounds(cfg))
         self.solver = HorizonSolver(self.prob, cfg.solver.method, **config_options(cfg.solver))
         self.timings = timings if timings is not None else {}
         self.timings.setdefault("solver", 0.0)
@@ -247,6 +255,7 @@ def simulate_vec(cfg: ScenarioConfig, planner: VectorPlannerLike | None = None,
     a["x_realized"][0] = per_coordinate(cfg.q0, d, "q0")
     a["v_realized"][0] = per_coordinate(cfg.v0, d, "v0")
     r_prev, f_prev = np.zeros(d), np.zeros(d)
+    sig, mem, measured = inp.signals, np.zeros((3, d)), cfg.noise.active
     plan_x = np.empty((N, d))
     info = np.empty(2)
     bound = cfg.bound_x
@@ -256,6 +265,8 @@ def simulate_vec(cfg: ScenarioConfig, planner: VectorPlannerLike | None = None,
     for h in range(H):
         n0 = h * span
         q, qd = a["x_realized"][n0], a["v_realized"][n0]
+        if measured:  # planned from the measured state
+            q, qd = q + sig[0, n0], qd + sig[1, n0]
         x1, x2 = q.copy(), q + dt_h * qd
         z0 = planner.shifted(z_prev, n_int) if (warm and z_prev is not None) else None
         out = planner.plan(x1, x2, inp.xn_h[h], z0)
@@ -273,7 +284,8 @@ def simulate_vec(cfg: ScenarioConfig, planner: VectorPlannerLike | None = None,
                               inp.accel_mode, g_th, n0, S, r_prev, f_prev, inp.params, lo, hi,
                               a_th, e_th, bound, a["x_optimized"], a["x_realized"],
                               a["v_realized"], a["acc_desired"], a["acc_deformed"],
-                              a["force_requested"], a["acc_realized"], a["force"], info)
+                              a["force_requested"], a["acc_realized"], a["force"], info, sig,
+                              mem)
         timings["controller"] += time.perf_counter() - tc
         if nxt < 0:
             where = -nxt - 1
@@ -312,6 +324,7 @@ class VectorLoopInputs:
     n_int: int
     xn_h: np.ndarray
     arrays: dict[str, np.ndarray]
+    signals: np.ndarray | None = None
 
 
 def vector_loop_inputs(cfg: ScenarioConfig) -> VectorLoopInputs:
@@ -332,11 +345,14 @@ def vector_loop_inputs(cfg: ScenarioConfig) -> VectorLoopInputs:
     c, e = cfg.controller, cfg.exact
     # the scalar actuator limits are not read by the vector controller (per-input arrays are)
     params = controller_params(dt, c.Lambda, c.A, c.phi, c.phi_gain, c.deform_from_step,
-                               c.adaptive, e.integrator)
+                               c.adaptive, e.integrator, kind=c.kind,
+                               measured=cfg.noise.active,
+                               accel_filter_tau=cfg.noise.accel_filter_tau)
+    params[P_ANTIWINDUP] = 1.0 if c.antiwindup == "on" else 0.0  # docs/bounds.md
     accel = ACCEL_MODEL if c.accel_source == "model" else ACCEL_SECOND_DIFFERENCE
     return VectorLoopInputs(cfg=cfg, gen=plant_from_config(cfg.generator),
                             approx=plant_from_config(cfg.approximate),
                             exact=plant_from_config(cfg.exact), params=params,
                             accel_mode=accel, n_int=n_int, xn_h=np.ascontiguousarray(xn_h),
-                            arrays=arrays)
+                            arrays=arrays, signals=np.ascontiguousarray(loop_signals(cfg)))
 

@@ -58,6 +58,10 @@ __all__ = [
     "SolverConfig",
     "ControllerConfig",
     "NominalConfig",
+    "NoiseConfig",
+    "DisturbanceConfig",
+    "CONTROLLER_KINDS",
+    "DISTURBANCE_KINDS",
     "ScenarioConfig",
     "FieldInfo",
     "PLANT_ROLES",
@@ -358,6 +362,56 @@ class ExactConfig(PlantConfig):
                                   f"{i + 1}")
 
 
+@dataclass(frozen=True)
+class BoundsConfig:
+    """Box bounds the horizon planner knows (docs/bounds.md): on the planned inputs u_i and
+    the free grid positions q_3..q_N of every horizon; ±inf (the defaults) for none."""
+
+    u_min: float | tuple[float, ...] = declare(
+        -math.inf, _per_coord(Real(allow_inf=True), "input"), unit="[u]",
+        also=f"< u_max; {_PER_INPUT_RULE}", doc="planner's lower bound on u; -inf = none")
+    u_max: float | tuple[float, ...] = declare(
+        math.inf, _per_coord(Real(allow_inf=True), "input"), unit="[u]",
+        also=f"> u_min; {_PER_INPUT_RULE}", doc="planner's upper bound on u; inf = none")
+    x_min: float | tuple[float, ...] = declare(
+        -math.inf, _per_coord(Real(allow_inf=True)), unit="[x]",
+        also=f"< x_max, <= q0; {_PER_COORD_RULE}", doc="planner's lower bound on the "
+        "planned positions q_3..q_N; -inf = none")
+    x_max: float | tuple[float, ...] = declare(
+        math.inf, _per_coord(Real(allow_inf=True)), unit="[x]",
+        also=f"> x_min, >= q0; {_PER_COORD_RULE}", doc="planner's upper bound on the "
+        "planned positions q_3..q_N; inf = none")
+    u_from_actuator: bool = declare(False, Flag(), also="not with u_min/u_max set",
+                                    doc="take the planner's u bounds from the exact plant's "
+                                    "actuator limits exact.u_min/u_max")
+
+    def validate(self, prefix: str) -> None:
+        check_fields(self, prefix)
+        for lo_name, hi_name in (("u_min", "u_max"), ("x_min", "x_max")):
+            lows, highs = _paired(getattr(self, lo_name), getattr(self, hi_name))
+            for i, (lo, hi) in enumerate(zip(lows, highs, strict=True)):
+                if not float(lo) < float(hi) or float(lo) == math.inf \
+                        or float(hi) == -math.inf:
+                    at = "" if len(lows) == 1 else f" for entry {i + 1}"
+                    raise ConfigError(f"{prefix}.{lo_name}", f"must be < {prefix}.{hi_name} "
+                                      f"(finite or ±inf for none), got {lo_name} = {lo!r}, "
+                                      f"{hi_name} = {hi!r}{at}")
+        if self.u_from_actuator and (_any_finite(self.u_min) or _any_finite(self.u_max)):
+            raise ConfigError(f"{prefix}.u_from_actuator", "takes the u bounds from "
+                              "exact.u_min/u_max; do not also set bounds.u_min/u_max")
+
+
+def _any_finite(value: Any) -> bool:
+    return any(math.isfinite(float(v)) for v in (value if isinstance(value, tuple)
+                                                  else (value,)))
+
+
+#: fields added after scenario ids were pinned: left out of config_to_flat (and so of the
+#: scenario id) while at their defaults, so every existing id stays what it was
+_NEW_AT_DEFAULT = ("bounds.u_min", "bounds.u_max", "bounds.x_min", "bounds.x_max",
+                   "bounds.u_from_actuator", "controller.antiwindup")
+
+
 # ----------------------------------------------------------------------------- groups
 
 
@@ -513,6 +567,10 @@ def solver_fields(method: str) -> dict[str, str]:
     return out
 
 
+#: controller.kind values (fptmpc.engine.adaptive gives each its kernel code)
+CONTROLLER_KINDS = ("fpt", "computed-torque", "mpc-hold")
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     """FPT-based adaptive tracking controller (paper §IV, eqs. 44/45)."""
@@ -534,6 +592,16 @@ class ControllerConfig:
                                 doc="optimized acceleration fed forward: "
                                 "\"second-difference\" of the plan, or \"model\" (the "
                                 "generator's f at the plan)")
+    kind: str = declare("fpt", Choice(CONTROLLER_KINDS), also="adaptive is read only by "
+                        "kind = \"fpt\"", doc="tracking: \"fpt\" (the adaptive FPT "
+                        "controller), \"computed-torque\" (the approximate-model inverse "
+                        "without deformation, = fpt with adaptive = false), \"mpc-hold\" "
+                        "(plain receding horizon: the plan's input of each interval held "
+                        "over dt_h, no tracking controller)")
+    antiwindup: str = declare("on", Choice(("on", "off")), doc="when the actuator clipped "
+                              "the input, the deformation's r_prev becomes the acceleration "
+                              "the approximate model predicts for the applied input "
+                              "(docs/bounds.md); no effect without actuator limits")
 
     def validate(self, prefix: str) -> None:
         check_fields(self, prefix)
@@ -576,6 +644,83 @@ class NominalConfig:
                               f"every coordinate the same number of samples")
 
 
+# ----------------------------------------------------------------------------- uncertainty
+#: disturbance.kind values
+DISTURBANCE_KINDS = ("none", "step", "sine", "white")
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    """Measurement noise of the loop (not in the paper; default none): the controller and
+    the re-planning see q + n_x, q̇ + n_v (white Gaussian, drawn per controller step), and
+    the controller's observed acceleration is the finite difference of the measured
+    velocity, optionally low-pass filtered (docs/method.md §11).  All zero: exact state
+    feedback and the exact acceleration, as without this group."""
+
+    x_std: float = declare(
+        0.0, _NONNEGATIVE, unit="[x]", doc="standard deviation of the position measurement "
+        "noise (0 = exact)")
+    v_std: float = declare(
+        0.0, _NONNEGATIVE, unit="[x]/s", doc="standard deviation of the velocity measurement "
+        "noise (0 = exact)")
+    accel_filter_tau: float = declare(
+        0.0, _NONNEGATIVE, unit="s", doc="time constant of the first-order filter on the "
+        "observed acceleration (finite difference of the measured velocity); 0 = unfiltered")
+    seed: int = declare(0, Integer(0), doc="seed of the scenario's noise and white "
+                        "disturbance (with a number derived from the rest of the config)")
+
+    def validate(self, prefix: str) -> None:
+        check_fields(self, prefix)
+
+    @property
+    def active(self) -> bool:
+        """True when the loop measures with noise or filters the observed acceleration."""
+        return self.x_std > 0.0 or self.v_std > 0.0 or self.accel_filter_tau > 0.0
+
+
+@dataclass(frozen=True)
+class DisturbanceConfig:
+    """A disturbance force d(t) on the exact plant (not in the paper; default none), added
+    to the input the plant receives after the actuator limits: q̈ = f(q, q̇, u + d), d held
+    over each controller step; d = 0 before ``onset``."""
+
+    kind: str = declare("none", Choice(DISTURBANCE_KINDS), doc="\"none\", \"step\" "
+                        "(amplitude from onset on), \"sine\" (amplitude·sin(2π·frequency·"
+                        "(t − onset))), \"white\" (band-limited Gaussian, std amplitude, "
+                        "first-order spectrum of bandwidth; seeded by noise.seed)")
+    amplitude: float = declare(1.0, _ANY, unit="[u]", also="white: >= 0",
+                               doc="step height, sine amplitude, or white standard deviation")
+    frequency: float = declare(1.0, _POSITIVE, unit="Hz", doc="sine frequency")
+    onset: float = declare(0.0, _NONNEGATIVE, unit="s", doc="time the disturbance starts")
+    bandwidth: float = declare(10.0, _POSITIVE, unit="Hz", doc="white: −3 dB bandwidth of "
+                               "the first-order filter that shapes the noise")
+
+    def validate(self, prefix: str) -> None:
+        check_fields(self, prefix)
+        if self.kind == "white" and self.amplitude < 0.0:
+            raise ConfigError(f"{prefix}.amplitude", f"is the standard deviation of a white "
+                              f"disturbance and must be >= 0, got {self.amplitude!r}")
+
+
+#: fields added after the v0.3 scenario ids were fixed: config_to_flat leaves each out while
+#: it holds its default, so every existing scenario keeps its JSON and id (readers take the
+#: declared default for a missing key)
+FLAT_AT_DEFAULT_OMITTED = ("controller.kind", "noise.x_std", "noise.v_std",
+                           "noise.accel_filter_tau", "noise.seed", "disturbance.kind",
+                           "disturbance.amplitude", "disturbance.frequency",
+                           "disturbance.onset", "disturbance.bandwidth")
+
+
+def _uncertainty_rules(cfg: Any) -> None:
+    """What the d > 1 loop does not have yet: disturbances."""
+    if cfg.d == 1:
+        return
+    if cfg.disturbance.kind != "none":
+        raise ConfigError("disturbance.kind", "disturbances are implemented for d = 1 "
+                          "plants only; use \"none\" for this d > 1 plant")
+# ----------------------------------------------------------------------------- end uncertainty
+
+
 def _exact_default() -> ExactConfig:
     return ExactConfig(kind="duffing", params=FrozenMap(m=1.0, k=100.0, l=0.5, b=1.2))
 
@@ -608,6 +753,7 @@ class ScenarioConfig:
     solver: SolverConfig = field(default_factory=SolverConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     nominal: NominalConfig = field(default_factory=NominalConfig)
+    bounds: BoundsConfig = field(default_factory=BoundsConfig)
     dt: float = declare(1e-3, _POSITIVE, unit="s", doc="controller and plant step")
     dt_h: float = declare(5e-2, _POSITIVE, unit="s", also="a whole multiple of dt",
                           doc="horizon grid step; dt_h = dt with chaining = \"block\" is "
@@ -627,6 +773,8 @@ class ScenarioConfig:
                                 "horizon's final iterate (paper Figs. 4, 7, …)")
     bound_x: float = declare(100.0, _POSITIVE, unit="[x]",
                              doc="divergence bound on |q| and on the plan")
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
 
     def __post_init__(self) -> None:
         Text().check("name", self.name)
@@ -640,6 +788,9 @@ class ScenarioConfig:
         self.solver.validate("solver")
         self.controller.validate("controller")
         self.nominal.validate("nominal")
+        self.noise.validate("noise")
+        self.disturbance.validate("disturbance")
+        self.bounds.validate("bounds")
         check_fields(self)
         dt, dt_h, T = float(self.dt), float(self.dt_h), float(self.T)
         ratio = dt_h / dt
@@ -656,6 +807,8 @@ class ScenarioConfig:
             raise ConfigError("T", f"T/dt = {steps:.3g} controller steps; at most "
                               f"{MAX_STEPS:g} (shorten T or lengthen dt)")
         _coordinate_rules(self)
+        _uncertainty_rules(self)
+        _bounds_hold_at_start(self)
         _shared_state_meaning(self)
         _usable_at_start(self)
 
@@ -744,7 +897,28 @@ def plant_shape(pc: PlantConfig) -> tuple[int, tuple[str, ...], tuple[str, ...]]
 
 #: groups with per-coordinate fields, in ScenarioConfig order ("" = the top level)
 _PER_COORD_GROUPS = ("exact", "approximate", "generator", "cost", "solver", "controller",
-                     "nominal", "")
+                     "nominal", "bounds", "")
+
+
+def _bounds_hold_at_start(cfg: ScenarioConfig) -> None:
+    """The start q0 (and q0 + dt_h·v0, the horizon's second grid point) inside the
+    planner's state bounds, and actuator-derived u bounds usable."""
+    b = cfg.bounds
+    lows, highs = _paired(b.x_min, b.x_max)
+    q0 = list(cfg.q0) if isinstance(cfg.q0, tuple) else [cfg.q0] * len(lows)
+    v0 = list(cfg.v0) if isinstance(cfg.v0, tuple) else [cfg.v0] * len(lows)
+    for i, (lo, hi) in enumerate(zip(lows, highs, strict=True)):
+        for what, q in (("q0", q0[i % len(q0)]),
+                        ("q0 + dt_h·v0", q0[i % len(q0)] + cfg.dt_h * v0[i % len(v0)])):
+            if not float(lo) <= float(q) <= float(hi):
+                at = "" if len(lows) == 1 else f" (coordinate {i + 1})"
+                raise ConfigError("bounds.x_min" if float(q) < float(lo) else "bounds.x_max",
+                                  f"the start {what} = {q:g}{at} is outside the planner's "
+                                  f"state bounds [{lo}, {hi}]; widen them or move q0/v0")
+    if b.u_from_actuator and not (_any_finite(cfg.exact.u_min)
+                                  or _any_finite(cfg.exact.u_max)):
+        raise ConfigError("bounds.u_from_actuator", "the exact plant has no actuator limits "
+                          "(exact.u_min/u_max are ±inf): set them, or leave this false")
 
 
 def _coordinate_rules(cfg: ScenarioConfig) -> None:
@@ -845,6 +1019,9 @@ _GROUPS: dict[str, type] = {
     "solver": SolverConfig,
     "controller": ControllerConfig,
     "nominal": NominalConfig,
+    "noise": NoiseConfig,
+    "disturbance": DisturbanceConfig,
+    "bounds": BoundsConfig,
 }
 _MAP_FIELDS = ("params", "units")
 
@@ -1096,10 +1273,22 @@ def _config_to_flat(cfg: ScenarioConfig) -> dict[str, Any]:
         elif is_dataclass(v):
             for sub in _field_names(type(v)):
                 sv = getattr(v, sub)
-                out[f"{name}.{sub}"] = _listed(sv)
+                path = f"{name}.{sub}"
+                if path in _OMITTED and sv == _OMITTED[path]:
+                    continue
+                out[path] = _listed(sv)
         else:
             out[name] = _listed(v)
+    for path in _NEW_AT_DEFAULT:
+        group, sub = path.split(".")
+        if out.get(path) == _listed(getattr(type(getattr(cfg, group))(), sub)):
+            del out[path]
     return out
+
+
+#: default of each FLAT_AT_DEFAULT_OMITTED path
+_OMITTED = {p: getattr(_GROUPS[p.split(".")[0]](), p.split(".")[1])
+            for p in FLAT_AT_DEFAULT_OMITTED}
 
 
 def _listed(value: Any) -> Any:

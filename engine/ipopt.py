@@ -237,7 +237,9 @@ def _ipopt_options(tol: float, max_iter: int, warm: bool) -> dict[str, Any]:
                             "ipopt.tol": float(tol), "ipopt.max_iter": int(max_iter),
                             # no multipliers of the parameters: d/dα |e|^α = |e|^α ln|e|
                             # is NaN at e = 0 (the start, x = nominal)
-                            "calc_lam_p": False}
+                            "calc_lam_p": False,
+                            # box bounds exactly as given (IPOPT relaxes them by 1e-8)
+                            "ipopt.bound_relax_factor": 0.0}
     if warm:
         opts.update({"ipopt.warm_start_init_point": "yes",
                      "ipopt.warm_start_bound_push": 1e-9,
@@ -274,16 +276,22 @@ class _HorizonNLP:
                 self._name + ("_warm" if warm else ""), "ipopt", self._nlp, opts)
         return solver
 
-    def _bounds(self) -> dict[str, Any]:
-        """The bounds of the call: g = 0 (bounds on w, ``lbx``/``ubx``, would join here)."""
-        return {"lbg": 0.0, "ubg": 0.0}
+    def _bounds(self, box: dict[str, Any] | None = None) -> dict[str, Any]:
+        """The bounds of the call: g = 0, and the box on w (``lbx``/``ubx`` of
+        :func:`_box`) when given."""
+        bounds: dict[str, Any] = {"lbg": 0.0, "ubg": 0.0}
+        if box:
+            bounds.update(box)
+        return bounds
 
-    def _run(self, w0: np.ndarray, p: np.ndarray, lam_g0: np.ndarray | None
+    def _run(self, w0: np.ndarray, p: np.ndarray, lam_g0: np.ndarray | None,
+             box: dict[str, Any] | None = None
              ) -> tuple[dict[str, Any], dict[str, Any], float]:
-        """One IPOPT solve from w0 (cold, or warm from the multipliers lam_g0): (CasADi's
-        result, its stats, wall time [s])."""
+        """One IPOPT solve from w0 (cold, or warm from the multipliers lam_g0) within the
+        box ``box`` (:func:`_box`; None or {}: none): (CasADi's result, its stats, wall
+        time [s])."""
         solver = self._solver_for(lam_g0 is not None)
-        args = self._bounds()
+        args = self._bounds(box)
         args["x0"], args["p"] = w0, p
         if lam_g0 is not None:
             args["lam_g0"] = lam_g0
@@ -342,10 +350,12 @@ class IpoptHorizon(_HorizonNLP):
         self._n_theta = n_theta
 
     def solve(self, z0: np.ndarray, x1: float, x2: float, xn: np.ndarray, cp: np.ndarray,
-              th: np.ndarray, dt: float, warm: bool = False) -> IpoptResult:
+              th: np.ndarray, dt: float, lo: np.ndarray | None = None,
+              hi: np.ndarray | None = None, warm: bool = False) -> IpoptResult:
         """Solve from the (x, u) of the interleaved z0 (3n,) (``warm``: and from its λ as
         IPOPT's starting multipliers); cp is the engine's cost vector
-        (fptmpc.engine.costs.COST_LAYOUT), th the plant's theta."""
+        (fptmpc.engine.costs.COST_LAYOUT), th the plant's theta; lo, hi (3n,) the box in
+        z's layout (IPOPT's native bounds lbx/ubx; None: none)."""
         n = self.n
         p = self._p
         p[0], p[1], p[2] = x1, x2, dt
@@ -355,7 +365,8 @@ class IpoptHorizon(_HorizonNLP):
         w0 = self._w0
         w0[0::2] = z0[0::3]
         w0[1::2] = z0[1::3]
-        res, stats, wall = self._run(w0, p, np.ascontiguousarray(z0[2::3]) if warm else None)
+        res, stats, wall = self._run(w0, p, np.ascontiguousarray(z0[2::3]) if warm else None,
+                                     _box(lo, hi, n, 1))
         w = _dense(res["x"])
         lam = _dense(res["lam_g"])
         z = np.empty(3 * n)
@@ -375,6 +386,14 @@ class IpoptHorizon(_HorizonNLP):
 
 
 _BUILT: dict[tuple, IpoptHorizon] = {}
+
+
+def _box(lo: np.ndarray | None, hi: np.ndarray | None, n: int, d: int) -> dict[str, Any]:
+    """IPOPT's lbx/ubx (w = (q, u) blocks of d) from the box in z's layout; {} if None."""
+    if lo is None or hi is None:
+        return {}
+    return {"lbx": np.asarray(lo).reshape(n, 3, d)[:, :2].ravel(),
+            "ubx": np.asarray(hi).reshape(n, 3, d)[:, :2].ravel()}
 
 
 def ipopt_for(derivs: Any, n_theta: int, N: int, cost_kind: float, tol: float,
@@ -512,10 +531,11 @@ class VectorIpoptHorizon(_HorizonNLP):
         return z.ravel()
 
     def solve(self, z0: np.ndarray, x1: np.ndarray, x2: np.ndarray, xn: np.ndarray,
-              cp: np.ndarray, th: np.ndarray, dt: float, warm: bool = False) -> IpoptResult:
+              cp: np.ndarray, th: np.ndarray, dt: float, lo: np.ndarray | None = None,
+              hi: np.ndarray | None = None, warm: bool = False) -> IpoptResult:
         """Solve from the (q, u) of the interleaved z0 (3dn,) (``warm``: and from its λ as
         IPOPT's starting multipliers); x1, x2 (d,), xn (n, d), cp the per-coordinate cost
-        vector, th the plant's theta."""
+        vector, th the plant's theta; lo, hi the box (3dn,) (None: none)."""
         n, d = self.n, self.d
         p = self._p
         o = 0
@@ -525,7 +545,8 @@ class VectorIpoptHorizon(_HorizonNLP):
             o += part.size
         blocks = z0.reshape(n, 3, d)
         w0 = blocks[:, :2].ravel()
-        res, stats, wall = self._run(w0, p, blocks[:, 2].ravel() if warm else None)
+        res, stats, wall = self._run(w0, p, blocks[:, 2].ravel() if warm else None,
+                                     _box(lo, hi, n, d))
         z = self._interleave(_dense(res["x"]), _dense(res["lam_g"]))
         iterates = None
         tab = self._recorded()

@@ -19,6 +19,10 @@ fpt-newton     the fpt options and step_norm
 newton         max_iter, tol
 ipopt          max_iter, tol  (needs the optional extra: pip install 'fptmpc[ipopt]')
 =============  ==================================================================
+
+A problem with box bounds (``HorizonProblem(..., u_min=, u_max=, x_min=, x_max=)``) is solved
+within them by every method: the fixed-point methods project each step onto the box,
+newton is a primal-dual interior point, ipopt takes them natively (docs/bounds.md).
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from fptmpc.engine import solver_kernels as sk
+from fptmpc.engine.bounds import active_bounds, clip_to_box
 from fptmpc.engine.config import (
     FIXED_POINT_METHODS,
     SOLVER_METHODS,
@@ -180,6 +185,11 @@ class HorizonSolution:
     contraction_observed : the observed factor of ‖∇Φ‖ over the last ≤ 10 iterations.
     detail : IPOPT's return status (ipopt; with ‖∇Φ‖ when it is above tol), why a newton
     solve gave up (solver_failed), else "".
+    bounds_active : how many entries of z are at a bound of the problem (within
+    fptmpc.engine.bounds.ACTIVE_TOL; 0 for an unbounded problem); bound_multipliers :
+    newton's v_L − v_U (3(N−2),) on a bounded problem (∇Φ = v_L − v_U at its KKT point),
+    else None.  On a bounded problem every method's z lies in the box exactly, and
+    newton's ``grad_norm`` holds its KKT error (docs/bounds.md).
     """
 
     z: np.ndarray
@@ -201,6 +211,8 @@ class HorizonSolution:
     iterations_to_tol: float = float("nan")
     contraction_observed: float = float("nan")
     detail: str = ""
+    bounds_active: int = 0
+    bound_multipliers: np.ndarray | None = None
 
     @property
     def message(self) -> str:
@@ -323,7 +335,11 @@ class HorizonSolver:
                                     history=o["history"])
         else:
             self._sk = _solve_kernels(prob, method, bool(o.get("certificate", False)))
-            if not self._sk.solve.signatures:
+            if prob.has_bounds:
+                self._mult = np.zeros(n3)
+                if not self._sk.solve_box.signatures:
+                    self._load_kernel()
+            elif not self._sk.solve.signatures:
                 self._load_kernel()
 
     def _load_kernel(self) -> None:
@@ -334,6 +350,12 @@ class HorizonSolver:
         opts[sk.O_MAX_ITER] = 0.0
         opts[sk.O_CERTIFICATE] = 0.0
         z = prob.initial_guess(self._u_ini)
+        if prob.has_bounds:
+            self._sk.solve_box(self._code, z, prob.x1, prob.x2, prob.x_nominal, prob._cp,
+                               prob._th, prob.dt, opts, self._hist.copy(), self._ws, self._wb,
+                               self._wm, self._info.copy(), prob.lo, prob.hi, True,
+                               self._mult)
+            return
         self._sk.solve(self._code, z, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th,
                        prob.dt, opts, self._hist.copy(), self._ws, self._wb, self._wm,
                        self._info.copy())
@@ -363,14 +385,24 @@ class HorizonSolver:
         if self._ipopt is not None:  # a given start's λ are IPOPT's first multipliers if asked
             return self._solve_ipopt(z, start is not None and self.options["warm_multipliers"])
         hist, info = self._hist, self._info
+        extra: dict[str, Any] = {}
         t0 = time.perf_counter()
-        status, its = self._sk.solve(self._code, z, prob.x1, prob.x2, prob.x_nominal,
-                                     prob._cp, prob._th, prob.dt, self._opts, hist, self._ws,
-                                     self._wb, self._wm, info)
+        if prob.has_bounds:
+            status, its = self._sk.solve_box(self._code, z, prob.x1, prob.x2, prob.x_nominal,
+                                             prob._cp, prob._th, prob.dt, self._opts, hist,
+                                             self._ws, self._wb, self._wm, info, prob.lo,
+                                             prob.hi, True, self._mult)
+            if self._code == sk.NEWTON:
+                extra["bound_multipliers"] = self._mult.copy()
+        else:
+            status, its = self._sk.solve(self._code, z, prob.x1, prob.x2, prob.x_nominal,
+                                         prob._cp, prob._th, prob.dt, self._opts, hist,
+                                         self._ws, self._wb, self._wm, info)
         elapsed = time.perf_counter() - t0
         status, its = int(status), int(its)
-        extra = {"detail": "no usable KKT factor: the inertia correction δ exceeded 1e40 at "
-                 "this iterate"} if status == STATUS_FAILED else {}
+        if status == STATUS_FAILED:
+            extra["detail"] = ("no usable KKT factor: the inertia correction δ exceeded 1e40 "
+                               "at this iterate")
         inertia = None
         if not math.isnan(info[sk.I_NPOS]):
             inertia = (int(info[sk.I_NPOS]), int(info[sk.I_NNEG]), int(info[sk.I_NSMALL]))
@@ -403,6 +435,9 @@ class HorizonSolver:
             x, u, lam = blocks[:, 0].copy(), blocks[:, 1].copy(), blocks[:, 2].copy()
         else:
             x, u, lam = zc[0::3].copy(), zc[1::3].copy(), zc[2::3].copy()
+        if prob.has_bounds:
+            extra["bounds_active"] = int(np.count_nonzero(active_bounds(zc, prob.lo,
+                                                                        prob.hi)))
         return HorizonSolution(z=zc, x=x, u=u, lam=lam,
                                grad_norm=hist, status=status, converged=converged,
                                iterations=its, method=self.method, objective=objective,
@@ -414,8 +449,14 @@ class HorizonSolver:
         (the iteration count is IPOPT's)."""
         prob = self.prob
         t0 = time.perf_counter()
-        res = self._ipopt.solve(z, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th,
-                                prob.dt, warm=warm)
+        if prob.has_bounds:
+            res = self._ipopt.solve(z, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th,
+                                    prob.dt, prob.lo, prob.hi, warm=warm)
+            # IPOPT may end a hair outside its bounds: the returned plan is clipped in
+            res.z = clip_to_box(res.z, prob.lo, prob.hi)
+        else:
+            res = self._ipopt.solve(z, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th,
+                                    prob.dt, warm=warm)
         elapsed = time.perf_counter() - t0
         grad, band = prob.grad_buf, prob.band_buf
         if res.iterates is None:  # no callback ran: the start; the answer follows below
@@ -447,6 +488,9 @@ class HorizonSolver:
                 status = STATUS_MAX_ITER
             elif not res.success:
                 status = STATUS_FAILED
+            elif prob.has_bounds:  # ∇Φ = bound multipliers ≠ 0 and J's inertia are not
+                status = STATUS_CONVERGED  # the tests of a bounded KKT point: IPOPT's word
+                inertia = None
             elif inertia != (2 * n_lam, n_lam, 0):
                 status = STATUS_NOT_MINIMUM
             elif not hist[-1] < self._tol:  # IPOPT's criteria are scaled, tol is on ‖∇Φ‖

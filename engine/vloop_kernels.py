@@ -12,8 +12,10 @@ Imported directly the module is unbound (its plants are None) and not for runnin
   per coordinate);
 * ``controller_step``: one step of the vector controller (kinematic block, deformation,
   u = B̂⁻¹(q̈Def − â) by LU with κ₁(B̂), actuator clipping, the plant step);
+* ``antiwindup``: the anti-windup rule after a controller step (docs/bounds.md);
 * ``track_reference``: a sampled reference for S steps;
-* ``track_plan``: the first intervals of a horizon plan, from a global step.
+* ``track_plan``: the first intervals of a horizon plan, from a global step (with
+  controller.kind = "mpc-hold" and measured signals, docs/method.md §11).
 """
 
 import math
@@ -36,6 +38,7 @@ from fptmpc.engine.loop_kernels import (
     EULER,
     P_A,
     P_ADAPT,
+    P_ANTIWINDUP,
     P_DT,
     P_FROM,
     P_GAIN,
@@ -44,6 +47,7 @@ from fptmpc.engine.loop_kernels import (
     P_PHI_KIND,
     P_XI,
 )
+from fptmpc.engine.loop_noise import KIND_MPC_HOLD, P_KIND, P_MEASURED, measure_vec
 
 # isort: split
 # >>> plant binding: generated modules replace this block
@@ -85,6 +89,7 @@ def plant_step(q, v, u, dt, e_th, integrator, w, qn, vn, a1):
         qn[c] = q[c] + dt / 6.0 * (v[c] + 2.0 * v2[c] + 2.0 * v3[c] + v4[c])
         vn[c] = v[c] + dt / 6.0 * (a1[c] + 2.0 * a2[c] + 2.0 * a3[c] + a4[c])
 
+
 @njit(cache=CACHE, nogil=True)
 def controller_step(n, xo, vo, ao, q, v, r_prev, f_prev, params, u_lo, u_hi, a_th, e_th,
                     w, Bw, LU, piv, acc_des, acc_def, u, acc, ua, qn, vn):
@@ -122,6 +127,28 @@ def controller_step(n, xo, vo, ao, q, v, r_prev, f_prev, params, u_lo, u_hi, a_t
     plant_step(q, v, ua, params[P_DT], e_th, int(params[P_INTEGRATOR]), w[3:10], qn, vn,
                acc)
     return kappa
+
+
+@njit(cache=CACHE, nogil=True)
+def antiwindup(params, ua, u, a_hat, B, r_prev):
+    """The anti-windup rule (docs/bounds.md), after a controller_step: if any input was
+    clipped (ua ≠ u) and the rule is on, r_prev ← â + B̂·ua, the approximate model's
+    acceleration for the applied input (â, B̂: the step's w[1], Bw).  Modified: r_prev."""
+    if params[P_ANTIWINDUP] == 0.0:
+        return
+    d = ua.shape[0]
+    clipped = False
+    for c in range(d):
+        if ua[c] < u[c] or ua[c] > u[c]:
+            clipped = True
+    if not clipped:
+        return
+    for c in range(d):
+        s = a_hat[c]
+        for j in range(d):
+            s += B[c, j] * ua[j]
+        r_prev[c] = s
+
 
 @njit(cache=CACHE, nogil=True)
 def track_reference(x_ref, v_ref, a_ref, q0, v0, params, u_lo, u_hi, a_th, e_th, bound,
@@ -165,6 +192,7 @@ def track_reference(x_ref, v_ref, a_ref, q0, v0, params, u_lo, u_hi, a_th, e_th,
                     not math.isfinite(force_req[n, c]) or \
                     not math.isfinite(acc_out[n, c]):
                 bad = True
+        antiwindup(params, force[n], force_req[n], w[1], Bw, r_prev)
         if bad:
             info[0] = n
             return TRACK_DIVERGED
@@ -174,10 +202,15 @@ def track_reference(x_ref, v_ref, a_ref, q0, v0, params, u_lo, u_hi, a_th, e_th,
 @njit(cache=CACHE, nogil=True)
 def track_plan(plan_x, plan_u, n_intervals, steps_per_interval, dt_h, accel_mode, g_th,
                n0, n_total, r_prev, f_prev, params, u_lo, u_hi, a_th, e_th, bound, x_opt,
-               q_out, v_out, acc_des, acc_def, force_req, acc_out, force, info):
+               q_out, v_out, acc_des, acc_def, force_req, acc_out, force, info, sig, mem):
     """Track the first ``n_intervals`` intervals of a plan (plan_x (N, d), plan_u
     (N−2, d)) from global step n0; the state is q_out[n0], v_out[n0], r_prev and
     f_prev (d,) run on (modified in place).  The d = 1 track_plan per coordinate.
+    controller.kind = "mpc-hold" (params[P_KIND]) applies plan_u[j] (clipped) over
+    interval j instead of the controller, q̈Des = q̈Def = the plan's acceleration.
+    With params[P_MEASURED] the controller sees q + n_x, q̇ + n_v (sig (3, n_total, d))
+    and the observed acceleration of loop_noise.measure_vec (memory ``mem`` (3, d)),
+    and the plant is stepped from the true state.
     Returns the next global step (≥ 0), or −(n+1) when step n stopped the run:
     info[0] = TRACKED_DIVERGED or TRACKED_ILL_CONDITIONED, info[1] = κ₁(B̂)."""
     d = plan_x.shape[1]
@@ -191,6 +224,10 @@ def track_plan(plan_x, plan_u, n_intervals, steps_per_interval, dt_h, accel_mode
     xo = np.empty(d)
     vo = np.empty(d)
     dt = params[P_DT]
+    hold = params[P_KIND] == KIND_MPC_HOLD
+    measured = params[P_MEASURED] != 0.0
+    qm = np.empty(d)
+    vm = np.empty(d)
     n = n0
     for j in range(n_intervals):
         if n >= n_total:
@@ -211,10 +248,30 @@ def track_plan(plan_x, plan_u, n_intervals, steps_per_interval, dt_h, accel_mode
                 xo[c] = xj[c] + vj[c] * tau + 0.5 * aj[c] * tau * tau
                 vo[c] = vj[c] + aj[c] * tau
                 x_opt[n, c] = xo[c]
-            kappa = controller_step(n, xo, vo, aj, q_out[n], v_out[n], r_prev, f_prev,
-                                    params, u_lo, u_hi, a_th, e_th, w, Bw, LU, piv,
-                                    acc_des[n], acc_def[n], force_req[n], acc_out[n],
-                                    force[n], q_out[n + 1], v_out[n + 1])
+            if hold:
+                for c in range(d):
+                    force_req[n, c] = plan_u[j, c]
+                    force[n, c] = min(max(plan_u[j, c], u_lo[c]), u_hi[c])
+                    acc_des[n, c] = aj[c]
+                    acc_def[n, c] = aj[c]
+                plant_step(q_out[n], v_out[n], force[n], dt, e_th, int(params[P_INTEGRATOR]),
+                           w[3:10], q_out[n + 1], v_out[n + 1], acc_out[n])
+                kappa = 0.0
+            elif measured:
+                measure_vec(q_out[n], v_out[n], sig[0, n], sig[1, n], mem, params, qm, vm)
+                kappa = controller_step(n, xo, vo, aj, qm, vm, r_prev, mem[1], params, u_lo,
+                                        u_hi, a_th, e_th, w, Bw, LU, piv, acc_des[n],
+                                        acc_def[n], force_req[n], acc_out[n], force[n],
+                                        q_out[n + 1], v_out[n + 1])
+                if kappa <= B_COND_MAX:  # the plant moves from its true state
+                    plant_step(q_out[n], v_out[n], force[n], dt, e_th,
+                               int(params[P_INTEGRATOR]), w[3:10], q_out[n + 1],
+                               v_out[n + 1], acc_out[n])
+            else:
+                kappa = controller_step(n, xo, vo, aj, q_out[n], v_out[n], r_prev, f_prev,
+                                        params, u_lo, u_hi, a_th, e_th, w, Bw, LU, piv,
+                                        acc_des[n], acc_def[n], force_req[n], acc_out[n],
+                                        force[n], q_out[n + 1], v_out[n + 1])
             if not (kappa <= B_COND_MAX):
                 info[0] = TRACKED_ILL_CONDITIONED
                 info[1] = kappa
@@ -229,6 +286,7 @@ def track_plan(plan_x, plan_u, n_intervals, steps_per_interval, dt_h, accel_mode
                         not math.isfinite(force_req[n, c]) or \
                         not math.isfinite(acc_out[n, c]):
                     bad = True
+            antiwindup(params, force[n], force_req[n], w[1], Bw, r_prev)
             if bad:
                 info[0] = TRACKED_DIVERGED
                 info[1] = kappa

@@ -34,6 +34,7 @@ from fptmpc.store.format import (
     OPTIONAL_ARRAYS,
     READABLE_VERSIONS,
     SCHEMA,
+    decode_many,
     decode_text,
     from_stored,
     group_variables,
@@ -240,6 +241,11 @@ def text(ds: h5py.Dataset, index: Any = slice(None)) -> Any:
     array (schema 3) or a fixed- or variable-length string dataset (schema 1 and 2)."""
     if _is_char(ds):
         return decode_text(ds[index])
+    info = h5py.check_string_dtype(ds.dtype)
+    if info is not None and info.length is None and info.encoding == "utf-8":
+        raw = ds[index]  # variable-length: bytes objects, decoded once per distinct value
+        return decode_many(raw.ravel()).reshape(raw.shape) if isinstance(raw, np.ndarray) \
+            else raw.decode(errors="replace")
     return ds.asstr()[index]
 
 
@@ -367,15 +373,20 @@ def per_row_datasets(group: h5py.Group, version: int = 2) -> list[str]:
 
 
 def _blocks(rows: np.ndarray, chunk: int, max_rows: int) -> Iterator[tuple[int, int]]:
-    """Contiguous row ranges covering ``rows`` (sorted), aligned to ``chunk``."""
+    """Contiguous row ranges covering ``rows`` (sorted), each starting at a chunk
+    boundary, at most ``max_rows`` (rounded to chunks) long and ending after its last
+    row: only the chunks that hold one of ``rows`` are read (a resume's quick check of
+    a group's first and last rows reads two small ranges, not the whole array)."""
     if rows.size == 0:
         return
     step = max(chunk, (max_rows // chunk) * chunk)
-    lo = int(rows[0]) // chunk * chunk
-    hi = int(rows[-1]) + 1
-    while lo < hi:
-        yield lo, min(lo + step, hi)
-        lo += step
+    i = 0
+    while i < rows.size:
+        lo = int(rows[i]) // chunk * chunk
+        j = int(np.searchsorted(rows, lo + step, side="left"))  # rows[i:j] fit
+        hi = int(rows[j - 1]) + 1
+        yield lo, hi
+        i = j
 
 
 def check_study(path: str | Path, *, thorough: bool = True) -> CheckReport:
@@ -504,14 +515,15 @@ def _check(f: h5py.File, rep: CheckReport, thorough: bool) -> CheckReport:
                     continue
                 if name not in _FINITE_WHEN_OK and name != "grad_norm":
                     continue
-                for i, r in zip(members[sel], member_rows[sel], strict=True):
-                    if not ok[i]:
-                        continue
-                    v = from_stored(name, block[int(r) - lo])
-                    if name == "grad_norm":
-                        v = v[..., 0]
-                    if not np.isfinite(v).all():
-                        problem(i, f"{name} has non-finite values in an ok row")
+                who = members[sel][ok[members[sel]]]  # the block's ok rows, all at once
+                if who.size == 0:
+                    continue
+                v = from_stored(name, block[member_rows[sel][ok[members[sel]]] - lo])
+                if name == "grad_norm":
+                    v = v[..., 0]
+                finite = np.isfinite(v).reshape(who.size, -1).all(axis=1)
+                for i in who[~finite]:
+                    problem(i, f"{name} has non-finite values in an ok row")
     return rep
 
 
