@@ -7,7 +7,7 @@ plants, the solver method, the certificate on/off) is compiled in up to three pa
   method only (fptmpc.engine.kernels.kernel_variant), with every kernel it calls;
 * ``"loop"``: the kernels the scenario loop calls besides the solver (tracking and the
   controller, the constraint residual, eig(JᵀJ), the metrics);
-* ``"scenario"``: the whole-scenario kernel ``run_loop`` (a two-horizon copy of the
+* ``"scenario"``: the whole-scenario kernel ``run_loop_signals`` (a two-horizon copy of the
   scenario runs), which then loads the parts from the on-disk cache instead of compiling
   them.
 
@@ -97,7 +97,7 @@ def is_cached(cfg: ScenarioConfig) -> bool:
         inp = loop_inputs(short_config(cfg))
         lk = loop_kernels(inp.gen.derivs, inp.approx.derivs, inp.exact.derivs,
                           *kernel_variant_of(cfg))
-        return bool(lk.run_loop._cache._cache_file._load_index())
+        return bool(lk.run_loop_signals._cache._cache_file._load_index())
     except Exception:  # noqa: BLE001 - an in-memory kernel (no disk cache), a bad plant
         return False
 
@@ -193,6 +193,7 @@ def _loop_part(short: ScenarioConfig) -> list:
     from fptmpc.engine import loop_common
     from fptmpc.engine.closed_loop import kernel_variant_of, loop_inputs
     from fptmpc.engine.kernels import loop_kernels
+    from fptmpc.engine.loop_noise import EXT_STATE_SIZE
 
     inp = loop_inputs(short)
     lk = loop_kernels(inp.gen.derivs, inp.approx.derivs, inp.exact.derivs,
@@ -203,11 +204,13 @@ def _loop_part(short: ScenarioConfig) -> list:
     sc = inp.scalars
     z, vec = np.empty(n3), np.empty(N)
     # the types run_loop and _loop pass (fptmpc.engine.loop_kernels)
-    _compile(lk.track_plan, (vec, r.u_plan[0], sc.n_int, sc.spi, sc.dt_h, sc.accel_mode,
-                             inp.gen.theta, 0, sc.n_steps, np.empty(4), inp.params,
-                             inp.approx.theta, inp.exact.theta, sc.bound, r.x_optimized,
-                             r.x_realized, r.v_realized, r.acc_desired, r.acc_deformed,
-                             r.force_requested, r.acc_realized, r.force))
+    _compile(lk.track_plan_signals, (vec, r.u_plan[0], sc.n_int, sc.spi, sc.dt_h,
+                                     sc.accel_mode, inp.gen.theta, 0, sc.n_steps,
+                                     np.zeros(EXT_STATE_SIZE), inp.params, inp.approx.theta,
+                                     inp.exact.theta, sc.bound, r.x_optimized, r.x_realized,
+                                     r.v_realized, r.acc_desired, r.acc_deformed,
+                                     r.force_requested, r.acc_realized, r.force,
+                                     inp.signals))
     _compile(lk.constraints, (z, 0.0, 0.0, inp.xn_h[0], inp.gen.theta, 0.0, np.empty(n)))
     if sc.want_eig:
         _compile(lk.jtj_spectrum_into, (z, 0.0, 0.0, inp.xn_h[0], inp.cost_params,
