@@ -414,7 +414,7 @@ def _loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, info, sig)
                 z[3 * k + 2] = 0.0
         if boxed:  # the planner's bounds (docs/bounds.md); never entered without them
             status, its = solve_box(method, z, x1, x2, xn, cp, g_th, dt_h, sopts, hist, ws,
-                                    wb, wm, sinfo, lo, hi, True, mult)
+                                    wb, wm, sinfo, lo, hi, boxed, mult)
         else:
             status, its = solve(method, z, x1, x2, xn, cp, g_th, dt_h, sopts, hist, ws, wb,
                                 wm, sinfo)

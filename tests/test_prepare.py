@@ -68,7 +68,7 @@ def test_kernel_key_and_parts_follow_method_and_certificate():
 @pytest.mark.slow
 def test_the_parts_compile_what_the_scenario_kernel_looks_up():
     """After the solver and loop parts, the scenario part adds no specialisation to any of
-    their kernels: their argument types are the ones run_loop passes (a mismatch would
+    their kernels: their argument types are the ones run_loop_signals passes (a mismatch would
     compile a second copy at the scenario part)."""
     from fptmpc.engine import loop_common
 
@@ -77,7 +77,8 @@ def test_the_parts_compile_what_the_scenario_kernel_looks_up():
     inp = engine.closed_loop.loop_inputs(cfg)
     lk = kernels.loop_kernels(inp.gen.derivs, inp.approx.derivs, inp.exact.derivs,
                               *kernel_variant_of(cfg))
-    watched = [lk.solve, lk.track_plan, lk.constraints, lk.jtj_spectrum_into,
+    watched = [lk.solve, lk.solve_box, lk.track_plan_signals, lk.constraints,
+               lk.jtj_spectrum_into,
                loop_common.loop_metrics, loop_common.shift_iterate_into, loop_common.finite_all]
     before = [len(d.signatures) for d in watched]
     assert all(before)
