@@ -40,21 +40,18 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from types import SimpleNamespace
 from typing import Any, Protocol
 
 import numpy as np
-from numba import njit
 
-from fptmpc.engine import loop_kernels as lk
 from fptmpc.engine.adaptive import ACCEL_MODEL, ACCEL_SECOND_DIFFERENCE, controller_params
-from fptmpc.engine.adaptive_vec import B_COND_MAX, _cond_text, per_coordinate, vector_kernels
+from fptmpc.engine.adaptive_vec import B_COND_MAX, _cond_text, per_coordinate
 from fptmpc.engine.bounds import planner_bounds
 from fptmpc.engine.config import NominalConfig, ScenarioConfig, plant_coordinates
 from fptmpc.engine.costs import cost_from_config
 from fptmpc.engine.loop_common import plan_within as _within
 from fptmpc.engine.loop_common import record_plan
-from fptmpc.engine.loop_noise import KIND_MPC_HOLD, P_KIND, P_MEASURED, measure_vec
+from fptmpc.engine.loop_kernels import P_ANTIWINDUP
 from fptmpc.engine.noise import loop_signals
 from fptmpc.engine.result import (
     ScenarioResult,
@@ -63,13 +60,14 @@ from fptmpc.engine.result import (
     result_arrays,
 )
 from fptmpc.engine.status import STATUS_NONFINITE, LoopStatus
+from fptmpc.engine.vloop_kernels import TRACKED_ILL_CONDITIONED
 
 __all__ = ["nominal_trajectory_vec", "plant_from_config", "VectorPlanner", "VectorPlanOutput",
            "VectorPlannerLike", "shift_iterate_vec", "simulate_vec", "vector_metrics",
            "track_kernels", "VectorLoopInputs", "vector_loop_inputs"]
 
-#: outcome codes of the tracking kernel (info[0] when it returns a negative step)
-TRACKED_DIVERGED, TRACKED_ILL_CONDITIONED = 1.0, 2.0
+#: outcome codes of the tracking kernel (info[0] when it returns a negative step):
+#: TRACKED_DIVERGED, TRACKED_ILL_CONDITIONED of fptmpc.engine.vloop_kernels
 
 
 def nominal_trajectory_vec(nc: NominalConfig, t: np.ndarray, d: int) -> np.ndarray:
@@ -113,128 +111,20 @@ def shift_iterate_vec(z: np.ndarray, intervals: int, d: int) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- tracking
 
-_TRACK: dict[tuple, SimpleNamespace] = {}
+_TRACK: dict[tuple, Any] = {}
 
 
-def track_kernels(approx_affine: Any, exact_vf: Any, gen_vf: Any) -> SimpleNamespace:
+def track_kernels(approx_affine: Any, exact_vf: Any, gen_vf: Any) -> Any:
     """The compiled ``track_plan`` for the approximate plant's ``affine``, the exact
-    plant's ``vf`` and the generator's ``vf`` (memoized per triple and process)."""
+    plant's ``vf`` and the generator's ``vf``: a module of the template
+    fptmpc.engine.vloop_kernels, cached on disk (memoized per triple and process)."""
+    from fptmpc.engine.kernels import vloop_kernels
+
     key = (approx_affine, exact_vf, gen_vf)
     hit = _TRACK.get(key)
     if hit is None:
-        hit = _TRACK[key] = _make_track(vector_kernels(approx_affine, exact_vf), gen_vf)
+        hit = _TRACK[key] = vloop_kernels(approx_affine, exact_vf, gen_vf)
     return hit
-
-
-def _make_track(kern: SimpleNamespace, gen_vf: Any) -> SimpleNamespace:
-    controller_step = kern.controller_step
-    plant_step = kern.plant_step
-    antiwindup = kern.antiwindup
-    P_DT, P_INTEGRATOR = lk.P_DT, lk.P_INTEGRATOR
-    MODEL = ACCEL_MODEL
-
-    @njit(nogil=True)
-    def track_plan(plan_x, plan_u, n_intervals, steps_per_interval, dt_h, accel_mode, g_th,
-                   n0, n_total, r_prev, f_prev, params, u_lo, u_hi, a_th, e_th, bound, x_opt,
-                   q_out, v_out, acc_des, acc_def, force_req, acc_out, force, info, sig, mem):
-        """Track the first ``n_intervals`` intervals of a plan (plan_x (N, d), plan_u
-        (N−2, d)) from global step n0; the state is q_out[n0], v_out[n0], r_prev and
-        f_prev (d,) run on (modified in place).  The d = 1 track_plan per coordinate.
-        controller.kind = "mpc-hold" (params[P_KIND]) applies plan_u[j] (clipped) over
-        interval j instead of the controller, q̈Des = q̈Def = the plan's acceleration.
-        With params[P_MEASURED] the controller sees q + n_x, q̇ + n_v (sig (3, n_total, d))
-        and the observed acceleration of loop_noise.measure_vec (memory ``mem`` (3, d)),
-        and the plant is stepped from the true state.
-        Returns the next global step (≥ 0), or −(n+1) when step n stopped the run:
-        info[0] = TRACKED_DIVERGED or TRACKED_ILL_CONDITIONED, info[1] = κ₁(B̂)."""
-        d = plan_x.shape[1]
-        w = np.zeros((10, d))
-        Bw = np.zeros((d, d))
-        LU = np.zeros((d, d))
-        piv = np.zeros(d, dtype=np.int64)
-        xj = np.empty(d)
-        vj = np.empty(d)
-        aj = np.empty(d)
-        xo = np.empty(d)
-        vo = np.empty(d)
-        dt = params[P_DT]
-        hold = params[P_KIND] == KIND_MPC_HOLD
-        measured = params[P_MEASURED] != 0.0
-        qm = np.empty(d)
-        vm = np.empty(d)
-        n = n0
-        for j in range(n_intervals):
-            if n >= n_total:
-                break
-            for c in range(d):
-                xj[c] = plan_x[j, c]
-                vj[c] = (plan_x[j + 1, c] - xj[c]) / dt_h
-            if accel_mode == MODEL:
-                gen_vf(xj, vj, plan_u[j], g_th, aj)
-            else:
-                for c in range(d):
-                    aj[c] = (plan_x[j + 2, c] - 2.0 * plan_x[j + 1, c] + xj[c]) / (dt_h * dt_h)
-            for s in range(steps_per_interval):
-                if n >= n_total:
-                    break
-                tau = s * dt
-                for c in range(d):
-                    xo[c] = xj[c] + vj[c] * tau + 0.5 * aj[c] * tau * tau
-                    vo[c] = vj[c] + aj[c] * tau
-                    x_opt[n, c] = xo[c]
-                if hold:
-                    for c in range(d):
-                        force_req[n, c] = plan_u[j, c]
-                        force[n, c] = min(max(plan_u[j, c], u_lo[c]), u_hi[c])
-                        acc_des[n, c] = aj[c]
-                        acc_def[n, c] = aj[c]
-                    plant_step(q_out[n], v_out[n], force[n], dt, e_th,
-                               int(params[P_INTEGRATOR]), w[3:10], q_out[n + 1],
-                               v_out[n + 1], acc_out[n])
-                    kappa = 0.0
-                elif measured:
-                    measure_vec(q_out[n], v_out[n], sig[0, n], sig[1, n], mem, params, qm, vm)
-                    kappa = controller_step(n, xo, vo, aj, qm, vm, r_prev, mem[1], params,
-                                            u_lo, u_hi, a_th, e_th, w, Bw, LU, piv,
-                                            acc_des[n], acc_def[n], force_req[n], acc_out[n],
-                                            force[n], q_out[n + 1], v_out[n + 1])
-                    if kappa <= B_COND_MAX:  # the plant moves from its true state
-                        plant_step(q_out[n], v_out[n], force[n], dt, e_th,
-                                   int(params[P_INTEGRATOR]), w[3:10], q_out[n + 1],
-                                   v_out[n + 1], acc_out[n])
-                else:
-                    kappa = controller_step(n, xo, vo, aj, q_out[n], v_out[n], r_prev,
-                                            f_prev, params, u_lo, u_hi, a_th, e_th, w, Bw, LU,
-                                            piv, acc_des[n], acc_def[n], force_req[n],
-                                            acc_out[n], force[n], q_out[n + 1],
-                                            v_out[n + 1])
-                if not (kappa <= B_COND_MAX):
-                    info[0] = TRACKED_ILL_CONDITIONED
-                    info[1] = kappa
-                    return -(n + 1)
-                bad = False
-                for c in range(d):
-                    r_prev[c] = acc_def[n, c]
-                    f_prev[c] = acc_out[n, c]
-                    qc = q_out[n + 1, c]
-                    if not (math.isfinite(qc) and abs(qc) <= bound) or \
-                            not math.isfinite(v_out[n + 1, c]) or \
-                            not math.isfinite(force_req[n, c]) or \
-                            not math.isfinite(acc_out[n, c]):
-                        bad = True
-                antiwindup(params, force[n], force_req[n], w[1], Bw, r_prev)
-                if bad:
-                    info[0] = TRACKED_DIVERGED
-                    info[1] = kappa
-                    return -(n + 1)
-                n += 1
-                if n == n_total:
-                    tau = (s + 1) * dt
-                    for c in range(d):
-                        x_opt[n, c] = xj[c] + vj[c] * tau + 0.5 * aj[c] * tau * tau
-        return n
-
-    return SimpleNamespace(track_plan=track_plan)
 
 
 # ----------------------------------------------------------------------------- planning
@@ -458,7 +348,7 @@ def vector_loop_inputs(cfg: ScenarioConfig) -> VectorLoopInputs:
                                c.adaptive, e.integrator, kind=c.kind,
                                measured=cfg.noise.active,
                                accel_filter_tau=cfg.noise.accel_filter_tau)
-    params[lk.P_ANTIWINDUP] = 1.0 if c.antiwindup == "on" else 0.0  # docs/bounds.md
+    params[P_ANTIWINDUP] = 1.0 if c.antiwindup == "on" else 0.0  # docs/bounds.md
     accel = ACCEL_MODEL if c.accel_source == "model" else ACCEL_SECOND_DIFFERENCE
     return VectorLoopInputs(cfg=cfg, gen=plant_from_config(cfg.generator),
                             approx=plant_from_config(cfg.approximate),

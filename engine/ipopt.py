@@ -3,10 +3,11 @@
 The NLP is the one every engine solver works on (docs/method.md §2): unknowns
 w = (x_3, u_1, x_4, u_2, …), cost Σ (B_x + B_T[last]) h_q(x^N − x) + Σ B_u h_u(u) and the
 equality constraints g_i = Δt²·f(x_i, v_i, u_i) − (x_{i+2} − 2x_{i+1} + x_i) = 0.  The
-plant's f is traced symbolically by calling the Python body of its jitted ``derivs`` on
-CasADi symbols, so CasADi's automatic differentiation (not the engine's hand-written
-derivatives) gives IPOPT its exact gradients and Hessians.  CasADi's Lagrangian is
-f + λᵀg, the engine's Φ = cost + Σ λ_i g_i, so IPOPT's ``lam_g`` are the engine's λ.
+plant's f is built on CasADi symbols from its expressions (expression plants, the two-link
+arm) or traced by calling the Python body of its jitted ``derivs``/``vf`` on them, so
+CasADi's automatic differentiation (not the engine's hand-written derivatives) gives
+IPOPT its exact gradients and Hessians.  CasADi's Lagrangian is f + λᵀg, the engine's
+Φ = cost + Σ λ_i g_i, so IPOPT's ``lam_g`` are the engine's λ.
 IPOPT starts from the same (x, u) as the engine; its first multipliers are its own
 least-squares estimate (a start at λ = 0, the engine's, made it fail on the paper's
 N = 1000 horizon: restoration failed after 27 s, against 15 iterations and 0.08 s).
@@ -100,18 +101,24 @@ def _expression_f(ca: Any, text: str, names: tuple[str, ...], sx: Any, sv: Any, 
     whitelist as its numba kernel; θ ordered as the kernel's ``names``)."""
     from fptmpc.engine.expression_tree import parse_expression
 
-    fns = _casadi_functions(ca)
     var = {"x": sx, "v": sv, "u": su}
     par = {name: sth[i] for i, name in enumerate(names)}
+    return _casadi_tree(ca, parse_expression(text).tree, var, par)
+
+
+def _casadi_tree(ca: Any, tree: tuple, var: dict[str, Any], par: dict[str, Any]) -> Any:
+    """A validated expression tree (fptmpc.engine.expression_tree) on CasADi symbols: its
+    variables and parameters by name from ``var`` and ``par`` (a name is looked up in
+    ``var`` first, whatever its tag)."""
+    fns = _casadi_functions(ca)
+    names = {**par, **var}
 
     def build(node: tuple) -> Any:
         tag = node[0]
         if tag == "n":
             return node[1]
-        if tag == "var":
-            return var[node[1]]
-        if tag == "par":
-            return par[node[1]]
+        if tag in ("var", "par"):
+            return names[node[1]]
         if tag == "neg":
             return -build(node[1])
         if tag == "fn":
@@ -120,7 +127,7 @@ def _expression_f(ca: Any, text: str, names: tuple[str, ...], sx: Any, sv: Any, 
         return {"+": lambda: a + b, "-": lambda: a - b, "*": lambda: a * b,
                 "/": lambda: a / b, "**": lambda: a ** b}[tag]()
 
-    return build(parse_expression(text).tree)
+    return build(tree)
 
 
 def _traced_plant(ca: Any, derivs: Any, n_theta: int) -> Any:
@@ -210,15 +217,100 @@ class _History:
 
             def eval(self, arg: list) -> list:
                 if self.count < rows:
-                    self.table[self.count, :nw] = np.asarray(arg[0]).ravel()
-                    self.table[self.count, nw:] = np.asarray(arg[4]).ravel()
+                    self.table[self.count, :nw] = arg[0].nonzeros()
+                    self.table[self.count, nw:] = arg[4].nonzeros()
                 self.count += 1
                 return [0]
 
         return History()
 
 
-class IpoptHorizon:
+def _dense(dm: Any) -> np.ndarray:
+    """A dense CasADi column vector (DM) as a float64 array (faster than np.asarray)."""
+    return np.array(dm.nonzeros(), dtype=np.float64)
+
+
+def _ipopt_options(tol: float, max_iter: int, warm: bool) -> dict[str, Any]:
+    """nlpsol options of the horizon NLP; ``warm``: IPOPT starts from the given
+    multipliers (its warm_start_init_point) instead of its least-squares estimate."""
+    opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                            "ipopt.tol": float(tol), "ipopt.max_iter": int(max_iter),
+                            # no multipliers of the parameters: d/dα |e|^α = |e|^α ln|e|
+                            # is NaN at e = 0 (the start, x = nominal)
+                            "calc_lam_p": False,
+                            # box bounds exactly as given (IPOPT relaxes them by 1e-8)
+                            "ipopt.bound_relax_factor": 0.0}
+    if warm:
+        opts.update({"ipopt.warm_start_init_point": "yes",
+                     "ipopt.warm_start_bound_push": 1e-9,
+                     "ipopt.warm_start_mult_bound_push": 1e-9})
+    return opts
+
+
+class _HorizonNLP:
+    """What the d = 1 and d > 1 IPOPT planners share: the symbolic NLP (unknowns w, cost,
+    constraints g = 0, parameters p), its nlpsol solvers (built on first use: the cold
+    one, and the one that starts from given multipliers) and one call of them.
+
+    A solve passes ``x0``, ``p``, the constraint bounds of :meth:`_bounds` and, warm,
+    ``lam_g0``; the IPOPT options are :func:`_ipopt_options`.  The iteration callback
+    (``history``) is attached only when the ‖∇Φ‖ history is asked for: without it IPOPT
+    never calls back into Python during a solve.
+    """
+
+    def _setup(self, ca: Any, name: str, nlp: dict[str, Any], nw: int, ng: int, tol: float,
+               max_iter: int, history: bool) -> None:
+        self._ca, self._name, self._nlp = ca, name, nlp
+        self._tol, self._max_iter = float(tol), int(max_iter)
+        self._history = _History.make(ca, nw, ng, int(max_iter) + 1) if history else None
+        self._solvers: dict[bool, Any] = {}
+        self._solver = self._solver_for(False)
+
+    def _solver_for(self, warm: bool) -> Any:
+        solver = self._solvers.get(warm)
+        if solver is None:
+            opts = _ipopt_options(self._tol, self._max_iter, warm)
+            if self._history is not None:
+                opts["iteration_callback"] = self._history
+            solver = self._solvers[warm] = self._ca.nlpsol(
+                self._name + ("_warm" if warm else ""), "ipopt", self._nlp, opts)
+        return solver
+
+    def _bounds(self, box: dict[str, Any] | None = None) -> dict[str, Any]:
+        """The bounds of the call: g = 0, and the box on w (``lbx``/``ubx`` of
+        :func:`_box`) when given."""
+        bounds: dict[str, Any] = {"lbg": 0.0, "ubg": 0.0}
+        if box:
+            bounds.update(box)
+        return bounds
+
+    def _run(self, w0: np.ndarray, p: np.ndarray, lam_g0: np.ndarray | None,
+             box: dict[str, Any] | None = None
+             ) -> tuple[dict[str, Any], dict[str, Any], float]:
+        """One IPOPT solve from w0 (cold, or warm from the multipliers lam_g0) within the
+        box ``box`` (:func:`_box`; None or {}: none): (CasADi's result, its stats, wall
+        time [s])."""
+        solver = self._solver_for(lam_g0 is not None)
+        args = self._bounds(box)
+        args["x0"], args["p"] = w0, p
+        if lam_g0 is not None:
+            args["lam_g0"] = lam_g0
+        if self._history is not None:
+            self._history.count = 0
+        t0 = time.perf_counter()
+        res = solver(**args)
+        wall = time.perf_counter() - t0
+        return res, solver.stats(), wall
+
+    def _recorded(self) -> np.ndarray | None:
+        """The iterates' (w, λ) rows the callback recorded in the last solve (or None)."""
+        if self._history is None:
+            return None
+        rows = min(self._history.count, self._history.table.shape[0])
+        return self._history.table[:rows]
+
+
+class IpoptHorizon(_HorizonNLP):
     """IPOPT built once for horizons of N grid points of one plant function and cost kind.
 
     derivs : the plant's jitted ``derivs`` (its Python body is traced on CasADi symbols);
@@ -251,28 +343,19 @@ class IpoptHorizon:
             f_cost += B_u * _h(ca, u[i], cost_kind, A_u, al_u, M)
         w = ca.vertcat(*[ca.vertcat(x[j], u[j]) for j in range(n)])
         p = ca.vertcat(x1, x2, dt, xn, th, cp)
-        opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                                "ipopt.tol": float(tol), "ipopt.max_iter": int(max_iter),
-                                # no multipliers of the parameters: d/dα |e|^α = |e|^α ln|e|
-                                # is NaN at e = 0 (the start, x = nominal)
-                                "calc_lam_p": False, "record_time": True,
-                                # box bounds exactly as given (IPOPT relaxes them by 1e-8)
-                                "ipopt.bound_relax_factor": 0.0}
-        self._history = _History.make(ca, 2 * n, n, int(max_iter) + 1) if history else None
-        if self._history is not None:
-            opts["iteration_callback"] = self._history
-        self._solver = ca.nlpsol("fptmpc_ipopt", "ipopt",
-                                 {"x": w, "f": f_cost, "g": ca.vertcat(*g), "p": p}, opts)
+        self._setup(ca, "fptmpc_ipopt", {"x": w, "f": f_cost, "g": ca.vertcat(*g), "p": p},
+                    2 * n, n, tol, max_iter, history)
         self._p = np.empty(3 + n + n_theta + 8)
         self._w0 = np.empty(2 * n)
         self._n_theta = n_theta
 
     def solve(self, z0: np.ndarray, x1: float, x2: float, xn: np.ndarray, cp: np.ndarray,
               th: np.ndarray, dt: float, lo: np.ndarray | None = None,
-              hi: np.ndarray | None = None) -> IpoptResult:
-        """Solve from the (x, u) of the interleaved z0 (3n,); cp is the engine's cost
-        vector (fptmpc.engine.costs.COST_LAYOUT), th the plant's theta; lo, hi (3n,) the
-        box in z's layout (IPOPT's native bounds lbx/ubx; None: none)."""
+              hi: np.ndarray | None = None, warm: bool = False) -> IpoptResult:
+        """Solve from the (x, u) of the interleaved z0 (3n,) (``warm``: and from its λ as
+        IPOPT's starting multipliers); cp is the engine's cost vector
+        (fptmpc.engine.costs.COST_LAYOUT), th the plant's theta; lo, hi (3n,) the box in
+        z's layout (IPOPT's native bounds lbx/ubx; None: none)."""
         n = self.n
         p = self._p
         p[0], p[1], p[2] = x1, x2, dt
@@ -282,21 +365,17 @@ class IpoptHorizon:
         w0 = self._w0
         w0[0::2] = z0[0::3]
         w0[1::2] = z0[1::3]
-        if self._history is not None:
-            self._history.count = 0
-        t0 = time.perf_counter()
-        res = self._solver(x0=w0, p=p, lbg=0.0, ubg=0.0, **_box(lo, hi, self.n, 1))
-        wall = time.perf_counter() - t0
-        stats = self._solver.stats()
-        w = np.asarray(res["x"]).ravel()
-        lam = np.asarray(res["lam_g"]).ravel()
+        res, stats, wall = self._run(w0, p, np.ascontiguousarray(z0[2::3]) if warm else None,
+                                     _box(lo, hi, n, 1))
+        w = _dense(res["x"])
+        lam = _dense(res["lam_g"])
         z = np.empty(3 * n)
         z[0::3], z[1::3], z[2::3] = w[0::2], w[1::2], lam
         iters = int(stats.get("iter_count", 0))
         iterates = None
-        if self._history is not None:
-            rows = min(self._history.count, self._history.table.shape[0])
-            tab = self._history.table[:rows]
+        tab = self._recorded()
+        if tab is not None:
+            rows = tab.shape[0]
             iterates = np.empty((rows, 3 * n))
             iterates[:, 0::3] = tab[:, 0:2 * n:2]
             iterates[:, 1::3] = tab[:, 1:2 * n:2]
@@ -333,12 +412,13 @@ def ipopt_for(derivs: Any, n_theta: int, N: int, cost_kind: float, tol: float,
 # --------------------------------------------------------------------------- d > 1
 def casadi_vf(ca: Any, model: Any) -> Any:
     """The vector f(q, v, u, θ) of a plant with d > 1 coordinates as a CasADi Function,
-    traced by calling the Python body of its jitted ``vf(q, v, u, theta, F)`` on CasADi
-    SX vectors (F an SX vector it assigns element by element) and checked against the
-    jitted ``vf`` at a few points.  Supported: bodies written with arithmetic, indexing,
-    ``q.shape[0]``, loops and numpy functions CasADi knows (np.sin, …); a body CasADi cannot
-    follow (``math.*`` on a symbol, array allocation inside, in-place numpy calls) is
-    refused naming the plant."""
+    checked against the jitted ``vf`` at a few points.  A plant written in the expression
+    language (``expression_source()``: expression plants, the two-link arm) has its f built
+    from its expression trees; any other is traced by calling the Python body of its jitted
+    ``vf(q, v, u, theta, F)`` on CasADi SX vectors (F an SX vector it assigns element by
+    element).  Traceable bodies use arithmetic, indexing, ``q.shape[0]``, loops and numpy
+    functions CasADi knows (np.sin, …); a body CasADi cannot follow (``math.*`` on a
+    symbol, array allocation inside, in-place numpy calls) is refused naming the plant."""
     vf = type(model).vf
     py = getattr(vf, "py_func", None)
     name = f"{type(model).__module__}.{type(model).__qualname__}.vf"
@@ -348,12 +428,21 @@ def casadi_vf(ca: Any, model: Any) -> Any:
     n_theta = int(model.theta.shape[0])
     sq, sv, su = ca.SX.sym("q", d), ca.SX.sym("v", d), ca.SX.sym("u", d)
     sth = ca.SX.sym("theta", n_theta)
+    source = getattr(type(model), "expression_source", lambda: None)()
     why = ""
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", FutureWarning)
-            F = ca.SX.zeros(d)
-            py(sq, sv, su, sth, F)
+            if source is not None:
+                trees, params = source
+                var = {c: sq[j] for j, c in enumerate(model.coords)}
+                var.update({f"{c}_dot": sv[j] for j, c in enumerate(model.coords)})
+                var.update({c: su[j] for j, c in enumerate(model.inputs)})
+                par = {p: sth[i] for i, p in enumerate(params)}
+                F = ca.vertcat(*[_casadi_tree(ca, t, var, par) for t in trees])
+            else:
+                F = ca.SX.zeros(d)
+                py(sq, sv, su, sth, F)
             f = ca.Function("fptmpc_vplant", [sq, sv, su, sth], [F])
         rng = np.random.default_rng(7)
         compared = 0
@@ -381,7 +470,7 @@ def casadi_vf(ca: Any, model: Any) -> Any:
     return f
 
 
-class VectorIpoptHorizon:
+class VectorIpoptHorizon(_HorizonNLP):
     """IPOPT for horizons of N grid points of one plant with d > 1 coordinates.
 
     The NLP of :class:`IpoptHorizon` with every grid value in R^d: unknowns w = (q_3, u_1,
@@ -429,16 +518,8 @@ class VectorIpoptHorizon:
         w = ca.vertcat(*[ca.vertcat(q[k * d:(k + 1) * d], u[k * d:(k + 1) * d])
                          for k in range(n)])
         p = ca.vertcat(x1, x2, dt, xn, th, cp)
-        opts: dict[str, Any] = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                                "ipopt.tol": float(tol), "ipopt.max_iter": int(max_iter),
-                                "calc_lam_p": False, "record_time": True,
-                                "ipopt.bound_relax_factor": 0.0}
-        self._history = _History.make(ca, 2 * n * d, n * d, int(max_iter) + 1) \
-            if history else None
-        if self._history is not None:
-            opts["iteration_callback"] = self._history
-        self._solver = ca.nlpsol("fptmpc_vipopt", "ipopt",
-                                 {"x": w, "f": cost, "g": ca.vertcat(*g), "p": p}, opts)
+        self._setup(ca, "fptmpc_vipopt", {"x": w, "f": cost, "g": ca.vertcat(*g), "p": p},
+                    2 * n * d, n * d, tol, max_iter, history)
         self._p = np.empty(2 * d + 1 + n * d + n_theta + ncp)
         self._n_theta = n_theta
 
@@ -451,9 +532,10 @@ class VectorIpoptHorizon:
 
     def solve(self, z0: np.ndarray, x1: np.ndarray, x2: np.ndarray, xn: np.ndarray,
               cp: np.ndarray, th: np.ndarray, dt: float, lo: np.ndarray | None = None,
-              hi: np.ndarray | None = None) -> IpoptResult:
-        """Solve from the (q, u) of the interleaved z0 (3dn,); x1, x2 (d,), xn (n, d), cp
-        the per-coordinate cost vector, th the plant's theta; lo, hi the box (3dn,)."""
+              hi: np.ndarray | None = None, warm: bool = False) -> IpoptResult:
+        """Solve from the (q, u) of the interleaved z0 (3dn,) (``warm``: and from its λ as
+        IPOPT's starting multipliers); x1, x2 (d,), xn (n, d), cp the per-coordinate cost
+        vector, th the plant's theta; lo, hi the box (3dn,) (None: none)."""
         n, d = self.n, self.d
         p = self._p
         o = 0
@@ -461,18 +543,15 @@ class VectorIpoptHorizon:
             part = np.asarray(part, dtype=np.float64).ravel()
             p[o:o + part.size] = part
             o += part.size
-        w0 = z0.reshape(n, 3, d)[:, :2].ravel()
-        if self._history is not None:
-            self._history.count = 0
-        t0 = time.perf_counter()
-        res = self._solver(x0=w0, p=p, lbg=0.0, ubg=0.0, **_box(lo, hi, n, d))
-        wall = time.perf_counter() - t0
-        stats = self._solver.stats()
-        z = self._interleave(np.asarray(res["x"]).ravel(), np.asarray(res["lam_g"]).ravel())
+        blocks = z0.reshape(n, 3, d)
+        w0 = blocks[:, :2].ravel()
+        res, stats, wall = self._run(w0, p, blocks[:, 2].ravel() if warm else None,
+                                     _box(lo, hi, n, d))
+        z = self._interleave(_dense(res["x"]), _dense(res["lam_g"]))
         iterates = None
-        if self._history is not None:
-            rows = min(self._history.count, self._history.table.shape[0])
-            tab = self._history.table[:rows]
+        tab = self._recorded()
+        if tab is not None:
+            rows = tab.shape[0]
             iterates = np.array([self._interleave(r[:2 * n * d], r[2 * n * d:]) for r in tab])
             iterates = iterates.reshape(rows, 3 * n * d)
         return IpoptResult(z=z, return_status=str(stats.get("return_status", "unknown")),

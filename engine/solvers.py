@@ -281,6 +281,17 @@ def _as_declared(name: str, value: Any) -> Any:
 # ---------------------------------------------------------------------------
 # the reusable solver
 # ---------------------------------------------------------------------------
+def _solve_kernels(prob: HorizonProblem, method: str, certificate: bool) -> Any:
+    """The plant's solver module whose ``solve`` compiles ``method`` (and the certificate if
+    asked) only: the problem's own evaluate/objective kernels, a smaller first compile."""
+    from fptmpc.engine.kernels import plan_kernels, vplan_kernels
+
+    if prob.d > 1:
+        cls = type(prob.model)
+        return vplan_kernels(cls.vf, cls.vderivs, prob.d, (method,), certificate)
+    return plan_kernels(prob.model.derivs, (method,), certificate)
+
+
 class HorizonSolver:
     """A horizon solver built once for one problem and solved many times.
 
@@ -315,18 +326,21 @@ class HorizonSolver:
             from fptmpc.engine.ipopt import vipopt_for
 
             self._ipopt = vipopt_for(prob.model, prob.N, float(prob._cp[0]), o["tol"],
-                                     o["max_iter"], history=True)
+                                     o["max_iter"], history=o["history"])
         elif method == "ipopt":
             from fptmpc.engine.ipopt import ipopt_for
 
             self._ipopt = ipopt_for(type(prob.model).derivs, prob._th.shape[0], prob.N,
-                                    float(prob._cp[0]), o["tol"], o["max_iter"], history=True)
-        elif prob.has_bounds:
-            self._mult = np.zeros(n3)
-            if not prob._k.solve_box.signatures:
+                                    float(prob._cp[0]), o["tol"], o["max_iter"],
+                                    history=o["history"])
+        else:
+            self._sk = _solve_kernels(prob, method, bool(o.get("certificate", False)))
+            if prob.has_bounds:
+                self._mult = np.zeros(n3)
+                if not self._sk.solve_box.signatures:
+                    self._load_kernel()
+            elif not self._sk.solve.signatures:
                 self._load_kernel()
-        elif not prob._k.solve.signatures:
-            self._load_kernel()
 
     def _load_kernel(self) -> None:
         """Compile (or load from the cache) the solver kernel now, so that ``time_s`` of
@@ -337,14 +351,14 @@ class HorizonSolver:
         opts[sk.O_CERTIFICATE] = 0.0
         z = prob.initial_guess(self._u_ini)
         if prob.has_bounds:
-            prob._k.solve_box(self._code, z, prob.x1, prob.x2, prob.x_nominal, prob._cp,
-                              prob._th, prob.dt, opts, self._hist.copy(), self._ws, self._wb,
-                              self._wm, self._info.copy(), prob.lo, prob.hi, True,
-                              self._mult)
+            self._sk.solve_box(self._code, z, prob.x1, prob.x2, prob.x_nominal, prob._cp,
+                               prob._th, prob.dt, opts, self._hist.copy(), self._ws, self._wb,
+                               self._wm, self._info.copy(), prob.lo, prob.hi, True,
+                               self._mult)
             return
-        prob._k.solve(self._code, z, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th,
-                      prob.dt, opts, self._hist.copy(), self._ws, self._wb, self._wm,
-                      self._info.copy())
+        self._sk.solve(self._code, z, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th,
+                       prob.dt, opts, self._hist.copy(), self._ws, self._wb, self._wm,
+                       self._info.copy())
 
     def solve(self, x_init: Any = None, x_nominal: Any = None,
               z0: Any = None) -> HorizonSolution:
@@ -368,22 +382,22 @@ class HorizonSolver:
             z[2::3] = 0.0
         else:
             z[:] = start
-        if self._ipopt is not None:
-            return self._solve_ipopt(z)
+        if self._ipopt is not None:  # a given start's λ are IPOPT's first multipliers if asked
+            return self._solve_ipopt(z, start is not None and self.options["warm_multipliers"])
         hist, info = self._hist, self._info
         extra: dict[str, Any] = {}
         t0 = time.perf_counter()
         if prob.has_bounds:
-            status, its = prob._k.solve_box(self._code, z, prob.x1, prob.x2, prob.x_nominal,
-                                            prob._cp, prob._th, prob.dt, self._opts, hist,
-                                            self._ws, self._wb, self._wm, info, prob.lo,
-                                            prob.hi, True, self._mult)
+            status, its = self._sk.solve_box(self._code, z, prob.x1, prob.x2, prob.x_nominal,
+                                             prob._cp, prob._th, prob.dt, self._opts, hist,
+                                             self._ws, self._wb, self._wm, info, prob.lo,
+                                             prob.hi, True, self._mult)
             if self._code == sk.NEWTON:
                 extra["bound_multipliers"] = self._mult.copy()
         else:
-            status, its = prob._k.solve(self._code, z, prob.x1, prob.x2, prob.x_nominal,
-                                        prob._cp, prob._th, prob.dt, self._opts, hist,
-                                        self._ws, self._wb, self._wm, info)
+            status, its = self._sk.solve(self._code, z, prob.x1, prob.x2, prob.x_nominal,
+                                         prob._cp, prob._th, prob.dt, self._opts, hist,
+                                         self._ws, self._wb, self._wm, info)
         elapsed = time.perf_counter() - t0
         status, its = int(status), int(its)
         if status == STATUS_FAILED:
@@ -429,22 +443,28 @@ class HorizonSolver:
                                iterations=its, method=self.method, objective=objective,
                                time_s=elapsed, inertia=inertia, is_minimum=is_min, **extra)
 
-    def _solve_ipopt(self, z: np.ndarray) -> HorizonSolution:
+    def _solve_ipopt(self, z: np.ndarray, warm: bool = False) -> HorizonSolution:
+        """IPOPT from z (``warm``: also from its λ).  ‖∇Φ‖ at every recorded iterate; without
+        the history (option ``history`` off) at the start and the answer only, NaN between
+        (the iteration count is IPOPT's)."""
         prob = self.prob
         t0 = time.perf_counter()
         if prob.has_bounds:
             res = self._ipopt.solve(z, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th,
-                                    prob.dt, prob.lo, prob.hi)
-            # IPOPT relaxes its bounds by 1e-8 (relative): the returned plan is clipped in
+                                    prob.dt, prob.lo, prob.hi, warm=warm)
+            # IPOPT may end a hair outside its bounds: the returned plan is clipped in
             res.z = clip_to_box(res.z, prob.lo, prob.hi)
         else:
             res = self._ipopt.solve(z, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th,
-                                    prob.dt)
+                                    prob.dt, warm=warm)
         elapsed = time.perf_counter() - t0
         grad, band = prob.grad_buf, prob.band_buf
-        rows = res.iterates if res.iterates is not None and res.iterates.shape[0] \
-            else res.z[None, :]
-        hist = np.empty(rows.shape[0])
+        if res.iterates is None:  # no callback ran: the start; the answer follows below
+            rows = z[None, :]
+            hist = np.full(res.iterations + 1, np.nan)
+        else:
+            rows = res.iterates if res.iterates.shape[0] else res.z[None, :]
+            hist = np.empty(rows.shape[0])
         for k in range(rows.shape[0]):
             prob._k.evaluate(np.ascontiguousarray(rows[k]), prob.x1, prob.x2, prob.x_nominal,
                              prob._cp, prob._th, prob.dt, grad, band, False, False)
