@@ -81,7 +81,8 @@ def test_a_signal_flushes_and_stops_cleanly(signum, to_group, rc, what, tmp_path
     lines = stderr.strip().splitlines()
     assert lines[-1] == f"fptmpc: {what}; {MESSAGE}"
     assert lines[0].startswith("fptmpc run: dashboard: ")  # printed as the cluster starts
-    others = [x for x in lines[1:-1] if not x.startswith("fptmpc: ")]  # progress lines only
+    # progress lines and the run's own status lines (e.g. "fptmpc run: preparing kernels")
+    others = [x for x in lines[1:-1] if not x.startswith(("fptmpc: ", "fptmpc run: "))]
     assert others == [], stderr
     assert_group_gone(proc.pid)
     # finished results are in the file, the lock is free, the run resumes from there
