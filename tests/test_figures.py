@@ -433,6 +433,7 @@ def test_d_gt_1_trajectories_get_one_row_of_panels_per_coordinate():
     assert fig.get_suptitle() == "three coordinates"
 
 
+@pytest.mark.slow
 def test_d_gt_1_plain_arrays_are_labelled_q1_to_qd(tmp_path):
     arrays = dict(_VectorScenario()._a)
     fig, axes = F.plot_trajectories(arrays)

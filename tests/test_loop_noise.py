@@ -120,6 +120,7 @@ def test_compared_settings_see_the_same_realization():
     assert loop_signals(BASE).shape == (3, 0)  # nothing drawn without noise
 
 
+@pytest.mark.slow
 def test_kernel_and_python_reference_agree_bit_for_bit_with_noise_and_disturbance():
     cfg = config_replace(BASE, {**NOISY, "disturbance.kind": "white",
                                 "disturbance.amplitude": 2.0, "disturbance.onset": 0.3})

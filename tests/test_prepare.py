@@ -119,6 +119,7 @@ def test_alive_beats_while_a_block_runs_and_not_after():
         pass
 
 
+@pytest.mark.slow
 @pytest.mark.cluster
 def test_a_workers_compile_heartbeat_reaches_the_client(monkeypatch):
     """prepare_kernels on a Dask cluster: the parts run as tasks, and what a part says while

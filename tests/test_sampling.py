@@ -56,6 +56,7 @@ seed = 11
 '''
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["random", "lhs", "sobol", "halton"])
 def test_draws_lie_in_their_ranges_and_are_the_same_for_the_same_file(method):
     text_ = sample(DISTS.format(method=method))

@@ -96,6 +96,7 @@ def odd_rows(sc, results) -> list[tuple[int, ScenarioResult, float]]:
     return rows
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("level", ["summary", "full", "metrics"])
 def test_blocks_write_the_files_rows_write_whatever_the_batches(tmp_path, results, level):
     """The same results written row by row (the old path) and as blocks of 1, 5 and all
