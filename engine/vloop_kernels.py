@@ -151,6 +151,26 @@ def antiwindup(params, ua, u, a_hat, B, r_prev):
 
 
 @njit(cache=CACHE, nogil=True)
+def after_step(n, bound, params, q_out, v_out, acc_def, force_req, acc_out, force, w, Bw,
+               r_prev, f_prev):
+    """After controller step n: r_prev, f_prev ← step n's q̈Def, q̈ (then the anti-windup
+    rule); True if the state left |q_c| <= bound or a signal became non-finite."""
+    d = r_prev.shape[0]
+    bad = False
+    for c in range(d):
+        r_prev[c] = acc_def[n, c]
+        f_prev[c] = acc_out[n, c]
+        qc = q_out[n + 1, c]
+        if not (math.isfinite(qc) and abs(qc) <= bound) or \
+                not math.isfinite(v_out[n + 1, c]) or \
+                not math.isfinite(force_req[n, c]) or \
+                not math.isfinite(acc_out[n, c]):
+            bad = True
+    antiwindup(params, force[n], force_req[n], w[1], Bw, r_prev)
+    return bad
+
+
+@njit(cache=CACHE, nogil=True)
 def track_reference(x_ref, v_ref, a_ref, q0, v0, params, u_lo, u_hi, a_th, e_th, bound,
                     q_out, v_out, acc_des, acc_def, force_req, acc_out, force, kappa_out,
                     info):
@@ -182,18 +202,8 @@ def track_reference(x_ref, v_ref, a_ref, q0, v0, params, u_lo, u_hi, a_th, e_th,
             info[0] = n
             info[1] = kappa
             return TRACK_ILL_CONDITIONED
-        bad = False
-        for c in range(d):
-            r_prev[c] = acc_def[n, c]
-            f_prev[c] = acc_out[n, c]
-            qc = q_out[n + 1, c]
-            if not (math.isfinite(qc) and abs(qc) <= bound) or \
-                    not math.isfinite(v_out[n + 1, c]) or \
-                    not math.isfinite(force_req[n, c]) or \
-                    not math.isfinite(acc_out[n, c]):
-                bad = True
-        antiwindup(params, force[n], force_req[n], w[1], Bw, r_prev)
-        if bad:
+        if after_step(n, bound, params, q_out, v_out, acc_def, force_req, acc_out, force, w,
+                      Bw, r_prev, f_prev):
             info[0] = n
             return TRACK_DIVERGED
     return TRACK_OK
@@ -276,18 +286,8 @@ def track_plan(plan_x, plan_u, n_intervals, steps_per_interval, dt_h, accel_mode
                 info[0] = TRACKED_ILL_CONDITIONED
                 info[1] = kappa
                 return -(n + 1)
-            bad = False
-            for c in range(d):
-                r_prev[c] = acc_def[n, c]
-                f_prev[c] = acc_out[n, c]
-                qc = q_out[n + 1, c]
-                if not (math.isfinite(qc) and abs(qc) <= bound) or \
-                        not math.isfinite(v_out[n + 1, c]) or \
-                        not math.isfinite(force_req[n, c]) or \
-                        not math.isfinite(acc_out[n, c]):
-                    bad = True
-            antiwindup(params, force[n], force_req[n], w[1], Bw, r_prev)
-            if bad:
+            if after_step(n, bound, params, q_out, v_out, acc_def, force_req, acc_out, force,
+                          w, Bw, r_prev, f_prev):
                 info[0] = TRACKED_DIVERGED
                 info[1] = kappa
                 return -(n + 1)
