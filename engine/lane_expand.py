@@ -23,6 +23,12 @@ rewrite): a name assigned in a lane block is *lane-local* (``a`` becomes ``a__0`
 every later lane block of the same function, so per-lane scalars flow from block to
 block; a lane-local name is never read outside lane blocks; a block never reads an
 array element it stores (the store happens at the block's end).
+
+Inside lane blocks ``a if c else b`` becomes ``lane_select(c, a, b)``
+(fptmpc.engine.lane_select: one LLVM select, no branch that would split the block) and
+``and``/``or`` become ``&``/``|``: both sides are always evaluated, so lane blocks hold
+pure expressions only (no call whose skipped evaluation matters) on booleans where they
+combine conditions.  The chosen value is the one the branch would give.
 """
 
 from __future__ import annotations
@@ -30,7 +36,10 @@ from __future__ import annotations
 import ast
 import copy
 
-__all__ = ["expand_lanes"]
+__all__ = ["SELECT", "expand_lanes"]
+
+#: the branch-free select (fptmpc.engine.lane_select) conditional expressions become
+SELECT = "lane_select"
 
 
 def _is_lane_block(node: ast.AST) -> bool:
@@ -48,6 +57,22 @@ class _Lane(ast.NodeTransformer):
     def __init__(self, lane: int, local: set[str]) -> None:
         self.lane = lane
         self.local = local
+
+    def visit_IfExp(self, node: ast.IfExp) -> ast.AST:
+        # a branch would split the block that SLP packs: a select of the two values
+        self.generic_visit(node)
+        call = ast.Call(func=ast.Name(SELECT, ast.Load()),
+                        args=[node.test, node.body, node.orelse], keywords=[])
+        return ast.copy_location(call, node)
+
+    def visit_BoolOp(self, node: ast.BoolOp) -> ast.AST:
+        # ``and``/``or`` of booleans short-circuit (branches): ``&``/``|`` of the two
+        self.generic_visit(node)
+        op = ast.BitAnd() if isinstance(node.op, ast.And) else ast.BitOr()
+        out = node.values[0]
+        for v in node.values[1:]:
+            out = ast.BinOp(left=out, op=op, right=v)
+        return ast.copy_location(out, node)
 
     def visit_Name(self, node: ast.Name) -> ast.AST:
         if node.id == "l":

@@ -61,6 +61,7 @@ SHAPE_FIELDS: tuple[str, ...] = (
 _EIG_DENSE_MAX = 240  # as closed_loop: larger horizons record eigenvalues from Python
 _DEFAULTS: list[dict[str, Any]] = []
 _MODULES: dict[tuple, ModuleType | None] = {}
+_KINDS: dict[str, str] = {}  # flat path -> 'shape', 'lane' or 'other' (fnmatch once)
 
 
 def lanes_enabled() -> bool:
@@ -133,11 +134,13 @@ def lane_key(cfg: ScenarioConfig) -> tuple | None:
     defaults = _defaults()
     key = []
     for path, value in flat.items():
-        if _matches(path, SHAPE_FIELDS):
+        kind = _KINDS.get(path)
+        if kind is None:
+            kind = _KINDS[path] = ("shape" if _matches(path, SHAPE_FIELDS) else
+                                   "lane" if _matches(path, LANE_FIELDS) else "other")
+        if kind == "shape":
             key.append((path, repr(value)))
-        elif _matches(path, LANE_FIELDS):
-            continue
-        elif path not in defaults or not _same(value, defaults[path]):
+        elif kind == "other" and (path not in defaults or not _same(value, defaults[path])):
             return None
     return tuple(key)
 

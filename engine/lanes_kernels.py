@@ -28,6 +28,7 @@ import math
 import numpy as np
 from numba import njit
 
+from fptmpc.engine.lane_select import lane_select  # noqa: F401 (lane_expand's selects)
 from fptmpc.engine.linalg import norm2
 from fptmpc.engine.loop_common import finite_all, loop_metrics, shift_iterate_into
 from fptmpc.engine.phi import phi_value
@@ -155,6 +156,8 @@ def lane_evaluate(z, xs, xn, cp, th, dt, grad, band, want_band):
             for c in range(n3):
                 for l in range(L):
                     band[d, c, l] = 0.0
+    for l in range(L):
+        thl = th[:, l]  # one view per lane and call: a view per use costs a refcount call
     for k in range(n):
         for l in range(L):
             xs[k + 2, l] = z[3 * k, l]
@@ -175,7 +178,7 @@ def lane_evaluate(z, xs, xn, cp, th, dt, grad, band, want_band):
             dt2 = dtl * dtl
             v = (xb - xa) / dtl
         for l in range(L):
-            f, fx, fv, fu, fxx, fxv, fxu, fvv, fvu, fuu = derivs(xa, v, u, th[:, l])
+            f, fx, fv, fu, fxx, fxv, fxu, fvv, fvu, fuu = derivs(xa, v, u, thl)
         for l in range(L):
             g = dt2 * f - (xc - 2.0 * xb + xa)
             ga = dt2 * fx - dtl * fv - 1.0
@@ -229,10 +232,15 @@ def lane_evaluate(z, xs, xn, cp, th, dt, grad, band, want_band):
             eq = xn[k, l] - xc
             xq = eq / w
             xu = u / w
+            # libm is called on every lane (on 0.0 or 1.0 where the scalar kernel does
+            # not call it; tanh(0.0) == 0.0 and 1.0 ** p == 1.0 are then not used): a call
+            # under a per-lane condition would split the block and stop packing
+            aq_in = xq if not (xq >= 22.0 or xq <= -22.0) else 0.0
+            au_in = xu if not (xu >= 22.0 or xu <= -22.0) else 0.0
         for l in range(L):
-            tq = math.tanh(xq) if not (xq >= 22.0 or xq <= -22.0) else 0.0
+            tq = math.tanh(aq_in)
         for l in range(L):
-            tu = math.tanh(xu) if not (xu >= 22.0 or xu <= -22.0) else 0.0
+            tu = math.tanh(au_in)
         for l in range(L):
             sq = 1.0 if xq >= 22.0 else (-1.0 if xq <= -22.0 else tq)
             su = 1.0 if xu >= 22.0 else (-1.0 if xu <= -22.0 else tu)
@@ -246,10 +254,12 @@ def lane_evaluate(z, xs, xn, cp, th, dt, grad, band, want_band):
             pu = au - 2.0
             offq = zq <= 0.0
             offu = zu <= 0.0
+            bq_in = zq if not (offq or pq == 0.0 or pq == 1.0) else 1.0
+            bu_in = zu if not (offu or pu == 0.0 or pu == 1.0) else 1.0
         for l in range(L):
-            powq = zq ** pq if not (offq or pq == 0.0 or pq == 1.0) else 1.0
+            powq = bq_in ** pq
         for l in range(L):
-            powu = zu ** pu if not (offu or pu == 0.0 or pu == 1.0) else 1.0
+            powu = bu_in ** pu
         for l in range(L):
             za2q = 1.0 if pq == 0.0 else (zq if pq == 1.0 else powq)
             za1q = za2q * zq

@@ -69,6 +69,36 @@ def test_lane_blocks_unroll_with_loads_before_stores():
     assert v.tolist() == [[1.0, 1.0], [0.5, 0.5]]
 
 
+def test_conditionals_in_lane_blocks_become_branch_free_selects():
+    """x if c else y -> lane_select (no branch to split the packed block), and/or -> &/|;
+    the compiled result equals the plain semantics on every combination of the inputs."""
+    from numba import njit
+
+    from fptmpc.engine.lane_select import lane_select
+
+    text = ("def f(x, y, out):\n"
+            "    for l in range(L):\n"
+            "        c = x[l] > 0.0 and not (y[l] >= 1.0 or y[l] <= -1.0)\n"
+            "        out[0, l] = x[l] if c else (-1.0 if y[l] > 0.0 else 2)\n"
+            "        out[1, l] = 1.0 if (c or x[l] == -3.0) else 0.0\n")
+    out = expand_lanes(text, 2)
+    assert " if " not in out and " and " not in out and " or " not in out
+    assert out.count("lane_select(") == 6  # 3 per lane
+    ns: dict = {"L": 2, "lane_select": lane_select}
+    exec(out, ns)
+    f = njit(ns["f"])
+    vals = [-3.0, -1.0, 0.0, 0.5, 1.0, 2.0, np.nan]
+    for a in vals:
+        for b in vals:
+            got = np.zeros((2, 2))
+            f(np.array([a, b]), np.array([b, a]), got)
+            for lane, (x, y) in enumerate(((a, b), (b, a))):
+                c = x > 0.0 and not (y >= 1.0 or y <= -1.0)
+                want0 = x if c else (-1.0 if y > 0.0 else 2)
+                want1 = 1.0 if (c or x == -3.0) else 0.0
+                assert np.array_equal(got[:, lane], [want0, want1], equal_nan=True)
+
+
 def test_a_lane_block_it_cannot_rewrite_is_refused():
     with pytest.raises(ValueError, match="lane block at line 2"):
         expand_lanes("def f(a):\n    for l in range(L):\n        if a[l]:\n            pass\n", 4)
