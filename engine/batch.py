@@ -7,8 +7,9 @@ alone (:func:`fptmpc.engine.closed_loop.run_scenario`).  Grouping never changes 
 scenario's bits: each result equals ``run_scenario(cfg)`` but for ``wall_time_s`` (a
 lane group's wall time shared equally by its scenarios).  A group that cannot run in
 lanes (a plant kernel that raises, a division the scalar kernel refuses) runs its
-scenarios alone.  Lanes are off unless ``FPTMPC_LANES`` asks for them
-(fptmpc.engine.lanes.lanes_enabled).
+scenarios alone.  By default lanes run where their kernels are already compiled (in this
+process or in the on-disk cache), so a batch never waits for their compile;
+``FPTMPC_LANES`` turns them on everywhere or off (fptmpc.engine.lanes.lanes_mode).
 """
 
 from __future__ import annotations
@@ -28,13 +29,16 @@ def run_scenarios(configs: Sequence[ScenarioConfig]) -> list[ScenarioResult]:
     configs = list(configs)
     out: list[ScenarioResult | None] = [None] * len(configs)
     groups: dict[tuple, list[int]] = {}
-    if lanes.lanes_enabled() and len(configs) > 1:
+    mode = lanes.lanes_mode()
+    if mode != "off" and len(configs) > 1:
         for i, cfg in enumerate(configs):
             key = lanes.lane_key(cfg)
             if key is not None:
                 groups.setdefault(key, []).append(i)
     L = lanes.lane_count()
-    for idxs in groups.values():
+    for key, idxs in groups.items():
+        if len(idxs) < 2 or mode == "auto" and not lanes.lanes_ready(key, configs[idxs[0]], L):
+            continue
         for g in range(0, len(idxs), L):
             chunk = idxs[g:g + L]
             if len(chunk) < 2:

@@ -12,7 +12,8 @@ Lane-covered fields (:data:`LANE_FIELDS`) may differ between the lanes of a grou
 shape fields (:data:`SHAPE_FIELDS`) and the plants' kinds and expressions must agree
 (they are the group key); every other field must equal its declared default, else the
 scenario runs alone through ``run_scenario`` — so fields added later never enter a lane
-unnoticed.  Lanes are off unless ``FPTMPC_LANES=on`` (the machine's L) or ``FPTMPC_LANES=2|4|8``.
+unnoticed.  Where lanes run is :func:`lanes_mode`'s choice (``FPTMPC_LANES``; by default
+where their kernels are already compiled, so no run waits for their compile).
 """
 
 from __future__ import annotations
@@ -30,8 +31,9 @@ import numpy as np
 from fptmpc.engine import codegen
 from fptmpc.engine.config import ScenarioConfig, config_to_flat
 
-__all__ = ["LANE_FIELDS", "SHAPE_FIELDS", "lane_count", "lane_key", "lanes_enabled",
-           "lanes_module", "run_lane_group", "solve_lanes", "slp_vectorize"]
+__all__ = ["LANES_COMPILE_MIN", "LANE_FIELDS", "SHAPE_FIELDS", "compile_lanes", "lane_count",
+           "lane_key", "lanes_enabled", "lanes_mode", "lanes_module", "lanes_ready",
+           "run_lane_group", "solve_lanes", "slp_vectorize"]
 
 #: fields that may take any value and differ between the lanes of one group
 LANE_FIELDS: tuple[str, ...] = (
@@ -64,21 +66,78 @@ _MODULES: dict[tuple, ModuleType | None] = {}
 _KINDS: dict[str, str] = {}  # flat path -> 'shape', 'lane' or 'other' (fnmatch once)
 
 
-def lanes_enabled() -> bool:
-    """True when ``FPTMPC_LANES`` asks for lanes (2, 4, 8, or on/yes/true/1 for the
-    machine's L) and numba does not use Intel's SVML (its vector tanh and pow are not
-    libm's, so packed lanes could differ from the scalar kernels).
+#: scenarios of one lane key from which a study compiles the lanes kernels (``auto``
+#: mode): they cost about 32 s of CPU to compile at L = 4 and save about 7 ms per paper-size
+#: scenario (benchmarks/RESULTS.md, "Scenarios in SIMD lanes"), so below some 4,500
+#: scenarios the compile costs more than it saves
+LANES_COMPILE_MIN = 5000
+#: seconds between two looks at the disk cache for a key's lanes kernels (``auto``)
+_READY_RECHECK_S = 5.0
+_READY: dict[tuple, tuple[bool, float]] = {}
 
-    Off by default: on the development machine lanes gave 1.13× scenarios per core at
-    L = 4 while their kernels cost about 32 s of CPU to compile on a new machine, which a
-    first run would wait for (benchmarks/RESULTS.md, "Scenarios in SIMD lanes"); they pay
-    for long studies on a machine whose cache already holds them."""
-    value = os.environ.get("FPTMPC_LANES", "").strip().lower()
-    if value not in ("1", "2", "4", "8", "on", "yes", "true"):
-        return False
+
+def lanes_mode() -> str:
+    """``FPTMPC_LANES``: "on" (2, 4, 8, on, yes, true, 1: lanes wherever shapes agree,
+    compiled on first use), "off" (0, off, no, false) or "auto" (unset: lanes where their
+    kernels are compiled in this process or found in the on-disk cache; a study of at least
+    :data:`LANES_COMPILE_MIN` scenarios of one shape compiles them in the background,
+    fptmpc.studies.runner).  "off" wherever numba uses Intel's SVML (its vector tanh and
+    pow are not libm's, so packed lanes could differ from the scalar kernels)."""
     from numba.core import config
 
-    return not config.USING_SVML
+    if config.USING_SVML:
+        return "off"
+    value = os.environ.get("FPTMPC_LANES", "").strip().lower()
+    if value in ("1", "2", "4", "8", "on", "yes", "true"):
+        return "on"
+    if value in ("0", "off", "no", "false"):
+        return "off"
+    return "auto"
+
+
+def lanes_enabled() -> bool:
+    """True unless lanes are off (:func:`lanes_mode`)."""
+    return lanes_mode() != "off"
+
+
+def lanes_ready(key: tuple, cfg: ScenarioConfig, lanes: int) -> bool:
+    """True if the lanes kernels of ``cfg``'s plants (lane key ``key``) are compiled in this
+    process or in the on-disk cache, so a lane group costs no compile; looks at the disk at
+    most every :data:`_READY_RECHECK_S` seconds per key (a study's background compile may
+    put them there meanwhile)."""
+    memo = (key, lanes)
+    now = time.monotonic()
+    seen = _READY.get(memo)
+    if seen is not None and (seen[0] or now - seen[1] < _READY_RECHECK_S):
+        return seen[0]
+    ready = False
+    try:
+        from fptmpc.engine.closed_loop import loop_inputs
+
+        inp = loop_inputs(cfg)
+        mod = lanes_module(inp.gen.derivs, inp.approx.derivs, inp.exact.derivs, lanes)
+        if mod is not None:
+            run = mod.run_lanes
+            ready = bool(run.overloads) or bool(run._cache._cache_file._load_index())
+    except Exception:  # noqa: BLE001 - no lanes for this key: its scenarios run alone
+        ready = False
+    _READY[memo] = (ready, now)
+    return ready
+
+
+def compile_lanes(cfg: ScenarioConfig, lanes: int | None = None) -> float:
+    """Compile (or load) the lanes kernels of ``cfg``'s shape in this process, into the
+    on-disk cache, by running a two-horizon lane group; seconds it took (0.0 if ``cfg``
+    cannot run in lanes)."""
+    from fptmpc.engine.config import config_replace
+
+    if lane_key(cfg) is None:
+        return 0.0
+    t0 = time.perf_counter()
+    short = config_replace(cfg, {"T": min(cfg.T, 2 * cfg.dt_h * (
+        1 if cfg.chaining == "first-interval" else cfg.N - 2))})
+    run_lane_group([short, short], lanes or lane_count())
+    return time.perf_counter() - t0
 
 
 def lane_count() -> int:

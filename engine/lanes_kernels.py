@@ -232,9 +232,9 @@ def lane_evaluate(z, xs, xn, cp, th, dt, grad, band, want_band):
             eq = xn[k, l] - xc
             xq = eq / w
             xu = u / w
-            # libm is called on every lane (on 0.0 or 1.0 where the scalar kernel does
-            # not call it; tanh(0.0) == 0.0 and 1.0 ** p == 1.0 are then not used): a call
-            # under a per-lane condition would split the block and stop packing
+            # libm is called on every lane (tanh(0.0) and 1.0 ** 0.0 where the scalar
+            # kernel does not call it, values then not used; libm returns both at once):
+            # a call under a per-lane condition would split the block and stop packing
             aq_in = xq if not (xq >= 22.0 or xq <= -22.0) else 0.0
             au_in = xu if not (xu >= 22.0 or xu <= -22.0) else 0.0
         for l in range(L):
@@ -254,12 +254,16 @@ def lane_evaluate(z, xs, xn, cp, th, dt, grad, band, want_band):
             pu = au - 2.0
             offq = zq <= 0.0
             offu = zu <= 0.0
-            bq_in = zq if not (offq or pq == 0.0 or pq == 1.0) else 1.0
-            bu_in = zu if not (offu or pu == 0.0 or pu == 1.0) else 1.0
+            pw_q = not (offq or pq == 0.0 or pq == 1.0)
+            pw_u = not (offu or pu == 0.0 or pu == 1.0)
+            bq_in = zq if pw_q else 1.0
+            bu_in = zu if pw_u else 1.0
+            eq_in = pq if pw_q else 0.0
+            eu_in = pu if pw_u else 0.0
         for l in range(L):
-            powq = bq_in ** pq
+            powq = bq_in ** eq_in
         for l in range(L):
-            powu = bu_in ** pu
+            powu = bu_in ** eu_in
         for l in range(L):
             za2q = 1.0 if pq == 0.0 else (zq if pq == 1.0 else powq)
             za1q = za2q * zq

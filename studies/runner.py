@@ -139,7 +139,7 @@ def _ensure_warm(cfg: ScenarioConfig, fn: Callable[[ScenarioConfig], ScenarioRes
         _guarded(fn, warm_cfg)
         from fptmpc.engine import lanes
 
-        if _lanes_for(fn) and lanes.lanes_enabled():  # the lanes kernels of these plants too
+        if _lanes_for(fn) and lanes.lanes_mode() == "on":  # these plants' lanes kernels too
             from fptmpc.engine.batch import run_scenarios
 
             if lanes.lane_key(warm_cfg) is not None:
@@ -155,6 +155,60 @@ def _lanes_for(fn: Callable[[ScenarioConfig], ScenarioResult]) -> bool:
     from fptmpc.engine.closed_loop import run_scenario
 
     return fn is run_scenario
+
+
+def _compile_lanes_task(cfg: ScenarioConfig, plants: Mapping[str, type] | None) -> float:
+    """Dask task: compile the lanes kernels of ``cfg``'s shape into the on-disk cache
+    (fptmpc.engine.lanes.compile_lanes); the workers' batches take them up as soon as they
+    are there.  Never raises: without them the scenarios run alone, bit for bit the same."""
+    from fptmpc.engine.lanes import compile_lanes
+    from fptmpc.engine.prepare import alive
+
+    try:
+        with registry.scope(plants), alive("compiling lanes kernels", _worker_notify()):
+            return compile_lanes(cfg)
+    except Exception:  # noqa: BLE001 - lanes are an optimisation only
+        return 0.0
+
+
+def start_lanes_compile(scenarios: list[ScenarioSpec], pending: list[int],
+                        client: Client | InProcess, plants: Mapping[str, type] | None,
+                        sample: int = 256) -> ScenarioConfig | None:
+    """In the default lanes mode ("auto", fptmpc.engine.lanes.lanes_mode): when about
+    :data:`fptmpc.engine.lanes.LANES_COMPILE_MIN` or more of the pending scenarios share one
+    lane shape (estimated from up to ``sample`` of them spread over the study) and that
+    shape's lanes kernels are not compiled yet, compile them while the study runs: one
+    task on a cluster (its batches switch to lanes when the kernels are on disk), or here,
+    before the run, in this process.  Returns the scenario whose shape is compiled, or
+    None."""
+    from fptmpc.engine import lanes
+
+    if not pending or lanes.lanes_mode() != "auto":
+        return None
+    step = max(1, len(pending) // sample)
+    picked = pending[::step][:sample]
+    counts: dict[tuple, list[int]] = {}
+    with registry.scope(plants):
+        for i in picked:
+            key = lanes.lane_key(scenarios[i].config)
+            if key is not None:
+                counts.setdefault(key, []).append(i)
+        if not counts:
+            return None
+        key, idxs = max(counts.items(), key=lambda kv: len(kv[1]))
+        if len(idxs) / len(picked) * len(pending) < lanes.LANES_COMPILE_MIN:
+            return None
+        cfg = scenarios[idxs[0]].config
+        if lanes.lanes_ready(key, cfg, lanes.lane_count()):
+            return None
+        if isinstance(client, InProcess):
+            _compile_lanes_task(cfg, None)
+            return cfg
+    from distributed import fire_and_forget
+
+    fire_and_forget(client.submit(_compile_lanes_task, cfg, plants, pure=False,
+                                  priority=10))
+    return cfg
 
 
 def _execute(items: list[tuple[int, ScenarioConfig]],
@@ -771,6 +825,8 @@ def run_study(scenarios: list[ScenarioSpec], store: StudyStore, client: Client |
         client.subscribe_topic(COMPILE_TOPIC, lambda event: print(
             f"fptmpc: {event[1]}", file=progress.stream, flush=True))
     plants = study_plants([scenarios[i] for i in todo])
+    if run_fn is None or _lanes_for(run_fn):  # big studies compile their lanes kernels
+        start_lanes_compile(scenarios, list(todo), client, plants)
     options = getattr(store, "options", None)  # results packed on the workers
     in_flight: dict = {}
     counter = 0

@@ -43,8 +43,9 @@ def same_result(a, b) -> bool:
 
 @pytest.fixture(autouse=True)
 def _lanes_on(monkeypatch):
-    """Lanes are off by default (fptmpc.engine.lanes.lanes_enabled); these tests turn them
-    on (a test that sets FPTMPC_LANES itself overrides this)."""
+    """By default lanes run only where their kernels are already compiled
+    (fptmpc.engine.lanes.lanes_mode); these tests turn them on everywhere (a test that
+    sets FPTMPC_LANES itself overrides this)."""
     monkeypatch.setenv("FPTMPC_LANES", "4")
 
 
@@ -255,6 +256,64 @@ def test_lanes_off_runs_each_scenario_alone(monkeypatch):
     for a, b in zip(engine.run_scenarios(cfgs), [engine.run_scenario(c) for c in cfgs],
                     strict=True):
         assert same_result(a, b)
+
+
+def test_auto_mode_runs_lanes_only_where_their_kernels_are_ready(monkeypatch):
+    """Unset FPTMPC_LANES = auto: a batch uses lanes where their kernels are compiled or on
+    disk, never waiting for a compile; either way each result is the scalar one."""
+    from fptmpc.engine.batch import run_scenarios
+
+    monkeypatch.delenv("FPTMPC_LANES")
+    assert lanes.lanes_mode() == "auto"
+    cfgs = [_short("fast-loose-sharp"), _short("slow-loose-sharp")]
+    want = [engine.run_scenario(c) for c in cfgs]
+    groups = []
+    real = lanes.run_lane_group
+    monkeypatch.setattr(lanes, "run_lane_group", lambda c, L: groups.append(len(c)) or
+                        real(c, L))
+    for ready in (False, True):
+        monkeypatch.setattr(lanes, "lanes_ready", lambda *a, r=ready: r)
+        got = run_scenarios(cfgs)
+        assert groups == ([2] if ready else [])
+        assert all(same_result(a, b) for a, b in zip(got, want, strict=True))
+
+
+def test_lanes_ready_sees_the_disk_cache(monkeypatch):
+    """A shape whose lanes kernels were never compiled is not ready; after compile_lanes
+    (here or in another process: the on-disk cache) it is."""
+    monkeypatch.delenv("FPTMPC_LANES")
+    cfg = _short("fast-loose-sharp")
+    key = lanes.lane_key(cfg)
+    assert lanes.compile_lanes(cfg, 4) > 0.0
+    lanes._READY.clear()
+    assert lanes.lanes_ready(key, cfg, 4)
+    fresh = engine.config_replace(cfg, {  # a plant no process compiled: a new expression
+        "exact.kind": "expression", "exact.f": f"u - {np.random.default_rng().random():.12f}*x"})
+    assert not lanes.lanes_ready(lanes.lane_key(fresh), fresh, 4)
+
+
+def test_large_studies_compile_their_lanes_kernels_in_the_background(monkeypatch):
+    from fptmpc.studies import runner
+    from fptmpc.studies.spec import parse_study
+
+    study = parse_study(STUDY, source="lanes.toml")
+    sc = study.expand()  # 16 scenarios, one lane shape
+    calls = []
+    monkeypatch.setattr(runner, "_compile_lanes_task", lambda cfg, plants: calls.append(cfg))
+    monkeypatch.setattr(lanes, "lanes_ready", lambda *a: False)
+    monkeypatch.delenv("FPTMPC_LANES")
+    pending = list(range(len(sc)))
+    monkeypatch.setattr(lanes, "LANES_COMPILE_MIN", 17)
+    assert runner.start_lanes_compile(sc, pending, runner.InProcess(), None) is None
+    monkeypatch.setattr(lanes, "LANES_COMPILE_MIN", 16)
+    assert runner.start_lanes_compile(sc, pending, runner.InProcess(), None) is not None
+    assert len(calls) == 1 and lanes.lane_key(calls[0]) == lanes.lane_key(sc[0].config)
+    monkeypatch.setattr(lanes, "lanes_ready", lambda *a: True)  # already compiled
+    assert runner.start_lanes_compile(sc, pending, runner.InProcess(), None) is None
+    monkeypatch.setattr(lanes, "lanes_ready", lambda *a: False)
+    monkeypatch.setenv("FPTMPC_LANES", "0")  # off: never
+    assert runner.start_lanes_compile(sc, pending, runner.InProcess(), None) is None
+    assert len(calls) == 1
 
 
 def test_lanes_module_is_cached_per_triple_and_width():
