@@ -14,11 +14,17 @@ process or in the on-disk cache), so a batch never waits for their compile;
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 from fptmpc.engine.closed_loop import run_scenario
 from fptmpc.engine.config import ScenarioConfig
 from fptmpc.engine.result import ScenarioResult
+
+#: a lane group costs about as much as L lanes however many are filled: at L = 8 a full
+#: group ran at 0.61 of the scalar time per scenario, so a group holds at least
+#: ceil(MIN_FILL * L) scenarios (fewer run alone)
+MIN_FILL = 0.65
 
 
 def run_scenarios(configs: Sequence[ScenarioConfig]) -> list[ScenarioResult]:
@@ -41,7 +47,7 @@ def run_scenarios(configs: Sequence[ScenarioConfig]) -> list[ScenarioResult]:
             continue
         for g in range(0, len(idxs), L):
             chunk = idxs[g:g + L]
-            if len(chunk) < 2:
+            if len(chunk) < max(2, math.ceil(MIN_FILL * L)):  # a group costs L lanes
                 continue
             try:
                 results = lanes.run_lane_group([configs[i] for i in chunk], L)

@@ -67,10 +67,10 @@ _KINDS: dict[str, str] = {}  # flat path -> 'shape', 'lane' or 'other' (fnmatch 
 
 
 #: scenarios of one lane key from which a study compiles the lanes kernels (``auto``
-#: mode): they cost about 32 s of CPU to compile at L = 4 and save about 7 ms per paper-size
-#: scenario (benchmarks/RESULTS.md, "Scenarios in SIMD lanes"), so below some 4,500
-#: scenarios the compile costs more than it saves
-LANES_COMPILE_MIN = 5000
+#: mode): at L = 8 they cost about 48 s of CPU to compile and save about 8.7 ms per
+#: paper-size scenario (benchmarks/RESULTS.md, "Scenarios in SIMD lanes"), so below some
+#: 5,500 scenarios the compile costs more than it saves
+LANES_COMPILE_MIN = 6000
 #: seconds between two looks at the disk cache for a key's lanes kernels (``auto``)
 _READY_RECHECK_S = 5.0
 _READY: dict[tuple, tuple[bool, float]] = {}
@@ -141,8 +141,8 @@ def compile_lanes(cfg: ScenarioConfig, lanes: int | None = None) -> float:
 
 
 def lane_count() -> int:
-    """Lanes per group L: ``FPTMPC_LANES`` if it is 2, 4 or 8, else 4 (the machine's
-    choice, :func:`_machine_lanes`)."""
+    """Lanes per group L: ``FPTMPC_LANES`` if it is 2, 4 or 8, else the machine's choice
+    (:func:`_machine_lanes`)."""
     value = os.environ.get("FPTMPC_LANES", "").strip()
     if value in ("2", "4", "8"):
         return int(value)
@@ -150,11 +150,11 @@ def lane_count() -> int:
 
 
 def _machine_lanes() -> int:
-    """4, one AVX2 register of doubles per operation: on the development machine L = 8
-    was only a little faster (1.43× the scalar iteration against 1.36×, 1.16× against
-    1.13× per paper scenario) and its kernels take twice as long to compile (69 s of CPU
-    against 32 s; benchmarks/RESULTS.md, "Scenarios in SIMD lanes")."""
-    return 4
+    """8, two AVX2 registers of doubles per operation: on the development machine (Zen 2)
+    the paper presets ran 1.64x the scalar scenarios per core at L = 8 and 1.47x at L = 4,
+    for 48 s of CPU to compile against 29 s (benchmarks/RESULTS.md, "Scenarios in SIMD
+    lanes")."""
+    return 8
 
 
 def _matches(path: str, patterns: Sequence[str]) -> bool:

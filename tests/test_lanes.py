@@ -5,6 +5,7 @@ early, diverge or fail mid-group — and the grouping never changes a study file
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -264,8 +265,8 @@ def test_auto_mode_runs_lanes_only_where_their_kernels_are_ready(monkeypatch):
     from fptmpc.engine.batch import run_scenarios
 
     monkeypatch.delenv("FPTMPC_LANES")
-    assert lanes.lanes_mode() == "auto"
-    cfgs = [_short("fast-loose-sharp"), _short("slow-loose-sharp")]
+    assert lanes.lanes_mode() == "auto" and lanes.lane_count() == 8
+    cfgs = [_short(name) for name in engine.PAPER_SCENARIOS[:6]]  # 6 of 8 lanes: a group
     want = [engine.run_scenario(c) for c in cfgs]
     groups = []
     real = lanes.run_lane_group
@@ -274,8 +275,26 @@ def test_auto_mode_runs_lanes_only_where_their_kernels_are_ready(monkeypatch):
     for ready in (False, True):
         monkeypatch.setattr(lanes, "lanes_ready", lambda *a, r=ready: r)
         got = run_scenarios(cfgs)
-        assert groups == ([2] if ready else [])
+        assert groups == ([6] if ready else [])
         assert all(same_result(a, b) for a, b in zip(got, want, strict=True))
+
+
+def test_a_group_too_empty_to_pay_runs_alone(monkeypatch):
+    """A lane group costs about L lanes however many are filled: fewer than
+    ceil(MIN_FILL * L) scenarios of one shape run alone."""
+    from fptmpc.engine import batch
+
+    monkeypatch.setenv("FPTMPC_LANES", "8")
+    groups = []
+    monkeypatch.setattr(lanes, "run_lane_group", lambda c, L: groups.append(len(c)) or
+                        [engine.run_scenario(x) for x in c])
+    names = engine.PAPER_SCENARIOS
+    k = math.ceil(batch.MIN_FILL * 8)
+    batch.run_scenarios([_short(names[i % 8]) for i in range(8 + k - 1)])
+    assert groups == [8]  # the remaining k - 1 ran alone
+    groups.clear()
+    batch.run_scenarios([_short(names[i % 8]) for i in range(8 + k)])
+    assert groups == [8, k]
 
 
 def test_lanes_ready_sees_the_disk_cache(monkeypatch):
