@@ -65,6 +65,8 @@ and the fix.
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import difflib
 import json
 import os
@@ -257,18 +259,29 @@ class StudySpec:
             label = sname
         else:
             label = f"{sname}-{j:05d}"
-        where = f"scenario {label} ({_describe(changes)})" if changes else label
+        described = dict(changes)
+
+        def where() -> str:  # for an error message only
+            return f"scenario {label} ({_describe(described)})" if described else label
+
         changes = _plant_axis_changes(changes, self.plant_axes, i_named)
         if self.sample is not None and _seeds_noise(self):
             changes["noise.seed"] = self.sample.seed
         changes["name"] = label
-        cfg = _apply(self._named_config(i_named), changes, self.source, where)
-        cjson = json.dumps(config_to_flat(cfg), sort_keys=True)
+        cfg, cjson = self._builder(i_named).build(changes, where)
         first = c * self.repeats
         which = range(self.repeats) if only is None else [only]
         return [ScenarioSpec(first + r, scenario_id(cjson, r),
                              label if r == 0 else f"{label}-r{r}", r, cfg, cjson)
                 for r in which]
+
+    def _builder(self, i: int) -> _Builder:
+        """The scenario builder of named scenario ``i`` (cached per study object)."""
+        cache = self.__dict__.setdefault("_builders", {})
+        if i not in cache:
+            shape = any(k.rsplit(".", 1)[-1] in _SHAPE_KEYS for k in self.axes + self.sampled)
+            cache[i] = _Builder(self._named_config(i), self.source, fast=not shape)
+        return cache[i]
 
     def _named_config(self, i: int) -> ScenarioConfig:
         """[base] with named scenario ``i``'s overrides (cached per study object)."""
@@ -933,6 +946,118 @@ def _plant_axis_changes(changes: dict[str, Any],
         else:
             out[k] = v
     return out
+
+
+#: group objects a builder keeps (beyond it, new ones are built as by the general path)
+_BUILDER_CACHE = 1 << 16
+#: builds checked against the general path's JSON before a builder trusts its pieces
+_BUILDER_CHECKS = 4
+
+
+class _Builder:
+    """Scenario configs of one named configuration and their canonical JSON, as
+    :func:`_apply` and ``json.dumps(config_to_flat(cfg), sort_keys=True)`` give them,
+    bit for bit, with less work per scenario in large grids.
+
+    * A config group that the scenario changes (``controller`` for ``controller.A``) is
+      the one the general path built for the same changes of that group: the group
+      objects are immutable and a function of the base group and those changes alone,
+      so they are kept by (group, changes) and reused; the scenario's config is then the
+      base with those groups and its top-level changes, validated as a whole
+      (``ScenarioConfig`` checks every cross-field rule on every scenario, as before).
+    * The JSON is joined from pieces: each group's entries of the flat dict depend only
+      on the group object, so they are encoded once per object; sorted keys keep each
+      group's entries together (its keys share the prefix ``group.``).  The first
+      builds are compared with the general path's JSON; any difference turns the
+      builder off (every scenario then takes the general path).
+
+    ``fast=False`` (a study that sweeps a plant's kind, f, coords or inputs, whose
+    number of coordinates may change from scenario to scenario): the general path."""
+
+    def __init__(self, base: ScenarioConfig, source: str, fast: bool = True) -> None:
+        self.base, self.source, self.fast = base, source, fast
+        self.groups: dict[tuple, Any] = {}
+        self.pieces: dict[int, tuple[Any, str]] = {}  # id(group object) -> (it, its JSON)
+        self.checks = 0
+        names = [f.name for f in dataclasses.fields(base)]
+        self.group_names = frozenset(n for n in names
+                                     if dataclasses.is_dataclass(getattr(base, n)))
+        # sort key of each field's piece: a group's entries sort as "group." does
+        self.order = sorted(names, key=lambda n: n + "." if n in self.group_names else n)
+        self.top: dict[str, tuple[Any, str]] = {}  # top-level field -> (value, its JSON)
+
+    def general(self, changes: dict[str, Any], where: Any) -> tuple[ScenarioConfig, str]:
+        cfg = _apply(self.base, changes, self.source, where())
+        return cfg, json.dumps(config_to_flat(cfg), sort_keys=True)
+
+    def build(self, changes: dict[str, Any], where: Any) -> tuple[ScenarioConfig, str]:
+        """(config, config JSON) of the base with dotted-path ``changes``; ``where()``
+        names the scenario in an error."""
+        if not self.fast:
+            return self.general(changes, where)
+        by_group: dict[str, dict[str, Any]] = {}
+        top: dict[str, Any] = {}
+        for k, v in changes.items():
+            head, dot, _ = k.partition(".")
+            if isinstance(v, dict) or (dot and head not in self.group_names):
+                return self.general(changes, where)  # a table value, an unknown key
+            if dot:
+                by_group.setdefault(head, {})[k] = v
+            else:
+                top[k] = v
+        keys = {g: (g, tuple((k, type(v), repr(v)) for k, v in sub.items()))
+                for g, sub in by_group.items()}
+        found = {g: self.groups.get(key) for g, key in keys.items()}
+        if any(obj is None for obj in found.values()):
+            cfg, cjson = self.general(changes, where)
+            if len(self.groups) < _BUILDER_CACHE:
+                for g, key in keys.items():
+                    self.groups[key] = getattr(cfg, g)
+            return cfg, cjson
+        start = copy.copy(self.base)
+        for g, obj in found.items():
+            object.__setattr__(start, g, obj)
+        try:
+            cfg = config_replace(start, top)
+        except (ValueError, OverflowError):
+            return self.general(changes, where)  # raises the general path's error
+        cjson = self._json(cfg)
+        if self.checks < _BUILDER_CHECKS:
+            self.checks += 1
+            cfg_ref, ref = self.general(changes, where)
+            if ref != cjson or config_to_flat(cfg_ref) != config_to_flat(cfg):
+                self.fast = False
+                return cfg_ref, ref
+        return cfg, cjson
+
+    def _json(self, cfg: ScenarioConfig) -> str:
+        """``json.dumps(config_to_flat(cfg), sort_keys=True)`` from cached pieces."""
+        flat: dict[str, Any] | None = None
+        out = []
+        for name in self.order:
+            v = getattr(cfg, name)
+            if name in self.group_names:
+                hit = self.pieces.get(id(v))
+                if hit is None or hit[0] is not v:
+                    if flat is None:
+                        flat = config_to_flat(cfg)
+                    entries = sorted(k for k in flat if k.split(".", 1)[0] == name)
+                    hit = (v, ", ".join(f"{json.dumps(k)}: {json.dumps(flat[k])}"
+                                        for k in entries))
+                    if len(self.pieces) < _BUILDER_CACHE:
+                        self.pieces[id(v)] = hit
+                piece = hit[1]
+            else:
+                known = self.top.get(name)
+                if known is not None and known[0] is v:
+                    piece = known[1]
+                else:
+                    piece = f"{json.dumps(name)}: {json.dumps(v)}"
+                    if name not in self.top:  # the base's value, kept
+                        self.top[name] = (v, piece)
+            if piece:
+                out.append(piece)
+        return "{" + ", ".join(out) + "}"
 
 
 def _describe(changes: dict[str, Any]) -> str:
