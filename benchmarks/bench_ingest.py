@@ -192,12 +192,14 @@ def client_run(address: str, n: int, level: str, out: str, batch_size: int | Non
             if os.environ.get("FPTMPC_BENCH_PROFILE"):  # cProfile of the run loop
                 import cProfile
 
-                prof = cProfile.Profile()
+                prof = cProfile.Profile(time.thread_time)  # the main thread's CPU
                 prof.enable()
             w0 = time.perf_counter()
+            m0 = time.thread_time()
             rep = run_study(scenarios, store, client, run_fn=Replay(str(RESULTS), scenario_s),
                             batch_size=batch_size, progress_stream=quiet)
             wall = time.perf_counter() - w0
+            run_main = time.thread_time() - m0
             if prof is not None:
                 prof.disable()
                 prof.dump_stats(os.environ["FPTMPC_BENCH_PROFILE"] + f".{n}")
@@ -206,7 +208,8 @@ def client_run(address: str, n: int, level: str, out: str, batch_size: int | Non
         c5 = cpu()
     size = os.path.getsize(out)
     return {"n": n, "expand": c1 - c0, "connect": c2 - c1, "open": c3 - c2, "run": c4 - c3,
-            "close": c5 - c4, "total": c5 - c0, "main_thread": main_cpu, "wall": wall,
+            "run_main": run_main, "close": c5 - c4, "total": c5 - c0,
+            "main_thread": main_cpu, "wall": wall,
             "tasks": rep.n_tasks, "bytes": size, "write_s": rep.write_s, "counts": rep.counts}
 
 

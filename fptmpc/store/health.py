@@ -7,7 +7,10 @@
   for many minutes.
 * :class:`WriterLock`: one writer per file by identity.  The lock is ``<real path>.lock``
   (symlinks resolved), held with ``flock`` for the writer's lifetime and recording the
-  writer's PID, host, start time and command; removed when the writer closes.
+  writer's PID, host, start time and command; removed when the writer closes.  It also
+  holds the writer's *journal* (:class:`Journal`): which scenario rows the write in
+  progress touches, so that a resume after a killed writer verifies those rows' chunks
+  instead of rereading the whole file.
 * :func:`processes_holding`: the local processes that have the file open (by device
   and inode, so any path or link to it counts), read from ``/proc``.
 * :func:`probe_open`: opening a file in a subprocess with a time limit, for the one case
@@ -16,6 +19,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import fcntl
 import json
@@ -25,14 +29,16 @@ import struct
 import subprocess
 import sys
 import time
+import zlib
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 __all__ = ["StoreError", "DamagedFile", "FileHeader", "inspect_file", "lookup3",
            "clear_open_flags", "WriterLock", "LockRecord", "read_lock_record", "writer_alive",
            "processes_holding", "Holder", "probe_open", "PROBE_TIMEOUT_S", "lock_path",
-           "lock_is_held", "describe_holders"]
+           "lock_is_held", "describe_holders", "Journal", "boot_id"]
 
 SIGNATURE = b"\x89HDF\r\n\x1a\n"
 #: seconds an HDF5 open in a probe subprocess may take before the file counts as damaged
@@ -315,7 +321,9 @@ class LockRecord:
 def read_lock_record(lock: Path) -> LockRecord | None:
     """The record in lock file ``lock``, or None if there is none or it is unreadable."""
     try:
-        data = json.loads(lock.read_text() or "null")
+        with open(lock, "rb") as fh:
+            first = fh.read(JOURNAL_OFFSET).split(b"\n", 1)[0]
+        data = json.loads(first.decode() or "null")
         return LockRecord(int(data["pid"]), str(data["host"]), str(data["started"]),
                           str(data.get("command", "")), data.get("start_ticks"))
     except (OSError, ValueError, TypeError, KeyError):
@@ -390,12 +398,104 @@ def lock_is_held(path: str | Path) -> LockRecord | None:
     return None
 
 
+#: byte offset of the journal in the lock file (its own page: a write of less than a
+#: page at a page boundary is never cut short by a kill)
+JOURNAL_OFFSET = 4096
+#: largest journal entry [bytes]; more row ranges than fit are merged (more rows checked)
+JOURNAL_BYTES = 4000
+
+
+def boot_id() -> str:
+    """An identifier of this boot of the machine ("" if unknown): a journal written before
+    a reboot may have lost writes that were still in the page cache."""
+    try:
+        return Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    except OSError:
+        try:
+            return next(line.split()[1] for line in Path("/proc/stat").read_text()
+                        .splitlines() if line.startswith("btime "))
+        except (OSError, StopIteration, IndexError):
+            return ""
+
+
+@dataclass(frozen=True)
+class Journal:
+    """The writer's journal entry: ``state`` is ``"opening"`` (the file is being opened,
+    its run recorded: nothing known), ``"idle"`` (every write so far was flushed
+    completely) or ``"writing"`` (a write of the scenario rows ``ranges``, half-open
+    [lo, hi) index ranges, is in progress: those rows' chunks, and the finished rows
+    sharing them, may be inconsistent); ``host`` and ``boot`` of the writer."""
+
+    state: str
+    ranges: tuple[tuple[int, int], ...] = ()
+    host: str = ""
+    boot: str = ""
+
+    def usable_here(self) -> bool:
+        """True if this journal can stand for a full reread on this machine: written on
+        this host during this boot (so every write the dead writer made is in the file
+        or the page cache), in a known state."""
+        return self.state in ("idle", "writing") and self.host == socket.gethostname() \
+            and bool(self.boot) and self.boot == boot_id()
+
+    def encode(self) -> bytes:
+        """One line: the crc32 of the JSON body, the body.  Ranges beyond what fits in
+        :data:`JOURNAL_BYTES` are merged across their smallest gaps (a superset)."""
+        ranges = [list(r) for r in self.ranges]
+        while True:
+            body = json.dumps({"state": self.state, "ranges": ranges, "host": self.host,
+                               "boot": self.boot}, separators=(",", ":"))
+            if len(body) <= JOURNAL_BYTES - 16 or len(ranges) <= 1:
+                return f"{zlib.crc32(body.encode()):08x} {body}\n".encode()
+            keep = max(1, len(ranges) * (JOURNAL_BYTES - 400) // len(body) // 2)
+            gaps = sorted(range(len(ranges) - 1),
+                          key=lambda i: ranges[i + 1][0] - ranges[i][1])[-(keep - 1):] \
+                if keep > 1 else []
+            cuts = sorted(gaps)  # keep the keep - 1 widest gaps, merge across the rest
+            merged, start = [], 0
+            for i in cuts + [len(ranges) - 1]:
+                merged.append([ranges[start][0], ranges[i][1]])
+                start = i + 1
+            ranges = merged
+
+    @staticmethod
+    def decode(raw: bytes) -> Journal | None:
+        """The entry in ``raw`` (the lock file from :data:`JOURNAL_OFFSET`), None if there
+        is none or it does not verify."""
+        line = raw.split(b"\n", 1)[0]
+        try:
+            crc, body = line.decode().split(" ", 1)
+            if int(crc, 16) != zlib.crc32(body.encode()):
+                return None
+            data = json.loads(body)
+            ranges = tuple((int(a), int(b)) for a, b in data["ranges"])
+            return Journal(str(data["state"]), ranges, str(data["host"]), str(data["boot"]))
+        except (ValueError, KeyError, TypeError, UnicodeDecodeError):
+            return None
+
+
+def index_ranges(index: Any) -> tuple[tuple[int, int], ...]:
+    """Sorted scenario indices ``index`` (any order, repeats allowed) as half-open
+    ranges of consecutive indices."""
+    import numpy as np
+
+    idx = np.unique(np.asarray(index, dtype=np.int64))
+    if idx.size == 0:
+        return ()
+    cuts = np.flatnonzero(np.diff(idx) != 1) + 1
+    starts = idx[np.r_[0, cuts]]
+    ends = idx[np.r_[cuts - 1, idx.size - 1]] + 1
+    return tuple(zip(starts.tolist(), ends.tolist(), strict=True))
+
+
 class WriterLock:
     """Exclusive writer lock of one study file (see the module docstring).
 
     ``acquire`` raises :class:`StoreError` naming the holder when a live process holds
     it, or when the directory is not writable.  ``previous`` is the record a dead
-    writer left (None if the lock file was new or empty).
+    writer left (None if the lock file was new or empty), ``previous_journal`` its
+    journal (None if it left none that verifies).  :meth:`journal` records this
+    writer's state (see :class:`Journal`).
     """
 
     def __init__(self, path: str | Path, command: str | None = None) -> None:
@@ -404,7 +504,10 @@ class WriterLock:
         self.command = command or " ".join(sys.argv)[:200]
         self.fd = -1
         self.previous: LockRecord | None = None
+        self.previous_journal: Journal | None = None
         self.created_lock = False
+        self._host, self._boot = socket.gethostname(), ""
+        self._journal_ok = False
 
     def acquire(self) -> WriterLock:
         for _ in range(20):
@@ -440,6 +543,12 @@ class WriterLock:
             self.fd = fd
             self.created_lock = not existed
             self.previous = read_lock_record(self.lock)
+            try:
+                self.previous_journal = Journal.decode(os.pread(fd, JOURNAL_BYTES + 64,
+                                                                JOURNAL_OFFSET))
+            except OSError:
+                self.previous_journal = None
+            self._boot = boot_id()
             self._write_record()
             return self
         raise StoreError(f"{self.path}: could not take its lock file {self.lock} (it keeps "
@@ -454,10 +563,30 @@ class WriterLock:
         rec = {"pid": os.getpid(), "host": socket.gethostname(),
                "started": datetime.now(UTC).isoformat(timespec="seconds"),
                "command": self.command, "start_ticks": _start_ticks(os.getpid())}
-        data = json.dumps(rec).encode()
+        data = json.dumps(rec).encode() + b"\n"
         os.ftruncate(self.fd, 0)
-        os.pwrite(self.fd, data, 0)
+        os.pwrite(self.fd, data[:JOURNAL_OFFSET - 1].ljust(JOURNAL_OFFSET, b" "), 0)
+        # the journal's page, allocated now (a later entry never needs new disk space)
+        os.pwrite(self.fd, Journal("opening", (), self._host, self._boot).encode()
+                  .ljust(JOURNAL_BYTES + 64, b" "), JOURNAL_OFFSET)
         os.fsync(self.fd)
+        self._journal_ok = True
+
+    def journal(self, state: str, ranges: tuple[tuple[int, int], ...] = ()) -> None:
+        """Record this writer's state (:class:`Journal`) with one small write in the lock
+        file's journal page (no fsync: it must survive the writer's death, not the
+        machine's; a journal of another boot is not used).  A write that fails leaves
+        the entry "opening", which makes the next resume reread every finished row."""
+        if self.fd < 0 or not self._journal_ok:
+            return
+        data = Journal(state, ranges, self._host, self._boot).encode()
+        try:
+            if os.pwrite(self.fd, data, JOURNAL_OFFSET) != len(data):
+                raise OSError("short write")
+        except OSError:
+            self._journal_ok = False
+            with contextlib.suppress(OSError):  # make the entry unusable
+                os.pwrite(self.fd, b"x", JOURNAL_OFFSET)
 
     def release(self, remove: bool = True) -> None:
         """Release the lock; ``remove`` deletes the lock file first (while still held)."""

@@ -389,14 +389,19 @@ def _blocks(rows: np.ndarray, chunk: int, max_rows: int) -> Iterator[tuple[int, 
         i = j
 
 
-def check_study(path: str | Path, *, thorough: bool = True) -> CheckReport:
+def check_study(path: str | Path, *, thorough: bool = True, rows: Any = None,
+                objects: bool = False) -> CheckReport:
     """Verify every finished row of a study file: its table entries and arrays are
     readable, and an ``ok`` row's trajectories, plans, residuals and metrics are finite.
 
     ``thorough`` (the default) also opens every object, reads every table dataset and
     checks each row's id against its config's hash.  ``thorough=False`` reads the table
     columns it needs fully but each array only at the first and last
-    finished rows of its group (what a resume does after a clean close).
+    finished rows of its group (what a resume does after a clean close), and also,
+    with ``rows`` (scenario indices), every finished row that shares a chunk of any
+    array with one of them (a resume after a killed writer: the rows of its last
+    write); ``objects`` adds the opening of every object and the reading of every
+    table dataset that ``thorough`` does.
     Raises :class:`StoreError` / :class:`DamagedFile` if the file cannot be opened.
     """
     path = Path(path)
@@ -405,14 +410,18 @@ def check_study(path: str | Path, *, thorough: bool = True) -> CheckReport:
         level = file_level(f)
         rep = CheckReport(str(path), version, level, {})
         try:
-            return _check(f, rep, thorough)
+            if objects and not thorough:
+                _read_objects(f, rep)
+            extra = None if rows is None else np.unique(np.asarray(rows, dtype=np.int64))
+            return _check(f, rep, thorough, extra)
         except (OSError, KeyError, ValueError, TypeError, MemoryError) as exc:
             rep.file_problems.append(f"reading it failed ({type(exc).__name__}: "
                                      f"{_hdf5_message(exc)[:160]})")
             return rep
 
 
-def _check(f: h5py.File, rep: CheckReport, thorough: bool) -> CheckReport:
+def _check(f: h5py.File, rep: CheckReport, thorough: bool,
+           extra: np.ndarray | None = None) -> CheckReport:
     version, level = rep.schema_version, rep.level
     sc = f["scenarios"]
     try:
@@ -489,6 +498,12 @@ def _check(f: h5py.File, rep: CheckReport, thorough: bool) -> CheckReport:
         order = np.argsort(rows[members])
         members = members[order]
         member_rows = rows[members]
+        all_members, all_rows = members, member_rows
+        touched = np.zeros(0, dtype=np.int64)  # group rows of the extra scenario indices
+        if extra is not None and extra.size:
+            inside = extra[(extra >= 0) & (extra < S)]
+            inside = inside[groups[inside] == g]
+            touched = np.unique(rows[inside])
         if not thorough:
             keep = np.unique([0, members.size - 1])
             members, member_rows = members[keep], member_rows[keep]
@@ -500,9 +515,16 @@ def _check(f: h5py.File, rep: CheckReport, thorough: bool) -> CheckReport:
                 except OSError as exc:
                     rep.file_problems.append(f"/arrays/{gname}/{gv} unreadable "
                                              f"({_hdf5_message(exc)[:80]})")
+        base_members, base_rows = members, member_rows
         for name in per_row_datasets(grp, version):
             ds = grp[name]
             chunk = ds.chunks[0] if ds.chunks else 1
+            members, member_rows = base_members, base_rows
+            if touched.size:  # every finished row in a chunk that the extra rows touch
+                near = np.isin(all_rows // chunk, np.unique(touched // chunk))
+                members = np.union1d(base_members, all_members[near])
+                members = members[np.argsort(rows[members])]
+                member_rows = rows[members]
             row_bytes = ds.dtype.itemsize * int(np.prod(ds.shape[1:], dtype=np.int64))
             max_rows = max(1, (64 << 20) // max(row_bytes, 1))
             for lo, hi in _blocks(member_rows, chunk, max_rows):

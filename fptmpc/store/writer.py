@@ -64,10 +64,12 @@ from fptmpc.store.format import (
 )
 from fptmpc.store.health import (
     DamagedFile,
+    Journal,
     StoreError,
     WriterLock,
     clear_open_flags,
     describe_holders,
+    index_ranges,
     inspect_file,
     processes_holding,
     writer_alive,
@@ -312,6 +314,8 @@ class StudyStore:
                 store.created = created
                 store._start_run(command or lock.command)
                 f.swmr_mode = True
+                f.flush()
+                lock.journal("idle")  # from here on a killed writer's journal is usable
             except BaseException:
                 f.close()
                 raise
@@ -435,8 +439,16 @@ class StudyStore:
             return []
         if self._broken is not None:
             raise self._broken
+        # the journal names the rows this write touches before any of it reaches the
+        # file, and "idle" once both flushes are done: a resume after a kill in between
+        # verifies those rows' chunks (:func:`_check_existing`)
+        touched = [np.asarray([i for i, _, _ in rows], dtype=np.int64)] + \
+            [b.index for b in blocks]
+        self._lock.journal("writing", index_ranges(np.concatenate(touched)))
         try:
-            return self._write(rows, blocks)
+            refused = self._write(rows, blocks)
+            self._lock.journal("idle")
+            return refused
         except (OSError, RuntimeError) as exc:  # h5py raises RuntimeError from flush
             if not _is_disk_full(exc):
                 raise
@@ -574,29 +586,31 @@ class StudyStore:
                             v[nan_rows] = to_stored(spec, np.full(v.shape[1:], np.nan))
                     values[spec.name] = v
                 pieces.setdefault(g, []).append((self._row[idx[sel]], values))
-        for g, parts in pieces.items():  # every block of a group in one write per run
+        # every block of a group in one write per run of consecutive rows: blocks that
+        # continue each other are joined, the others written where they are (no copy)
+        for g, parts in pieces.items():
             grp = self._groups[g]
-            rows, order = _merged_order([r for r, _ in parts])
             for spec in grp.rows:
-                _put_runs(grp.datasets[spec.name], rows,
-                          _merged([v[spec.name] for _, v in parts], order))
-        idx, order = _merged_order([b.index for b, _, _, _ in table])
-        n = idx.size
-        nan = np.full(n, np.nan)
+                _put_parts(grp.datasets[spec.name], [(r, v[spec.name]) for r, v in parts])
         cols = self._cols
+        index = [b.index for b, _, _, _ in table]
 
-        def metric(name: str) -> np.ndarray:
-            return _merged([b.metrics.get(name, nan[:len(b)]) for b, _, _, _ in table], order)
+        def put(ds: h5py.Dataset, values: list[np.ndarray]) -> None:
+            _put_parts(ds, list(zip(index, values, strict=True)))
+
+        def metric(b: ResultBlock, name: str) -> np.ndarray:
+            return b.metrics[name] if name in b.metrics else np.full(len(b), np.nan)
 
         for m in METRIC_NAMES:
             if f"metrics/{m}" in cols:
-                _put_runs(cols[f"metrics/{m}"], idx, metric(m))
+                put(cols[f"metrics/{m}"], [metric(b, m) for b, _, _, _ in table])
         for m, (ds, labels) in self._per_coord.items():
-            _put_runs(ds, idx, np.stack([metric(f"{m}[{c}]") for c in labels],
-                                        axis=1).reshape(n, len(labels)))
-        _put_runs(cols["reason"], idx, _merged([r for _, _, r, _ in table], order))
-        _put_runs(cols["diverged_step"], idx, _merged([d for _, _, _, d in table], order))
-        _put_runs(cols["wall_time_s"], idx, _merged([b.wall for b, _, _, _ in table], order))
+            put(ds, [np.stack([metric(b, f"{m}[{c}]") for c in labels], axis=1)
+                     .reshape(len(b), len(labels)) for b, _, _, _ in table])
+        put(cols["reason"], [r for _, _, r, _ in table])
+        put(cols["diverged_step"], [d for _, _, _, d in table])
+        put(cols["wall_time_s"], [b.wall for b, _, _, _ in table])
+        idx, order = _merged_order(index)
         statuses.append((idx, _merged([s for _, s, _, _ in table], order)))
         return refused
 
@@ -835,10 +849,46 @@ def _put_runs(ds: h5py.Dataset, index: np.ndarray, values: np.ndarray) -> None:
     (``index`` ascending)."""
     if index.size == 0:
         return
+    if index.size == 1 or int(index[-1]) - int(index[0]) == index.size - 1:
+        _put_slab(ds, int(index[0]), values)  # one run: the usual case
+        return
     cuts = np.flatnonzero(np.diff(index) != 1) + 1
     for a, b in zip(np.r_[0, cuts], np.r_[cuts, index.size], strict=True):
-        i0 = int(index[a])
-        ds[i0:i0 + int(b - a)] = values[a:b]
+        _put_slab(ds, int(index[a]), values[a:b])
+
+
+def _put_slab(ds: h5py.Dataset, i0: int, values: np.ndarray) -> None:
+    """``ds[i0:i0 + len(values)] = values`` through the low-level HDF5 calls that h5py's
+    ``__setitem__`` makes for an array of the selection's shape (the same conversion by
+    the HDF5 library, the same bytes), without its per-call selection parsing: that was
+    a third of the client's CPU per write."""
+    val = np.asarray(values, order="C")
+    if val.ndim != ds.ndim or val.shape[1:] != ds.shape[1:] or \
+            val.dtype.fields is not None or val.dtype.kind == "O" or \
+            i0 + len(val) > ds.shape[0]:
+        ds[i0:i0 + len(val)] = val  # anything unusual: h5py's own path (and its errors)
+        return
+    fspace = ds.id.get_space()
+    fspace.select_hyperslab((i0,) + (0,) * (val.ndim - 1), val.shape)
+    ds.id.write(h5py.h5s.create_simple(val.shape), fspace, val)
+
+
+def _put_parts(ds: h5py.Dataset, parts: list[tuple[np.ndarray, np.ndarray]]) -> None:
+    """Write ``parts`` ``(index, values)`` (each ``index`` ascending, the parts'
+    index sets disjoint) as :func:`_put_runs` of all of them together would, copying
+    only where consecutive parts continue each other (one hyperslab for both)."""
+    parts = sorted((p for p in parts if p[0].size), key=lambda p: int(p[0][0]))
+    k = 0
+    while k < len(parts):
+        j = k + 1
+        while j < len(parts) and int(parts[j][0][0]) == int(parts[j - 1][0][-1]) + 1:
+            j += 1
+        if j == k + 1:
+            _put_runs(ds, *parts[k])
+        else:
+            _put_runs(ds, np.concatenate([p[0] for p in parts[k:j]]),
+                      np.concatenate([p[1] for p in parts[k:j]]))
+        k = j
 
 
 # ------------------------------------------------------------------- opening helpers
@@ -967,10 +1017,8 @@ def _check_existing(path: Path, real: Path, study: StudyInput, fingerprint: str,
                 f"{path}: was written with [store] {toml} = {_toml(kept[key])}; this run "
                 f"asks for {_toml(getattr(options, key))}. Set [store] {toml} = "
                 f"{_toml(kept[key])} to resume it, or write to another file with -o")
-    # every finished row after a writer died, or when the file is small enough to read
-    # in seconds; else the table and each array's first and last finished rows
-    thorough = bool(header.open_flags) or header.size <= THOROUGH_CHECK_BYTES
-    report = check_study(real, thorough=thorough)
+    report = check_study(real, **_resume_check(header.open_flags, header.size,
+                                               lock.previous_journal))
     if report.file_problems:
         raise StoreError(
             f"{path}: {report.file_problems[0]}; see `fptmpc check {path}`. To run the "
@@ -984,6 +1032,34 @@ def _check_existing(path: Path, real: Path, study: StudyInput, fingerprint: str,
     if header.open_flags and not clear_open_flags(real):
         raise StoreError(f"{path}: marked open by a writer that died and the mark could not "
                          f"be cleared; run `h5clear -s {path}` and rerun to resume")
+
+
+def _resume_check(open_flags: int, size: int, journal: Journal | None) -> dict[str, Any]:
+    """How a resume checks the file (the keywords of :func:`check_study`).
+
+    A file of at most :data:`THOROUGH_CHECK_BYTES` is read whole.  Otherwise the quick
+    check reads the table and each group's first and last finished rows, which suffices
+    after a clean close.  After a writer died (the file still marked open), only the
+    chunks that its last write may have left inconsistent can differ from that: the
+    writer records in its journal which rows a write touches before the write starts and
+    that it is done after both flushes (:meth:`StudyStore.write`), so when its journal
+    is usable (written on this host during this boot: a kill, not a machine crash, and
+    a writer that got as far as writing) the check adds every finished row sharing a
+    chunk with those rows, and every object and table dataset of the file; without a
+    usable journal it reads every finished row."""
+    if size <= THOROUGH_CHECK_BYTES:
+        return {"thorough": True}
+    usable = journal is not None and journal.usable_here()
+    if open_flags and not usable:
+        return {"thorough": True}
+    rows = _journal_rows(journal) if usable and journal.state == "writing" else None
+    return {"thorough": False, "rows": rows, "objects": bool(open_flags)}
+
+
+def _journal_rows(journal: Journal) -> np.ndarray:
+    """The scenario indices of a journal's ranges."""
+    parts = [np.arange(a, b, dtype=np.int64) for a, b in journal.ranges]
+    return np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
 
 
 def _group_result_shapes(f: h5py.File, scenarios: Sequence[ScenarioInput]) -> dict[int, dict]:
