@@ -279,10 +279,15 @@ def marginal(workers: int, sizes: tuple[int, int], level: str, rounds: int,
         cl.close()
 
 
-def build_big_file(path: Path, n: int, level: str = "summary", block: int = 500) -> dict:
+def build_big_file(path: Path, n: int, level: str = "summary", block: int = 500,
+                   leave: int = 0) -> dict:
     """A study file of ``n`` scenarios written through the real writer: the results
     (precomputed, row i = result i mod 20) packed into blocks as workers pack them and
-    written 20 blocks per write, as the client groups them."""
+    written 20 blocks per write, as the client groups them; the last ``leave`` rows
+    stay pending.  Every block of ``block`` rows holds the same results (``block`` is a
+    multiple of 20), so one block is packed and written under each block's indices."""
+    import dataclasses
+
     from fptmpc.store.block import pack_batch
     from fptmpc.store.writer import StudyStore
     from fptmpc.studies.spec import parse_study
@@ -294,19 +299,69 @@ def build_big_file(path: Path, n: int, level: str = "summary", block: int = 500)
     t1 = time.perf_counter()
     configs = {s.index: s.config for s in scenarios}
     pack = write = 0.0
+    upto = n - leave
     with StudyStore.open(path, study, scenarios, overwrite=True) as store:
         t2 = time.perf_counter()
-        for a in range(0, n, 20 * block):
-            p0 = time.perf_counter()
-            batches = [pack_batch([(i, results[i % len(results)], 0.01)
-                                   for i in range(b, min(n, b + block))], configs, study.store)
-                       for b in range(a, min(n, a + 20 * block), block)]
+        p0 = time.perf_counter()
+        one = pack_batch([(i, results[i % len(results)], 0.01) for i in range(block)],
+                         configs, study.store).blocks
+        pack = time.perf_counter() - p0
+        for a in range(0, upto, 20 * block):
+            blocks = [dataclasses.replace(blk, index=blk.index + b)
+                      for b in range(a, min(upto, a + 20 * block), block) for blk in one]
             p1 = time.perf_counter()
-            store.write_blocks([blk for bt in batches for blk in bt.blocks])
-            pack += p1 - p0
+            store.write_blocks(blocks)
             write += time.perf_counter() - p1
     return {"expand_s": t1 - t0, "create_s": t2 - t1, "pack_s": pack, "write_s": write,
             "bytes": path.stat().st_size}
+
+
+#: a client killed in the middle of a write: resumes ``P`` (its last ``LEAVE`` rows
+#: pending) and dies in the write of those rows, half way through its arrays
+KILLED_WRITE = """
+import dataclasses, os, signal, sys
+sys.path.insert(0, {bench!r})
+import bench_ingest as B
+import fptmpc.store.writer as W
+from fptmpc.store.block import pack_batch
+from fptmpc.studies.spec import parse_study
+n, leave, block = {n}, {leave}, 500
+study = parse_study(B.study_text(n), source=f"ingest{{n}}.toml")
+scenarios = study.expand()
+configs = {{s.index: s.config for s in scenarios}}
+results = B.precompute()
+one = pack_batch([(i, results[i % len(results)], 0.01) for i in range(block)], configs,
+                 study.store).blocks
+calls = [0]
+put = W._put_runs
+def dying(ds, idx, values):
+    calls[0] += 1
+    if calls[0] == 8:
+        os.kill(os.getpid(), signal.SIGKILL)
+    put(ds, idx, values)
+W._put_runs = dying
+store = W.StudyStore.open({path!r}, study, scenarios)
+store.write_blocks([dataclasses.replace(blk, index=blk.index + b)
+                    for b in range(n - leave, n, block) for blk in one])
+"""
+
+#: a resume in a fresh interpreter: the study's expansion, then ``StudyStore.open`` (the
+#: resume's check) timed apart
+RESUME = """
+import sys, time
+sys.path.insert(0, {bench!r})
+import bench_ingest as B
+from fptmpc.store.writer import StudyStore
+from fptmpc.studies.spec import parse_study
+e0 = time.perf_counter()
+study = parse_study(B.study_text({n}), source="ingest{n}.toml")
+scenarios = study.expand()
+e1 = time.perf_counter()
+with StudyStore.open({path!r}, study, scenarios) as store:
+    t1 = time.perf_counter()
+    pending = len(store.pending())
+print(e1 - e0, t1 - e1, pending)
+"""
 
 
 #: scenario costs [s] of the capacity table: a paper scenario with lanes and today, and
@@ -383,34 +438,46 @@ def time_fresh(code: str, path: Path) -> tuple[float, float]:
     return float(res.stdout.strip().splitlines()[-1]), wall
 
 
-def bigfile(n: int, keep: str | None, reuse: bool = False) -> None:
-    from fptmpc.store.writer import StudyStore
-    from fptmpc.studies.spec import parse_study
+def _resume(path: Path, n: int) -> tuple[float, float, int]:
+    """(expansion s, StudyStore.open s, pending rows) of a resume in a fresh interpreter."""
+    res = subprocess.run([sys.executable, "-c", RESUME.format(
+        bench=str(Path(__file__).parent), n=n, path=str(path))], capture_output=True,
+        text=True, timeout=3600)
+    if res.returncode != 0:
+        raise RuntimeError(res.stderr[-2000:])
+    e, t, p = res.stdout.split()
+    return float(e), float(t), int(p)
 
+
+def bigfile(n: int, keep: str | None, reuse: bool = False, leave: int = 1000) -> None:
+    """The big file's steps, then two resumes: of the file as its last writer closed it
+    (``leave`` rows pending) and after a client killed in the middle of the write of
+    those rows."""
     with tempfile.TemporaryDirectory(prefix="fptmpc-big-") as tmp:
         path = Path(keep) if keep else Path(tmp) / f"big{n}.h5"
-        b = None if reuse and path.exists() else build_big_file(path, n)
+        b = None if reuse and path.exists() else build_big_file(path, n, leave=leave)
         if b is not None:
-                print(f"built {n} scenarios at the summary level: {b['bytes'] / 1e9:.2f} GB "
-                  f"({b['bytes'] / n / 1e3:.1f} kB per scenario); expand "
-                  f"{b['expand_s']:.1f} s, create {b['create_s']:.1f} s, pack (worker side) "
-                  f"{b['pack_s']:.1f} s, write {b['write_s']:.1f} s "
+            print(f"built {n} scenarios at the summary level ({leave} left pending): "
+                  f"{b['bytes'] / 1e9:.2f} GB ({b['bytes'] / n / 1e3:.1f} kB per scenario); "
+                  f"expand {b['expand_s']:.1f} s, create {b['create_s']:.1f} s, pack one "
+                  f"block (worker side) {b['pack_s']:.1f} s, write {b['write_s']:.1f} s "
                   f"({1e6 * b['write_s'] / n:.0f} us per scenario, "
                   f"{b['bytes'] / b['write_s'] / 1e6:.0f} MB/s)", flush=True)
         for name, code in BIG_STEPS.items():
             inner, whole = time_fresh(code, path)
             print(f"{name}: {inner:.2f} s ({whole:.2f} s for the fresh interpreter, imports "
                   f"included)", flush=True)
-        e0 = time.perf_counter()
-        study = parse_study(study_text(n), source=f"ingest{n}.toml")
-        scenarios = study.expand()
-        print(f"study expansion for the resume: {time.perf_counter() - e0:.1f} s", flush=True)
-        t0 = time.perf_counter()
-        with StudyStore.open(path, study, scenarios) as store:
-            t1 = time.perf_counter()
-            pending = len(store.pending())
-        print(f"resume check (StudyStore.open of the finished file, expansion apart): "
-              f"{t1 - t0:.2f} s, {pending} pending", flush=True)
+        e, t, p = _resume(path, n)
+        print(f"resume of the closed file: study expansion {e:.1f} s, resume check "
+              f"(StudyStore.open) {t:.2f} s, {p} pending", flush=True)
+        kill = subprocess.run([sys.executable, "-c", KILLED_WRITE.format(
+            bench=str(Path(__file__).parent), n=n, leave=leave, path=str(path))],
+            capture_output=True, text=True, timeout=3600)
+        if kill.returncode != -9:
+            raise RuntimeError(f"the writer was to be killed: {kill.stderr[-2000:]}")
+        e, t, p = _resume(path, n)
+        print(f"resume after a client killed in a write: study expansion {e:.1f} s, resume "
+              f"check (StudyStore.open) {t:.2f} s, {p} pending", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -472,8 +472,8 @@ _COST_KEYS: dict[tuple, float] = {}
 def _units(cfg: ScenarioConfig) -> float:
     """:func:`cost_units` of ``cfg``, remembered by the fields it reads (a study's
     scenarios share a few values, and the client computes this for every one)."""
-    s = cfg.solver
-    key = (cfg.n_steps, cfg.steps_per_interval, cfg.N, cfg.chaining, s.method, s.iterations,
+    s = cfg.solver  # plain attributes (n_steps and steps_per_interval follow from them)
+    key = (cfg.T, cfg.dt, cfg.dt_h, cfg.N, cfg.chaining, s.method, s.iterations,
            s.newton_max_iter, s.A_opt_mode, bool(cfg.eigenvalues))
     units = _COST_KEYS.get(key)
     if units is None:

@@ -410,8 +410,8 @@ def check_study(path: str | Path, *, thorough: bool = True, rows: Any = None,
         level = file_level(f)
         rep = CheckReport(str(path), version, level, {})
         try:
-            if objects and not thorough:
-                _read_objects(f, rep)
+            if objects and not thorough:  # what the writer writes is read below
+                _read_objects(f, rep, large=False)
             extra = None if rows is None else np.unique(np.asarray(rows, dtype=np.int64))
             return _check(f, rep, thorough, extra)
         except (OSError, KeyError, ValueError, TypeError, MemoryError) as exc:
@@ -653,10 +653,14 @@ def structure_problems(f: h5py.File, groups_used: set[int] | None = None) -> lis
 STATUS_VALUES = ("ok", "diverged", "failed", "pending")
 
 
-def _read_objects(f: h5py.File, rep: CheckReport) -> None:
+def _read_objects(f: h5py.File, rep: CheckReport, large: bool = True) -> None:
     """Open every object and read its attributes, and read every dataset of the table
     (/scenarios, /runs) and every small one: damage outside the finished rows' arrays
-    (a garbled parameter column) must not pass as a healthy file."""
+    (a garbled parameter column) must not pass as a healthy file.  ``large=False`` (after
+    a killed writer): of the table only /runs is read, and the arrays' small datasets;
+    every object is still opened.  The table columns a writer writes (status, reason,
+    metrics, ...) are read by the row check, the others (names, configs, parameters)
+    only when the file is created, under a temporary name."""
     problems: list[str] = []
 
     def walk(grp: h5py.Group, prefix: str) -> None:
@@ -670,9 +674,11 @@ def _read_objects(f: h5py.File, rep: CheckReport) -> None:
             try:
                 obj = grp[key]
                 dict(obj.attrs)
+                small = obj.size * obj.dtype.itemsize < 1 << 20 \
+                    if isinstance(obj, h5py.Dataset) else False
                 if isinstance(obj, h5py.Dataset) and (
-                        not name.startswith("arrays/")
-                        or obj.size * obj.dtype.itemsize < 1 << 20):
+                        (not name.startswith("arrays/") and (large or name.startswith("runs/")))
+                        or (small and (large or name.startswith("arrays/")))):
                     obj[()]
             except Exception as exc:  # noqa: BLE001
                 problems.append(f"/{name} cannot be read ({_hdf5_message(exc)[:100]})")

@@ -929,7 +929,9 @@ def _refuse_read_only(path: Path, real: Path) -> None:
 def _open_writer(path: Path, real: Path) -> h5py.File:
     _refuse_read_only(path, real)
     try:
-        return h5py.File(real, "r+", libver=LIBVER, locking="best-effort")
+        # no chunk cache: whole chunks go to the file as they are written, without a copy
+        # into the cache first (the per-row arrays are not compressed at the summary level)
+        return h5py.File(real, "r+", libver=LIBVER, locking="best-effort", rdcc_nbytes=0)
     except OSError as exc:
         text = str(exc)
     if not os.access(real, os.W_OK):
