@@ -863,9 +863,10 @@ def _put_slab(ds: h5py.Dataset, i0: int, values: np.ndarray) -> None:
     the HDF5 library, the same bytes), without its per-call selection parsing: that was
     a third of the client's CPU per write."""
     val = np.asarray(values, order="C")
-    if val.ndim != ds.ndim or val.shape[1:] != ds.shape[1:] or \
+    shape = ds.id.shape  # one library call (h5py's ds.shape and ds.ndim make several)
+    if val.ndim != len(shape) or val.shape[1:] != shape[1:] or \
             val.dtype.fields is not None or val.dtype.kind == "O" or \
-            i0 + len(val) > ds.shape[0]:
+            i0 + len(val) > shape[0]:
         ds[i0:i0 + len(val)] = val  # anything unusual: h5py's own path (and its errors)
         return
     fspace = ds.id.get_space()
