@@ -392,6 +392,7 @@ def ingest(workers: int, sizes: dict[str, int], scenario_s: float,
                      "mb_s": (big["bytes"] - small["bytes"]) / big["wall"] / 1e6,
                      "kb": (big["bytes"] - small["bytes"]) / dn / 1e3,
                      "client_us": 1e6 * (big["run"] - small["run"]) / dn,
+                     "main_us": 1e6 * (big["run_main"] - small["run_main"]) / dn,
                      "sched_us": 1e6 * (big["sched"] - small["sched"]) / dn,
                      "idle_us": 1e6 * idle * (big["wall"] - small["wall"]) / dn,
                      "tasks": big["tasks"], "write_us": 1e6 * big["write_s"] / n}
@@ -399,7 +400,8 @@ def ingest(workers: int, sizes: dict[str, int], scenario_s: float,
                 print(f"{level}: {n} scenarios on {workers} replaying workers "
                       f"({1e3 * scenario_s:g} ms each): {r['rate']:.0f} scenarios/s, "
                       f"{r['mb_s']:.1f} MB/s into the file ({r['kb']:.1f} kB per scenario), "
-                      f"client run loop {r['client_us']:.0f} us CPU per scenario (HDF5 writes "
+                      f"client run loop {r['client_us']:.0f} us CPU per scenario (main thread "
+                      f"{r['main_us']:.0f}, HDF5 writes "
                       f"{r['write_us']:.0f} us wall), scheduler {r['sched_us']:.0f} us "
                       f"({r['sched_us'] - r['idle_us']:.0f} beyond its idle rate), "
                       f"{r['tasks']} tasks, {big['counts']}", flush=True)
