@@ -20,14 +20,17 @@ Parts (``--part``):
   (bytes the file gained / wall time of the run), the client's and the scheduler's CPU
   per scenario, and "worker cores one client can feed" = the scenario cost divided by the
   larger of the two CPU costs per scenario.
+* ``write``: the client's HDF5 writes alone, without Dask (:func:`write_only`).
 * ``bigfile``: a 100,000-scenario summary-level file built through the real writer from
   the precomputed results (no scenario is run), then the times to open it, report its
-  status, build its table (``open_study(f).to_dataframe()``) and to reopen it for a
-  resume (each in a fresh interpreter).
+  status, build its table (``open_study(f).to_dataframe()``) and check it, and two
+  resumes (each in a fresh interpreter, the study's expansion timed apart): of the file
+  as its writer closed it, and after a client killed in the middle of a write.
 
     python benchmarks/bench_ingest.py --part marginal [--workers 2]
     python benchmarks/bench_ingest.py --part ingest [--workers 8] [--n 4000]
     python benchmarks/bench_ingest.py --part bigfile [--n 100000] [--out F.h5 [--reuse]]
+    python benchmarks/bench_ingest.py --part write [--n 4000] [--level summary]
 
 This VM has 2 cores shared with other jobs: replaying workers, the scheduler and the
 client compete for them, so every rate here is a lower bound of what one client core
@@ -364,6 +367,43 @@ print(e1 - e0, t1 - e1, pending)
 """
 
 
+def write_only(n: int, level: str, per_write: int, reps: int = 3, block: int = 250) -> None:
+    """The client's HDF5 writes alone (no Dask): ``n`` precomputed results packed into
+    blocks of ``block`` rows as workers pack them, written ``per_write`` blocks per
+    write in the order they arrive from 8 workers (shuffled within each 8), into a new
+    file ``reps`` times; the main thread's CPU per scenario of ``write_blocks``."""
+    import random
+
+    from fptmpc.store.block import pack_batch
+    from fptmpc.store.writer import StudyStore
+    from fptmpc.studies.spec import parse_study
+
+    results = precompute()
+    study = parse_study(study_text(n, level), source=f"ingest{n}.toml")
+    scenarios = study.expand()
+    configs = {s.index: s.config for s in scenarios}
+    blocks = [blk for b in range(0, n, block) for blk in pack_batch(
+        [(i, results[i % len(results)], 0.01) for i in range(b, min(n, b + block))],
+        configs, study.store).blocks]
+    order = list(range(len(blocks)))
+    rng = random.Random(1)
+    for i in range(0, len(order), 8):
+        seg = order[i:i + 8]
+        rng.shuffle(seg)
+        order[i:i + 8] = seg
+    per = []
+    with tempfile.TemporaryDirectory(prefix="fptmpc-write-") as tmp:
+        for _ in range(reps):
+            with StudyStore.open(Path(tmp) / "w.h5", study, scenarios, overwrite=True) as st:
+                t0 = time.thread_time()
+                for i in range(0, len(order), per_write):
+                    st.write_blocks([blocks[j] for j in order[i:i + per_write]])
+                per.append(1e6 * (time.thread_time() - t0) / n)
+    print(f"{level}: writes of {per_write} blocks of {block} rows, {n} scenarios: "
+          f"{', '.join(f'{p:.1f}' for p in per)} us CPU per scenario (min "
+          f"{min(per):.1f})", flush=True)
+
+
 #: scenario costs [s] of the capacity table: a paper scenario with lanes and today, and
 #: longer scenarios
 COSTS = (0.010, 0.019, 0.1, 1.0)
@@ -484,7 +524,8 @@ def bigfile(n: int, keep: str | None, reuse: bool = False, leave: int = 1000) ->
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--part", choices=("marginal", "ingest", "bigfile"), default="marginal")
+    ap.add_argument("--part", choices=("marginal", "ingest", "bigfile", "write"),
+                    default="marginal")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--n", type=int, default=1000)
     ap.add_argument("--level", default="summary")
@@ -509,6 +550,8 @@ def main(argv: list[str] | None = None) -> int:
                               "full": max(20, args.n // 8)}, args.scenario_s, args.batch_size)
     if args.part == "bigfile":
         bigfile(args.n, args.out, args.reuse)
+    if args.part == "write":
+        write_only(args.n, args.level, 4)
     if args.part == "marginal":
         marginal(args.workers, (10, args.n), args.level, args.rounds, args.batch_size,
                  args.scenario_s)
