@@ -38,6 +38,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
+from operator import attrgetter
 from pathlib import Path
 from typing import Any
 
@@ -467,14 +468,17 @@ def _result_bytes(cfg: ScenarioConfig) -> int:
 
 
 _COST_KEYS: dict[tuple, float] = {}
+#: the fields cost_units reads, as plain attributes in one call (n_steps and
+#: steps_per_interval follow from T, dt and dt_h)
+_COST_KEY = attrgetter("T", "dt", "dt_h", "N", "chaining", "solver.method",
+                       "solver.iterations", "solver.newton_max_iter", "solver.A_opt_mode",
+                       "eigenvalues")
 
 
 def _units(cfg: ScenarioConfig) -> float:
     """:func:`cost_units` of ``cfg``, remembered by the fields it reads (a study's
     scenarios share a few values, and the client computes this for every one)."""
-    s = cfg.solver  # plain attributes (n_steps and steps_per_interval follow from them)
-    key = (cfg.T, cfg.dt, cfg.dt_h, cfg.N, cfg.chaining, s.method, s.iterations,
-           s.newton_max_iter, s.A_opt_mode, bool(cfg.eigenvalues))
+    key = _COST_KEY(cfg)
     units = _COST_KEYS.get(key)
     if units is None:
         units = _COST_KEYS[key] = cost_units(cfg)
@@ -723,7 +727,8 @@ def _pack_items(items: list[tuple[int, ScenarioConfig]]) -> list | bytes:
 
 def study_plants(scenarios: list[ScenarioSpec]) -> dict[str, type]:
     """Snapshot of the user-registered plant kinds the scenarios' three roles use."""
-    kinds = {getattr(s.config, role).kind for s in scenarios for role in PLANT_ROLES}
+    kinds_of = attrgetter(*(f"{role}.kind" for role in PLANT_ROLES))  # one call each
+    kinds = {k for s in scenarios for k in kinds_of(s.config)}
     return registry.snapshot(sorted(kinds))
 
 
@@ -781,7 +786,7 @@ def run_study(scenarios: list[ScenarioSpec], store: StudyStore, client: Client |
         items = [(i, scenarios[i].config) for i in idxs]
         key = f"fptmpc-{scenarios[idxs[0]].id}-n{len(idxs)}-{counter}"
         handle = tasks.submit(key, (items, run_fn, plants, expected, options))
-        units = sum(_units(cfg) for _, cfg in items)
+        units = sum(map(_units, [cfg for _, cfg in items]))
         in_flight[key] = (idxs, attempt, handle, units)
         report.n_tasks += 1
         report.batch_sizes.append(len(idxs))
