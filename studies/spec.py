@@ -979,6 +979,8 @@ class _Builder:
         self.groups: dict[tuple, Any] = {}
         self.pieces: dict[int, tuple[Any, str]] = {}  # id(group object) -> (it, its JSON)
         self.checks = 0
+        self.builds = 0
+        self.misses: dict[str, int] = {}  # per group: builds that found no kept object
         names = [f.name for f in dataclasses.fields(base)]
         self.group_names = frozenset(n for n in names
                                      if dataclasses.is_dataclass(getattr(base, n)))
@@ -1007,11 +1009,17 @@ class _Builder:
                 top[k] = v
         keys = {g: (g, tuple((k, type(v), repr(v)) for k, v in sub.items()))
                 for g, sub in by_group.items()}
+        self.builds += 1
         found = {g: self.groups.get(key) for g, key in keys.items()}
         if any(obj is None for obj in found.values()):
             cfg, cjson = self.general(changes, where)
-            if len(self.groups) < _BUILDER_CACHE:
-                for g, key in keys.items():
+            for g, key in keys.items():
+                if found[g] is not None:
+                    continue
+                self.misses[g] = self.misses.get(g, 0) + 1
+                # a group whose values rarely repeat (a sampled parameter) is not kept
+                rare = self.misses[g] > 256 and 2 * self.misses[g] > self.builds
+                if len(self.groups) < _BUILDER_CACHE and not rare:
                     self.groups[key] = getattr(cfg, g)
             return cfg, cjson
         start = copy.copy(self.base)

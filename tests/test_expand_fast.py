@@ -98,3 +98,12 @@ def test_a_json_difference_turns_the_builder_off(monkeypatch):
     sc = st.expand()
     assert not st._builder(0).fast
     assert [s.config_json for s in sc] == [s.config_json for s in general(text)]
+
+
+def test_groups_whose_values_never_repeat_are_not_kept():
+    text = ('[study]\nname = "s"\n[sample]\nn = 600\nmethod = "random"\nseed = 1\n'
+            '"exact.params.m" = { dist = "uniform", low = 0.8, high = 1.2 }\n')
+    st = parse_study(text, source="s.toml")
+    sc = st.expand()
+    assert len(st._builder(0).groups) <= 257
+    assert [s.config_json for s in sc] == [s.config_json for s in general(text, "s.toml")]
