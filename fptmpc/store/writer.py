@@ -865,7 +865,7 @@ def _put_slab(ds: h5py.Dataset, i0: int, values: np.ndarray) -> None:
     val = np.asarray(values, order="C")
     shape = ds.id.shape  # one library call (h5py's ds.shape and ds.ndim make several)
     if val.ndim != len(shape) or val.shape[1:] != shape[1:] or \
-            val.dtype.fields is not None or val.dtype.kind == "O" or \
+            val.dtype.fields is not None or val.dtype.kind == "O" or val.size == 0 or \
             i0 + len(val) > shape[0]:
         ds[i0:i0 + len(val)] = val  # anything unusual: h5py's own path (and its errors)
         return
