@@ -20,14 +20,17 @@ Parts (``--part``):
   (bytes the file gained / wall time of the run), the client's and the scheduler's CPU
   per scenario, and "worker cores one client can feed" = the scenario cost divided by the
   larger of the two CPU costs per scenario.
+* ``write``: the client's HDF5 writes alone, without Dask (:func:`write_only`).
 * ``bigfile``: a 100,000-scenario summary-level file built through the real writer from
   the precomputed results (no scenario is run), then the times to open it, report its
-  status, build its table (``open_study(f).to_dataframe()``) and to reopen it for a
-  resume (each in a fresh interpreter).
+  status, build its table (``open_study(f).to_dataframe()``) and check it, and two
+  resumes (each in a fresh interpreter, the study's expansion timed apart): of the file
+  as its writer closed it, and after a client killed in the middle of a write.
 
     python benchmarks/bench_ingest.py --part marginal [--workers 2]
     python benchmarks/bench_ingest.py --part ingest [--workers 8] [--n 4000]
     python benchmarks/bench_ingest.py --part bigfile [--n 100000] [--out F.h5 [--reuse]]
+    python benchmarks/bench_ingest.py --part write [--n 4000] [--level summary]
 
 This VM has 2 cores shared with other jobs: replaying workers, the scheduler and the
 client compete for them, so every rate here is a lower bound of what one client core
@@ -192,12 +195,14 @@ def client_run(address: str, n: int, level: str, out: str, batch_size: int | Non
             if os.environ.get("FPTMPC_BENCH_PROFILE"):  # cProfile of the run loop
                 import cProfile
 
-                prof = cProfile.Profile()
+                prof = cProfile.Profile(time.thread_time)  # the main thread's CPU
                 prof.enable()
             w0 = time.perf_counter()
+            m0 = time.thread_time()
             rep = run_study(scenarios, store, client, run_fn=Replay(str(RESULTS), scenario_s),
                             batch_size=batch_size, progress_stream=quiet)
             wall = time.perf_counter() - w0
+            run_main = time.thread_time() - m0
             if prof is not None:
                 prof.disable()
                 prof.dump_stats(os.environ["FPTMPC_BENCH_PROFILE"] + f".{n}")
@@ -206,7 +211,8 @@ def client_run(address: str, n: int, level: str, out: str, batch_size: int | Non
         c5 = cpu()
     size = os.path.getsize(out)
     return {"n": n, "expand": c1 - c0, "connect": c2 - c1, "open": c3 - c2, "run": c4 - c3,
-            "close": c5 - c4, "total": c5 - c0, "main_thread": main_cpu, "wall": wall,
+            "run_main": run_main, "close": c5 - c4, "total": c5 - c0,
+            "main_thread": main_cpu, "wall": wall,
             "tasks": rep.n_tasks, "bytes": size, "write_s": rep.write_s, "counts": rep.counts}
 
 
@@ -276,10 +282,15 @@ def marginal(workers: int, sizes: tuple[int, int], level: str, rounds: int,
         cl.close()
 
 
-def build_big_file(path: Path, n: int, level: str = "summary", block: int = 500) -> dict:
+def build_big_file(path: Path, n: int, level: str = "summary", block: int = 500,
+                   leave: int = 0) -> dict:
     """A study file of ``n`` scenarios written through the real writer: the results
     (precomputed, row i = result i mod 20) packed into blocks as workers pack them and
-    written 20 blocks per write, as the client groups them."""
+    written 20 blocks per write, as the client groups them; the last ``leave`` rows
+    stay pending.  Every block of ``block`` rows holds the same results (``block`` is a
+    multiple of 20), so one block is packed and written under each block's indices."""
+    import dataclasses
+
     from fptmpc.store.block import pack_batch
     from fptmpc.store.writer import StudyStore
     from fptmpc.studies.spec import parse_study
@@ -291,19 +302,106 @@ def build_big_file(path: Path, n: int, level: str = "summary", block: int = 500)
     t1 = time.perf_counter()
     configs = {s.index: s.config for s in scenarios}
     pack = write = 0.0
+    upto = n - leave
     with StudyStore.open(path, study, scenarios, overwrite=True) as store:
         t2 = time.perf_counter()
-        for a in range(0, n, 20 * block):
-            p0 = time.perf_counter()
-            batches = [pack_batch([(i, results[i % len(results)], 0.01)
-                                   for i in range(b, min(n, b + block))], configs, study.store)
-                       for b in range(a, min(n, a + 20 * block), block)]
+        p0 = time.perf_counter()
+        one = pack_batch([(i, results[i % len(results)], 0.01) for i in range(block)],
+                         configs, study.store).blocks
+        pack = time.perf_counter() - p0
+        for a in range(0, upto, 20 * block):
+            blocks = [dataclasses.replace(blk, index=blk.index + b)
+                      for b in range(a, min(upto, a + 20 * block), block) for blk in one]
             p1 = time.perf_counter()
-            store.write_blocks([blk for bt in batches for blk in bt.blocks])
-            pack += p1 - p0
+            store.write_blocks(blocks)
             write += time.perf_counter() - p1
     return {"expand_s": t1 - t0, "create_s": t2 - t1, "pack_s": pack, "write_s": write,
             "bytes": path.stat().st_size}
+
+
+#: a client killed in the middle of a write: resumes ``P`` (its last ``LEAVE`` rows
+#: pending) and dies in the write of those rows, half way through its arrays
+KILLED_WRITE = """
+import dataclasses, os, signal, sys
+sys.path.insert(0, {bench!r})
+import bench_ingest as B
+import fptmpc.store.writer as W
+from fptmpc.store.block import pack_batch
+from fptmpc.studies.spec import parse_study
+n, leave, block = {n}, {leave}, 500
+study = parse_study(B.study_text(n), source=f"ingest{{n}}.toml")
+scenarios = study.expand()
+configs = {{s.index: s.config for s in scenarios}}
+results = B.precompute()
+one = pack_batch([(i, results[i % len(results)], 0.01) for i in range(block)], configs,
+                 study.store).blocks
+calls = [0]
+put = W._put_runs
+def dying(ds, idx, values):
+    calls[0] += 1
+    if calls[0] == 8:
+        os.kill(os.getpid(), signal.SIGKILL)
+    put(ds, idx, values)
+W._put_runs = dying
+store = W.StudyStore.open({path!r}, study, scenarios)
+store.write_blocks([dataclasses.replace(blk, index=blk.index + b)
+                    for b in range(n - leave, n, block) for blk in one])
+"""
+
+#: a resume in a fresh interpreter: the study's expansion, then ``StudyStore.open`` (the
+#: resume's check) timed apart
+RESUME = """
+import sys, time
+sys.path.insert(0, {bench!r})
+import bench_ingest as B
+from fptmpc.store.writer import StudyStore
+from fptmpc.studies.spec import parse_study
+e0 = time.perf_counter()
+study = parse_study(B.study_text({n}), source="ingest{n}.toml")
+scenarios = study.expand()
+e1 = time.perf_counter()
+with StudyStore.open({path!r}, study, scenarios) as store:
+    t1 = time.perf_counter()
+    pending = len(store.pending())
+print(e1 - e0, t1 - e1, pending)
+"""
+
+
+def write_only(n: int, level: str, per_write: int, reps: int = 3, block: int = 250) -> None:
+    """The client's HDF5 writes alone (no Dask): ``n`` precomputed results packed into
+    blocks of ``block`` rows as workers pack them, written ``per_write`` blocks per
+    write in the order they arrive from 8 workers (shuffled within each 8), into a new
+    file ``reps`` times; the main thread's CPU per scenario of ``write_blocks``."""
+    import random
+
+    from fptmpc.store.block import pack_batch
+    from fptmpc.store.writer import StudyStore
+    from fptmpc.studies.spec import parse_study
+
+    results = precompute()
+    study = parse_study(study_text(n, level), source=f"ingest{n}.toml")
+    scenarios = study.expand()
+    configs = {s.index: s.config for s in scenarios}
+    blocks = [blk for b in range(0, n, block) for blk in pack_batch(
+        [(i, results[i % len(results)], 0.01) for i in range(b, min(n, b + block))],
+        configs, study.store).blocks]
+    order = list(range(len(blocks)))
+    rng = random.Random(1)
+    for i in range(0, len(order), 8):
+        seg = order[i:i + 8]
+        rng.shuffle(seg)
+        order[i:i + 8] = seg
+    per = []
+    with tempfile.TemporaryDirectory(prefix="fptmpc-write-") as tmp:
+        for _ in range(reps):
+            with StudyStore.open(Path(tmp) / "w.h5", study, scenarios, overwrite=True) as st:
+                t0 = time.thread_time()
+                for i in range(0, len(order), per_write):
+                    st.write_blocks([blocks[j] for j in order[i:i + per_write]])
+                per.append(1e6 * (time.thread_time() - t0) / n)
+    print(f"{level}: writes of {per_write} blocks of {block} rows, {n} scenarios: "
+          f"{', '.join(f'{p:.1f}' for p in per)} us CPU per scenario (min "
+          f"{min(per):.1f})", flush=True)
 
 
 #: scenario costs [s] of the capacity table: a paper scenario with lanes and today, and
@@ -334,6 +432,7 @@ def ingest(workers: int, sizes: dict[str, int], scenario_s: float,
                      "mb_s": (big["bytes"] - small["bytes"]) / big["wall"] / 1e6,
                      "kb": (big["bytes"] - small["bytes"]) / dn / 1e3,
                      "client_us": 1e6 * (big["run"] - small["run"]) / dn,
+                     "main_us": 1e6 * (big["run_main"] - small["run_main"]) / dn,
                      "sched_us": 1e6 * (big["sched"] - small["sched"]) / dn,
                      "idle_us": 1e6 * idle * (big["wall"] - small["wall"]) / dn,
                      "tasks": big["tasks"], "write_us": 1e6 * big["write_s"] / n}
@@ -341,7 +440,8 @@ def ingest(workers: int, sizes: dict[str, int], scenario_s: float,
                 print(f"{level}: {n} scenarios on {workers} replaying workers "
                       f"({1e3 * scenario_s:g} ms each): {r['rate']:.0f} scenarios/s, "
                       f"{r['mb_s']:.1f} MB/s into the file ({r['kb']:.1f} kB per scenario), "
-                      f"client run loop {r['client_us']:.0f} us CPU per scenario (HDF5 writes "
+                      f"client run loop {r['client_us']:.0f} us CPU per scenario (main thread "
+                      f"{r['main_us']:.0f}, HDF5 writes "
                       f"{r['write_us']:.0f} us wall), scheduler {r['sched_us']:.0f} us "
                       f"({r['sched_us'] - r['idle_us']:.0f} beyond its idle rate), "
                       f"{r['tasks']} tasks, {big['counts']}", flush=True)
@@ -380,39 +480,52 @@ def time_fresh(code: str, path: Path) -> tuple[float, float]:
     return float(res.stdout.strip().splitlines()[-1]), wall
 
 
-def bigfile(n: int, keep: str | None, reuse: bool = False) -> None:
-    from fptmpc.store.writer import StudyStore
-    from fptmpc.studies.spec import parse_study
+def _resume(path: Path, n: int) -> tuple[float, float, int]:
+    """(expansion s, StudyStore.open s, pending rows) of a resume in a fresh interpreter."""
+    res = subprocess.run([sys.executable, "-c", RESUME.format(
+        bench=str(Path(__file__).parent), n=n, path=str(path))], capture_output=True,
+        text=True, timeout=3600)
+    if res.returncode != 0:
+        raise RuntimeError(res.stderr[-2000:])
+    e, t, p = res.stdout.split()
+    return float(e), float(t), int(p)
 
+
+def bigfile(n: int, keep: str | None, reuse: bool = False, leave: int = 1000) -> None:
+    """The big file's steps, then two resumes: of the file as its last writer closed it
+    (``leave`` rows pending) and after a client killed in the middle of the write of
+    those rows."""
     with tempfile.TemporaryDirectory(prefix="fptmpc-big-") as tmp:
         path = Path(keep) if keep else Path(tmp) / f"big{n}.h5"
-        b = None if reuse and path.exists() else build_big_file(path, n)
+        b = None if reuse and path.exists() else build_big_file(path, n, leave=leave)
         if b is not None:
-                print(f"built {n} scenarios at the summary level: {b['bytes'] / 1e9:.2f} GB "
-                  f"({b['bytes'] / n / 1e3:.1f} kB per scenario); expand "
-                  f"{b['expand_s']:.1f} s, create {b['create_s']:.1f} s, pack (worker side) "
-                  f"{b['pack_s']:.1f} s, write {b['write_s']:.1f} s "
+            print(f"built {n} scenarios at the summary level ({leave} left pending): "
+                  f"{b['bytes'] / 1e9:.2f} GB ({b['bytes'] / n / 1e3:.1f} kB per scenario); "
+                  f"expand {b['expand_s']:.1f} s, create {b['create_s']:.1f} s, pack one "
+                  f"block (worker side) {b['pack_s']:.1f} s, write {b['write_s']:.1f} s "
                   f"({1e6 * b['write_s'] / n:.0f} us per scenario, "
                   f"{b['bytes'] / b['write_s'] / 1e6:.0f} MB/s)", flush=True)
         for name, code in BIG_STEPS.items():
             inner, whole = time_fresh(code, path)
             print(f"{name}: {inner:.2f} s ({whole:.2f} s for the fresh interpreter, imports "
                   f"included)", flush=True)
-        e0 = time.perf_counter()
-        study = parse_study(study_text(n), source=f"ingest{n}.toml")
-        scenarios = study.expand()
-        print(f"study expansion for the resume: {time.perf_counter() - e0:.1f} s", flush=True)
-        t0 = time.perf_counter()
-        with StudyStore.open(path, study, scenarios) as store:
-            t1 = time.perf_counter()
-            pending = len(store.pending())
-        print(f"resume check (StudyStore.open of the finished file, expansion apart): "
-              f"{t1 - t0:.2f} s, {pending} pending", flush=True)
+        e, t, p = _resume(path, n)
+        print(f"resume of the closed file: study expansion {e:.1f} s, resume check "
+              f"(StudyStore.open) {t:.2f} s, {p} pending", flush=True)
+        kill = subprocess.run([sys.executable, "-c", KILLED_WRITE.format(
+            bench=str(Path(__file__).parent), n=n, leave=leave, path=str(path))],
+            capture_output=True, text=True, timeout=3600)
+        if kill.returncode != -9:
+            raise RuntimeError(f"the writer was to be killed: {kill.stderr[-2000:]}")
+        e, t, p = _resume(path, n)
+        print(f"resume after a client killed in a write: study expansion {e:.1f} s, resume "
+              f"check (StudyStore.open) {t:.2f} s, {p} pending", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--part", choices=("marginal", "ingest", "bigfile"), default="marginal")
+    ap.add_argument("--part", choices=("marginal", "ingest", "bigfile", "write"),
+                    default="marginal")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--n", type=int, default=1000)
     ap.add_argument("--level", default="summary")
@@ -437,6 +550,8 @@ def main(argv: list[str] | None = None) -> int:
                               "full": max(20, args.n // 8)}, args.scenario_s, args.batch_size)
     if args.part == "bigfile":
         bigfile(args.n, args.out, args.reuse)
+    if args.part == "write":
+        write_only(args.n, args.level, 4)
     if args.part == "marginal":
         marginal(args.workers, (10, args.n), args.level, args.rounds, args.batch_size,
                  args.scenario_s)
