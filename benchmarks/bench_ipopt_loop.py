@@ -27,18 +27,24 @@ import numpy as np  # noqa: E402
 from fptmpc import engine  # noqa: E402
 from fptmpc.engine.closed_loop import nominal_trajectory  # noqa: E402
 from fptmpc.engine.config import config_replace  # noqa: E402
-from fptmpc.engine.ipopt import IpoptHorizon  # noqa: E402
+from fptmpc.engine.ipopt import _CASADI_COST_INDEX, IpoptHorizon  # noqa: E402
 
 
-def _loop(cfg) -> tuple[float, object]:
-    t0 = time.perf_counter()
+def _loop(cfg) -> tuple[float, float, object]:
+    """Wall and CPU seconds of one ``run_scenario(cfg)`` and its result."""
+    t0, c0 = time.perf_counter(), time.process_time()
     res = engine.run_scenario(cfg)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     assert res.status == "ok", res.reason
-    return time.perf_counter() - t0, res
+    return wall, cpu, res
 
 
-def _plain(cfg, res) -> float:
-    """Seconds of one plain nlpsol call per horizon of ``res`` (same NLP, same start)."""
+def plain_calls(cfg, res) -> tuple[object, list[dict]]:
+    """A plain CasADi ``nlpsol`` for the NLP of ``cfg``'s horizons, and its keyword
+    arguments for each horizon of ``res`` (the same start x = nominal, u = u_ini, and the
+    same parameters the loop planned with).  The NLP is the symbolic one fptmpc builds
+    (same expressions); the options are the ones a user sets for it: print off, IPOPT's
+    tol and max_iter of the scenario, no λ_p (NaN at the start), bounds not relaxed."""
     ca = __import__("casadi")
     gen = engine.Duffing(**dict(cfg.generator.params))
     prob = engine.HorizonProblem(model=gen, cost=engine.cost_from_config(cfg.cost),
@@ -46,10 +52,10 @@ def _plain(cfg, res) -> float:
                                  x_nominal=np.zeros(cfg.N - 2))
     ref = IpoptHorizon(type(gen).derivs, gen.theta.shape[0], cfg.N, float(prob._cp[0]),
                        cfg.solver.ipopt_tol, cfg.solver.ipopt_max_iter, history=False)
-    from fptmpc.engine.ipopt import _CASADI_COST_INDEX, _ipopt_options
-
-    solver = ca.nlpsol("plain", "ipopt", ref._nlp, _ipopt_options(ref._tol, ref._max_iter,
-                                                                  False))
+    opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+            "ipopt.tol": cfg.solver.ipopt_tol, "ipopt.max_iter": cfg.solver.ipopt_max_iter,
+            "calc_lam_p": False, "ipopt.bound_relax_factor": 0.0}
+    solver = ca.nlpsol("plain", "ipopt", ref._nlp, opts)
     n = cfg.N - 2
     calls = []
     xp = res.arrays["x_plan"]
@@ -61,10 +67,16 @@ def _plain(cfg, res) -> float:
         w0 = np.empty(2 * n)
         w0[0::2], w0[1::2] = xn, cfg.solver.u_ini
         calls.append({"x0": w0, "p": p, "lbg": 0.0, "ubg": 0.0})
-    t0 = time.perf_counter()
+    return solver, calls
+
+
+def _plain(solver, calls) -> tuple[float, float]:
+    """Wall and CPU seconds per horizon of one plain ``solver(**args)`` per horizon."""
+    t0, c0 = time.perf_counter(), time.process_time()
     for args in calls:
         solver(**args)
-    return (time.perf_counter() - t0) / len(calls)
+    return ((time.perf_counter() - t0) / len(calls),
+            (time.process_time() - c0) / len(calls))
 
 
 def part1(T: float, rounds: int) -> None:
@@ -73,23 +85,31 @@ def part1(T: float, rounds: int) -> None:
     off = config_replace(base, {"solver.ipopt_history": False})
     _loop(config_replace(base, {"T": 0.2}))  # build CasADi and the kernels first
     _loop(config_replace(off, {"T": 0.2}))
-    rows = {"loop, history on": [], "loop, history off": [], "plain nlpsol": []}
-    for _ in range(rounds):
-        s_on, res = _loop(base)
-        s_off, res_off = _loop(off)
-        H = res.arrays["x_plan"].shape[0]
-        assert (res.arrays["x_plan"] == res_off.arrays["x_plan"]).all()
-        rows["loop, history on"].append(s_on / H)
-        rows["loop, history off"].append(s_off / H)
-        rows["plain nlpsol"].append(_plain(base, res))
-    plain = statistics.median(rows["plain nlpsol"])
-    print(f"fast-loose-sharp, N = {base.N}, ipopt, T = {T} s ({H} horizons), "
-          f"median of {rounds} alternated rounds, load {os.getloadavg()[0]:.2f}")
-    print("| what | ms per horizon | / plain nlpsol |")
-    print("|---|---:|---:|")
-    for name, vals in rows.items():
-        med = statistics.median(vals)
-        print(f"| {name} | {med * 1e3:.2f} | {med / plain:.2f} |")
+    _, _, res = _loop(base)
+    H = res.arrays["x_plan"].shape[0]
+    solver, calls = plain_calls(base, res)
+    _plain(solver, calls)
+    names = ("loop, history on", "loop, history off", "plain nlpsol")
+    wall: dict[str, list[float]] = {k: [] for k in names}
+    cpu: dict[str, list[float]] = {k: [] for k in names}
+    for r in range(rounds):
+        for k in names[r % 3:] + names[:r % 3]:  # each takes each place in turn
+            if k == "plain nlpsol":
+                w, c = _plain(solver, calls)
+            else:
+                w, c, out = _loop(base if k == "loop, history on" else off)
+                assert (out.arrays["x_plan"] == res.arrays["x_plan"]).all()
+                w, c = w / H, c / H
+            wall[k].append(w)
+            cpu[k].append(c)
+    pw, pc = statistics.median(wall["plain nlpsol"]), statistics.median(cpu["plain nlpsol"])
+    print(f"fast-loose-sharp, N = {base.N}, ipopt, T = {T} s ({H} horizons), medians of "
+          f"{rounds} rounds (the three in turn), load {os.getloadavg()[0]:.2f}")
+    print("| what | wall ms per horizon | / plain | CPU ms per horizon | / plain |")
+    print("|---|---:|---:|---:|---:|")
+    for k in names:
+        mw, mc = statistics.median(wall[k]), statistics.median(cpu[k])
+        print(f"| {k} | {mw * 1e3:.2f} | {mw / pw:.2f} | {mc * 1e3:.2f} | {mc / pc:.2f} |")
 
 
 def part2(count: int) -> None:
@@ -120,7 +140,7 @@ def part2(count: int) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--T", type=float, default=2.0)
-    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--rounds", type=int, default=9)
     ap.add_argument("--arm", type=int, default=25)
     args = ap.parse_args()
     part1(args.T, args.rounds)

@@ -180,9 +180,14 @@ def _traced_plant(ca: Any, derivs: Any, n_theta: int) -> Any:
     return f
 
 
+_ZERO = bytes(8)  # one float64 0.0: the iteration callback's "go on"
+
+
 class _History:
-    """CasADi iteration callback that copies every IPOPT iterate into a preallocated
-    table (built lazily: the class derives from casadi.Callback)."""
+    """CasADi iteration callback that copies every IPOPT iterate (w, then λ) into a
+    preallocated table (built lazily: the class derives from casadi.Callback).  It takes
+    CasADi's raw buffers (``eval_buffer``): one byte copy of x and one of λ per iterate,
+    no CasADi matrix and no numpy call; ‖∇Φ‖ of the rows is computed after the solve."""
 
     @staticmethod
     def make(ca: Any, nw: int, ng: int, rows: int) -> Any:
@@ -191,6 +196,8 @@ class _History:
                 ca.Callback.__init__(self)
                 self.table = np.empty((rows, nw + ng))
                 self.count = 0
+                self._flat = memoryview(self.table).cast("B")
+                self._row, self._nx = 8 * (nw + ng), 8 * nw
                 self.construct("fptmpc_ipopt_history", {})
 
             def get_n_in(self) -> int:
@@ -215,19 +222,20 @@ class _History:
                     return ca.Sparsity.dense(ng)
                 return ca.Sparsity(0, 0)
 
-            def eval(self, arg: list) -> list:
-                if self.count < rows:
-                    self.table[self.count, :nw] = arg[0].nonzeros()
-                    self.table[self.count, nw:] = arg[4].nonzeros()
-                self.count += 1
-                return [0]
+            def has_eval_buffer(self) -> bool:
+                return True
+
+            def eval_buffer(self, arg: tuple, res: tuple) -> int:
+                k = self.count
+                if k < rows:
+                    o = k * self._row
+                    self._flat[o:o + self._nx] = arg[0]  # x
+                    self._flat[o + self._nx:o + self._row] = arg[4]  # lam_g
+                res[0][:] = _ZERO
+                self.count = k + 1
+                return 0
 
         return History()
-
-
-def _dense(dm: Any) -> np.ndarray:
-    """A dense CasADi column vector (DM) as a float64 array (faster than np.asarray)."""
-    return np.array(dm.nonzeros(), dtype=np.float64)
 
 
 def _ipopt_options(tol: float, max_iter: int, warm: bool) -> dict[str, Any]:
@@ -247,60 +255,87 @@ def _ipopt_options(tol: float, max_iter: int, warm: bool) -> dict[str, Any]:
     return opts
 
 
+class _Call:
+    """One nlpsol and its CasADi FunctionBuffer bound once to numpy arrays: a solve writes
+    the start and parameters into ``x0``, ``p`` (and the box into ``lbx``/``ubx``, the
+    multipliers into ``lam_g0``), runs, and reads ``x``, ``lam_g``; no CasADi matrix is
+    made and nothing is allocated per call.  Unset inputs hold nlpsol's defaults: no box
+    (±inf), g = 0 (lbg = ubg = 0), zero starting multipliers."""
+
+    def __init__(self, ca: Any, name: str, nlp: dict[str, Any], opts: dict[str, Any],
+                 nw: int, ng: int, n_p: int) -> None:
+        self.solver = ca.nlpsol(name, "ipopt", nlp, opts)  # the buffer needs it alive
+        self.buffer, self._eval = self.solver.buffer()
+        self.x0, self.p = np.zeros(nw), np.zeros(n_p)
+        self.lbx, self.ubx = np.full(nw, -np.inf), np.full(nw, np.inf)
+        self.lbg, self.ubg = np.zeros(ng), np.zeros(ng)
+        self.lam_x0, self.lam_g0 = np.zeros(nw), np.zeros(ng)
+        self.x, self.lam_g = np.zeros(nw), np.zeros(ng)
+        for i, arg in enumerate(ca.nlpsol_in()):
+            self.buffer.set_arg(i, memoryview(getattr(self, arg)))
+        outs = ca.nlpsol_out()
+        self.buffer.set_res(outs.index("x"), memoryview(self.x))
+        self.buffer.set_res(outs.index("lam_g"), memoryview(self.lam_g))
+        self._boxed = False
+
+    def box(self, lo: np.ndarray | None, hi: np.ndarray | None, n: int, d: int) -> None:
+        """The bounds lbx/ubx on w = (q, u) blocks of d from the box lo, hi in z's layout
+        (None: none)."""
+        if lo is None or hi is None:
+            if self._boxed:
+                self.lbx[:], self.ubx[:] = -np.inf, np.inf
+                self._boxed = False
+            return
+        self.lbx[:] = np.asarray(lo).reshape(n, 3, d)[:, :2].ravel()
+        self.ubx[:] = np.asarray(hi).reshape(n, 3, d)[:, :2].ravel()
+        self._boxed = True
+
+    def __call__(self) -> tuple[str, bool, int, float]:
+        """Solve: (IPOPT's return status, success, iteration count, wall time [s])."""
+        t0 = time.perf_counter()
+        self._eval()
+        wall = time.perf_counter() - t0
+        stats = self.buffer.stats()
+        return (str(stats.get("return_status", "unknown")), bool(stats.get("success", False)),
+                int(stats.get("iter_count", 0)), wall)
+
+
 class _HorizonNLP:
     """What the d = 1 and d > 1 IPOPT planners share: the symbolic NLP (unknowns w, cost,
     constraints g = 0, parameters p), its nlpsol solvers (built on first use: the cold
-    one, and the one that starts from given multipliers) and one call of them.
+    one, and the one that starts from given multipliers), each called through a
+    :class:`_Call`.
 
-    A solve passes ``x0``, ``p``, the constraint bounds of :meth:`_bounds` and, warm,
-    ``lam_g0``; the IPOPT options are :func:`_ipopt_options`.  The iteration callback
-    (``history``) is attached only when the ‖∇Φ‖ history is asked for: without it IPOPT
-    never calls back into Python during a solve.
+    The IPOPT options are :func:`_ipopt_options`.  The iteration callback (``history``)
+    is attached only when the ‖∇Φ‖ history is asked for: without it IPOPT never calls
+    back into Python during a solve.
     """
 
     def _setup(self, ca: Any, name: str, nlp: dict[str, Any], nw: int, ng: int, tol: float,
                max_iter: int, history: bool) -> None:
         self._ca, self._name, self._nlp = ca, name, nlp
+        self._nw, self._ng, self._np = int(nw), int(ng), int(nlp["p"].numel())
         self._tol, self._max_iter = float(tol), int(max_iter)
         self._history = _History.make(ca, nw, ng, int(max_iter) + 1) if history else None
-        self._solvers: dict[bool, Any] = {}
-        self._solver = self._solver_for(False)
+        self._calls: dict[bool, _Call] = {}
+        self._call_for(False)
 
-    def _solver_for(self, warm: bool) -> Any:
-        solver = self._solvers.get(warm)
-        if solver is None:
+    def _call_for(self, warm: bool) -> _Call:
+        call = self._calls.get(warm)
+        if call is None:
             opts = _ipopt_options(self._tol, self._max_iter, warm)
             if self._history is not None:
                 opts["iteration_callback"] = self._history
-            solver = self._solvers[warm] = self._ca.nlpsol(
-                self._name + ("_warm" if warm else ""), "ipopt", self._nlp, opts)
-        return solver
+            call = self._calls[warm] = _Call(self._ca, self._name + ("_warm" if warm else ""),
+                                             self._nlp, opts, self._nw, self._ng, self._np)
+        return call
 
-    def _bounds(self, box: dict[str, Any] | None = None) -> dict[str, Any]:
-        """The bounds of the call: g = 0, and the box on w (``lbx``/``ubx`` of
-        :func:`_box`) when given."""
-        bounds: dict[str, Any] = {"lbg": 0.0, "ubg": 0.0}
-        if box:
-            bounds.update(box)
-        return bounds
-
-    def _run(self, w0: np.ndarray, p: np.ndarray, lam_g0: np.ndarray | None,
-             box: dict[str, Any] | None = None
-             ) -> tuple[dict[str, Any], dict[str, Any], float]:
-        """One IPOPT solve from w0 (cold, or warm from the multipliers lam_g0) within the
-        box ``box`` (:func:`_box`; None or {}: none): (CasADi's result, its stats, wall
-        time [s])."""
-        solver = self._solver_for(lam_g0 is not None)
-        args = self._bounds(box)
-        args["x0"], args["p"] = w0, p
-        if lam_g0 is not None:
-            args["lam_g0"] = lam_g0
+    def _run(self, call: _Call) -> tuple[str, bool, int, float]:
+        """One solve of ``call`` (its inputs written by the caller): (return status,
+        success, iterations, wall time [s])."""
         if self._history is not None:
             self._history.count = 0
-        t0 = time.perf_counter()
-        res = solver(**args)
-        wall = time.perf_counter() - t0
-        return res, solver.stats(), wall
+        return call()
 
     def _recorded(self) -> np.ndarray | None:
         """The iterates' (w, λ) rows the callback recorded in the last solve (or None)."""
@@ -345,8 +380,6 @@ class IpoptHorizon(_HorizonNLP):
         p = ca.vertcat(x1, x2, dt, xn, th, cp)
         self._setup(ca, "fptmpc_ipopt", {"x": w, "f": f_cost, "g": ca.vertcat(*g), "p": p},
                     2 * n, n, tol, max_iter, history)
-        self._p = np.empty(3 + n + n_theta + 8)
-        self._w0 = np.empty(2 * n)
         self._n_theta = n_theta
 
     def solve(self, z0: np.ndarray, x1: float, x2: float, xn: np.ndarray, cp: np.ndarray,
@@ -356,22 +389,23 @@ class IpoptHorizon(_HorizonNLP):
         IPOPT's starting multipliers); cp is the engine's cost vector
         (fptmpc.engine.costs.COST_LAYOUT), th the plant's theta; lo, hi (3n,) the box in
         z's layout (IPOPT's native bounds lbx/ubx; None: none)."""
-        n = self.n
-        p = self._p
+        n, nt = self.n, self._n_theta
+        call = self._call_for(warm)
+        p = call.p
         p[0], p[1], p[2] = x1, x2, dt
         p[3:3 + n] = xn
-        p[3 + n:3 + n + self._n_theta] = th
-        p[3 + n + self._n_theta:] = cp[_CASADI_COST_INDEX]
-        w0 = self._w0
+        p[3 + n:3 + n + nt] = th
+        p[3 + n + nt:] = cp[_CASADI_COST_INDEX]
+        w0 = call.x0
         w0[0::2] = z0[0::3]
         w0[1::2] = z0[1::3]
-        res, stats, wall = self._run(w0, p, np.ascontiguousarray(z0[2::3]) if warm else None,
-                                     _box(lo, hi, n, 1))
-        w = _dense(res["x"])
-        lam = _dense(res["lam_g"])
+        if warm:
+            call.lam_g0[:] = z0[2::3]
+        call.box(lo, hi, n, 1)
+        status, success, iters, wall = self._run(call)
         z = np.empty(3 * n)
-        z[0::3], z[1::3], z[2::3] = w[0::2], w[1::2], lam
-        iters = int(stats.get("iter_count", 0))
+        w = call.x
+        z[0::3], z[1::3], z[2::3] = w[0::2], w[1::2], call.lam_g
         iterates = None
         tab = self._recorded()
         if tab is not None:
@@ -380,20 +414,11 @@ class IpoptHorizon(_HorizonNLP):
             iterates[:, 0::3] = tab[:, 0:2 * n:2]
             iterates[:, 1::3] = tab[:, 1:2 * n:2]
             iterates[:, 2::3] = tab[:, 2 * n:]
-        return IpoptResult(z=z, return_status=str(stats.get("return_status", "unknown")),
-                           success=bool(stats.get("success", False)), iterations=iters,
+        return IpoptResult(z=z, return_status=status, success=success, iterations=iters,
                            t_wall=wall, iterates=iterates)
 
 
 _BUILT: dict[tuple, IpoptHorizon] = {}
-
-
-def _box(lo: np.ndarray | None, hi: np.ndarray | None, n: int, d: int) -> dict[str, Any]:
-    """IPOPT's lbx/ubx (w = (q, u) blocks of d) from the box in z's layout; {} if None."""
-    if lo is None or hi is None:
-        return {}
-    return {"lbx": np.asarray(lo).reshape(n, 3, d)[:, :2].ravel(),
-            "ubx": np.asarray(hi).reshape(n, 3, d)[:, :2].ravel()}
 
 
 def ipopt_for(derivs: Any, n_theta: int, N: int, cost_kind: float, tol: float,
@@ -520,15 +545,18 @@ class VectorIpoptHorizon(_HorizonNLP):
         p = ca.vertcat(x1, x2, dt, xn, th, cp)
         self._setup(ca, "fptmpc_vipopt", {"x": w, "f": cost, "g": ca.vertcat(*g), "p": p},
                     2 * n * d, n * d, tol, max_iter, history)
-        self._p = np.empty(2 * d + 1 + n * d + n_theta + ncp)
         self._n_theta = n_theta
 
     def _interleave(self, w: np.ndarray, lam: np.ndarray) -> np.ndarray:
+        """z (3dn,) from w = (q, u) blocks (2dn,) and λ (dn,); rows of 2-D w and λ give
+        the rows of a 2-D z."""
         n, d = self.n, self.d
-        z = np.empty((n, 3, d))
-        wb = w.reshape(n, 2, d)
-        z[:, 0], z[:, 1], z[:, 2] = wb[:, 0], wb[:, 1], lam.reshape(n, d)
-        return z.ravel()
+        lead = w.shape[:-1]
+        z = np.empty(lead + (n, 3, d))
+        wb = w.reshape(lead + (n, 2, d))
+        z[..., 0, :], z[..., 1, :] = wb[..., 0, :], wb[..., 1, :]
+        z[..., 2, :] = lam.reshape(lead + (n, d))
+        return z.reshape(lead + (3 * n * d,))
 
     def solve(self, z0: np.ndarray, x1: np.ndarray, x2: np.ndarray, xn: np.ndarray,
               cp: np.ndarray, th: np.ndarray, dt: float, lo: np.ndarray | None = None,
@@ -537,27 +565,26 @@ class VectorIpoptHorizon(_HorizonNLP):
         IPOPT's starting multipliers); x1, x2 (d,), xn (n, d), cp the per-coordinate cost
         vector, th the plant's theta; lo, hi the box (3dn,) (None: none)."""
         n, d = self.n, self.d
-        p = self._p
+        call = self._call_for(warm)
+        p = call.p
         o = 0
         for part in (x1, x2, [dt], np.ravel(xn), th, cp):
             part = np.asarray(part, dtype=np.float64).ravel()
             p[o:o + part.size] = part
             o += part.size
         blocks = z0.reshape(n, 3, d)
-        w0 = blocks[:, :2].ravel()
-        res, stats, wall = self._run(w0, p, blocks[:, 2].ravel() if warm else None,
-                                     _box(lo, hi, n, d))
-        z = self._interleave(_dense(res["x"]), _dense(res["lam_g"]))
+        call.x0.reshape(n, 2, d)[:] = blocks[:, :2]
+        if warm:
+            call.lam_g0.reshape(n, d)[:] = blocks[:, 2]
+        call.box(lo, hi, n, d)
+        status, success, iters, wall = self._run(call)
+        z = self._interleave(call.x, call.lam_g)
         iterates = None
         tab = self._recorded()
         if tab is not None:
-            rows = tab.shape[0]
-            iterates = np.array([self._interleave(r[:2 * n * d], r[2 * n * d:]) for r in tab])
-            iterates = iterates.reshape(rows, 3 * n * d)
-        return IpoptResult(z=z, return_status=str(stats.get("return_status", "unknown")),
-                           success=bool(stats.get("success", False)),
-                           iterations=int(stats.get("iter_count", 0)), t_wall=wall,
-                           iterates=iterates)
+            iterates = self._interleave(tab[:, :2 * n * d], tab[:, 2 * n * d:])
+        return IpoptResult(z=z, return_status=status, success=success, iterations=iters,
+                           t_wall=wall, iterates=iterates)
 
 
 def vipopt_for(model: Any, N: int, cost_kind: float, tol: float, max_iter: int,

@@ -922,6 +922,16 @@ def observed_contraction(hist, its):
 
 
 @njit(cache=CACHE, nogil=True)
+def grad_norms(rows, x1, x2, xn, cp, th, dt, grad, band, out):
+    """‖∇Φ‖₂ at each row of ``rows`` (iterates in z's layout) into ``out`` (the sum of
+    squares as numpy's ``g @ g`` takes it): the ‖∇Φ‖ history of IPOPT's recorded
+    iterates, in one call.  Modified in place: grad, band, out."""
+    for k in range(rows.shape[0]):
+        evaluate(rows[k], x1, x2, xn, cp, th, dt, grad, band, False, False)
+        out[k] = math.sqrt(np.dot(grad, grad))
+
+
+@njit(cache=CACHE, nogil=True)
 def newton_map_radius(band, W, v, w, c, steps):
     """Spectral radius of M = I + c·K⁻¹J (W: the LDLᵀ factor of K) by ``steps`` power
     steps, (‖M^k v‖/‖v‖)^(1/k).  Modified in place: v, w."""

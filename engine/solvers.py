@@ -45,6 +45,7 @@ from fptmpc.engine.config import (
 from fptmpc.engine.fields import Choice, ConfigError, Flag, Integer, Real, declared_fields
 from fptmpc.engine.horizon import BANDWIDTH, HorizonProblem, bandwidth
 from fptmpc.engine.linalg import band_ldlt
+from fptmpc.engine.loop_common import finite_all
 from fptmpc.engine.phi import PHI_KINDS, phi_fixed_point
 from fptmpc.engine.status import (  # the codes' one home; re-exported here
     STATUS_CONVERGED,
@@ -322,6 +323,7 @@ class HorizonSolver:
         self._u_ini = o["u_ini"]
         self._tol = float(o.get("tol") or 0.0)
         self._ipopt = None
+        self._pivots = np.zeros(3)  # ipopt: J's pivot signs at the answer
         if method == "ipopt" and prob.d > 1:
             from fptmpc.engine.ipopt import vipopt_for
 
@@ -444,45 +446,44 @@ class HorizonSolver:
                                time_s=elapsed, inertia=inertia, is_minimum=is_min, **extra)
 
     def _solve_ipopt(self, z: np.ndarray, warm: bool = False) -> HorizonSolution:
-        """IPOPT from z (``warm``: also from its λ).  ‖∇Φ‖ at every recorded iterate; without
-        the history (option ``history`` off) at the start and the answer only, NaN between
-        (the iteration count is IPOPT's)."""
+        """IPOPT from z (``warm``: also from its λ).  ‖∇Φ‖ at every recorded iterate (one
+        kernel call after the solve); without the history (option ``history`` off) at the
+        start and the answer only, NaN between (the iteration count is IPOPT's)."""
         prob = self.prob
+        k = prob._k
+        x1, x2, xn, cp, th, dt = prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th, prob.dt
         t0 = time.perf_counter()
         if prob.has_bounds:
-            res = self._ipopt.solve(z, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th,
-                                    prob.dt, prob.lo, prob.hi, warm=warm)
+            res = self._ipopt.solve(z, x1, x2, xn, cp, th, dt, prob.lo, prob.hi, warm=warm)
             # IPOPT may end a hair outside its bounds: the returned plan is clipped in
             res.z = clip_to_box(res.z, prob.lo, prob.hi)
         else:
-            res = self._ipopt.solve(z, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th,
-                                    prob.dt, warm=warm)
+            res = self._ipopt.solve(z, x1, x2, xn, cp, th, dt, warm=warm)
         elapsed = time.perf_counter() - t0
         grad, band = prob.grad_buf, prob.band_buf
         if res.iterates is None:  # no callback ran: the start; the answer follows below
-            rows = z[None, :]
             hist = np.full(res.iterations + 1, np.nan)
+            k.grad_norms(z[None, :], x1, x2, xn, cp, th, dt, grad, band, hist)
         else:
             rows = res.iterates if res.iterates.shape[0] else res.z[None, :]
             hist = np.empty(rows.shape[0])
-        for k in range(rows.shape[0]):
-            prob._k.evaluate(np.ascontiguousarray(rows[k]), prob.x1, prob.x2, prob.x_nominal,
-                             prob._cp, prob._th, prob.dt, grad, band, False, False)
-            hist[k] = float(np.sqrt(grad @ grad))
+            k.grad_norms(rows, x1, x2, xn, cp, th, dt, grad, band, hist)
         # the last recorded iterate is IPOPT's answer; its multipliers are the returned ones
-        prob._k.evaluate(res.z, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th,
-                         prob.dt, grad, band, True, False)
-        hist[-1] = float(np.sqrt(grad @ grad))
-        its = hist.shape[0] - 1
+        finite = bool(finite_all(res.z))
         inertia = None
+        if finite:  # ∇Φ, J and J's pivot signs at the answer, in one call
+            pivots = self._pivots
+            k.final_inertia(res.z, x1, x2, xn, cp, th, dt, grad, band,
+                            self._wb[sk.B_FACTOR], pivots)
+        else:
+            k.evaluate(res.z, x1, x2, xn, cp, th, dt, grad, band, True, False)
+        hist[-1] = math.sqrt(grad @ grad)
+        its = hist.shape[0] - 1
         detail = res.return_status
-        if not np.all(np.isfinite(res.z)) or not math.isfinite(hist[-1]):
+        if not finite or not math.isfinite(hist[-1]):
             status = STATUS_NONFINITE
         else:
-            W = self._wb[sk.B_FACTOR]
-            ldlt = band_ldlt if prob.d == 1 else prob._k.band_ldlt
-            a, b, c = ldlt(band, 0.0, 0.0, W, 1e-13 * max(float(np.abs(band).max()), 1.0))
-            inertia = (int(a), int(b), int(c))
+            inertia = (int(pivots[0]), int(pivots[1]), int(pivots[2]))
             n_lam = prob.n * prob.d
             if res.return_status == "Maximum_Iterations_Exceeded":
                 status = STATUS_MAX_ITER
@@ -499,9 +500,8 @@ class HorizonSolver:
                           f"{self._tol:g}")
             else:
                 status = STATUS_CONVERGED
-        return self._result(res.z, hist, status, its, elapsed, inertia,
-                            detail=detail,
-                            contraction_observed=float(prob._k.observed_contraction(hist, its)))
+        return self._result(res.z, hist, status, its, elapsed, inertia, detail=detail,
+                            contraction_observed=float(k.observed_contraction(hist, its)))
 
 
 def solve_horizon(prob: HorizonProblem, method: str = "fpt", *, z0: np.ndarray | None = None,
