@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 
 from fptmpc import engine
+from fptmpc.engine.bounds import active_bounds
 from fptmpc.engine.config import config_replace, config_to_flat
+from fptmpc.engine.status import SolverStatus
 from fptmpc.store.inputs import scenario_id
 
 pytest.importorskip("casadi")
@@ -38,11 +40,11 @@ def test_the_ipopt_loop_gives_the_plans_it_gave_before(history):
     assert res.arrays["solver_iterations"].astype(int).tolist() == PINNED["solver_iterations"]
 
 
-def _prob():
+def _prob(**bounds):
     gen = engine.Duffing(m=0.9, k=90.0, l=0.4, b=0.7)
     return engine.HorizonProblem(model=gen, cost=engine.TamedPowerCost(A_x=0.1, alpha_x=6.0),
                                  dt=0.05, x_init=(0.01, 0.02),
-                                 x_nominal=0.4 * np.sin(0.25 * np.arange(3, 7)))
+                                 x_nominal=0.4 * np.sin(0.25 * np.arange(3, 7)), **bounds)
 
 
 def test_without_history_ipopt_runs_no_callback_and_keeps_start_and_answer():
@@ -94,3 +96,50 @@ def test_the_new_fields_keep_every_scenario_id_at_their_defaults():
 def test_ipopt_options_belong_to_ipopt_only():
     with pytest.raises(ValueError, match="history: not an option of method 'fpt'"):
         engine.HorizonSolver(_prob(), "fpt", history=False)
+
+
+def _kkt(prob, z, tol_active=1e-6):
+    """(stationarity on the free entries, worst wrong-signed ∇Φ_i at an active bound, ‖g‖∞)
+    from ∇Φ(z) computed by the problem: at a KKT point of the bounded NLP ∇Φ = v_L − v_U,
+    v ≥ 0, v = 0 off the active set."""
+    g = prob.gradient(z)
+    act = active_bounds(z, prob.lo, prob.hi, tol_active)
+    stat = float(np.abs(g[act == 0]).max())
+    wrong = max(float(np.max(-g[act == -1], initial=0.0)),
+                float(np.max(g[act == 1], initial=0.0)))
+    return stat, wrong, float(np.abs(prob.constraints(z)).max()), act
+
+
+def test_warm_multipliers_with_a_box_start_from_the_bounded_answer():
+    """solver.ipopt_warm_multipliers with bounds.u_min/u_max (docs/bounds.md): IPOPT started
+    from a bounded answer's (x, u, λ) stays at it, inside the box, at a KKT point."""
+    prob = _prob(u_min=0.8, u_max=10.0)  # the unbounded plan has u_1 = 27.2
+    cold = engine.HorizonSolver(prob, "ipopt", tol=1e-10).solve()
+    assert cold.converged, cold.detail
+    warm = engine.HorizonSolver(prob, "ipopt", tol=1e-10, warm_multipliers=True)
+    again = warm.solve(z0=cold.z)
+    assert again.converged, again.detail
+    for sol in (cold, again):
+        assert np.all(sol.z >= prob.lo) and np.all(sol.z <= prob.hi)
+        stat, wrong, gmax, act = _kkt(prob, sol.z)
+        assert stat < 1e-8 and wrong < 1e-8 and gmax < 1e-12, (stat, wrong, gmax)
+        assert act[1] == 1 and np.all(act[4::3] == 0)  # u_1 = u_max, the rest free
+    np.testing.assert_allclose(again.z[0::3], cold.z[0::3], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(again.z[1::3], cold.z[1::3], rtol=0, atol=1e-7)
+
+
+@pytest.mark.slow
+def test_a_bounded_scenario_with_warm_multipliers_plans_as_the_cold_one():
+    box = {"solver.warm_start": True, "bounds.u_min": 1.0, "bounds.u_max": 3.0,
+           "solver.ipopt_history": False}
+    cold = engine.run_scenario(_cfg(**box))
+    warm = engine.run_scenario(_cfg(**box, **{"solver.ipopt_warm_multipliers": True}))
+    assert cold.status == warm.status == "ok", (cold.reason, warm.reason)
+    for res in (cold, warm):
+        u = res.arrays["u_plan"]
+        assert np.all(u >= 1.0) and np.all(u <= 3.0)
+        assert np.sum(np.isclose(u, 1.0) | np.isclose(u, 3.0)) >= 10  # the box binds
+        assert np.all(res.arrays["solver_status"] == SolverStatus.CONVERGED)
+        assert np.nanmax(res.arrays["constraint_residual"]) < 1e-12
+    np.testing.assert_allclose(warm.arrays["x_plan"], cold.arrays["x_plan"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(warm.arrays["u_plan"], cold.arrays["u_plan"], rtol=0, atol=1e-8)
