@@ -46,7 +46,7 @@ from fptmpc.engine.config import (
 from fptmpc.engine.costs import cost_from_config
 from fptmpc.engine.kernels import loop_kernels
 from fptmpc.engine.linalg import norm2
-from fptmpc.engine.loop_common import N_METRICS, LoopScalars, record_plan
+from fptmpc.engine.loop_common import N_METRICS, LoopScalars, finite_all, record_plan
 from fptmpc.engine.loop_common import plan_within as _within
 from fptmpc.engine.loop_noise import EXT_STATE_SIZE
 from fptmpc.engine.models import model_from_config
@@ -391,7 +391,7 @@ class EnginePlanner:
              z0: np.ndarray | None) -> PlanOutput:
         t0 = time.perf_counter()
         sol = self.solver.solve(x_init=(x1, x2), x_nominal=x_nominal, z0=z0)
-        finite = bool(np.all(np.isfinite(sol.z)))
+        finite = bool(finite_all(sol.z))
         g = self.prob.constraints(sol.z) if finite else np.full(1, np.nan)
         t1 = time.perf_counter()
         eig = None
@@ -456,7 +456,7 @@ def simulate(cfg: ScenarioConfig, planner: Planner | None = None,
         if out.status == STATUS_NONFINITE:
             code, where = LoopStatus.SOLVER_NONFINITE, h
             break
-        if not (_within(plan_x, bound) and np.all(np.isfinite(out.u))):
+        if not (_within(plan_x, bound) and finite_all(out.u)):
             code, where = LoopStatus.PLAN_DIVERGED, h
             break
         tc = time.perf_counter()
@@ -499,7 +499,9 @@ def scenario_metrics(arrays: dict[str, np.ndarray], wall_time_s: float) -> dict[
     ok = ~(np.isnan(xr) | np.isnan(xo))
     d_rn, d_on, d_ro = (xr - xn)[ok], (xo - xn)[ok], (xr - xo)[ok]
     gn = arrays["grad_norm"]
-    final = np.array([row[~np.isnan(row)][-1] for row in gn if np.any(~np.isnan(row))])
+    seen = ~np.isnan(gn)  # the last non-NaN entry of each row that has one
+    rows = np.flatnonzero(seen.any(axis=1))
+    final = gn[rows, gn.shape[1] - 1 - np.argmax(seen[rows, ::-1], axis=1)]
     final = final[np.isfinite(final)]
     gres = arrays["constraint_residual"]
     gres = gres[np.isfinite(gres)]

@@ -21,6 +21,7 @@ never a runtime argument.
 
 from __future__ import annotations
 
+import math
 import numbers
 from collections.abc import Sequence
 from typing import Any
@@ -32,6 +33,7 @@ from fptmpc.engine.costs import _Cost
 from fptmpc.engine.horizon_kernels import BANDWIDTH
 from fptmpc.engine.kernels import plan_kernels, vplan_kernels
 from fptmpc.engine.linalg import band_to_dense
+from fptmpc.engine.loop_common import finite_all
 from fptmpc.engine.models import Plant
 
 __all__ = ["HorizonProblem", "VectorHorizonProblem", "BANDWIDTH", "bandwidth"]
@@ -68,6 +70,12 @@ def _real_array(name: str, value: Any) -> np.ndarray:
 
 
 def _as_finite_array(name: str, value, length: int | None = None) -> np.ndarray:
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.ndim == 1 \
+            and (length is None or value.shape[0] == length):  # the loops' case: no copy
+        arr = np.ascontiguousarray(value)
+        if not finite_all(arr):
+            raise ValueError(f"{name}: all values must be finite")
+        return arr
     arr = _real_array(name, value)
     if arr.ndim != 1:
         raise ValueError(f"{name}: expected a 1-D sequence, got shape {arr.shape}")
@@ -160,7 +168,13 @@ class HorizonProblem:
     # -- boundary data ------------------------------------------------------
     def set_boundary(self, x_init: Sequence[float], x_nominal: Sequence[float]) -> None:
         """Re-target the problem in place: new (x_1, x_2) and nominal (length N − 2)."""
-        xi = _as_finite_array("x_init", x_init, 2)
+        if type(x_init) is tuple and len(x_init) == 2 and type(x_init[0]) is float \
+                and type(x_init[1]) is float:  # the loops' case, checked without numpy
+            if not (math.isfinite(x_init[0]) and math.isfinite(x_init[1])):
+                raise ValueError("x_init: all values must be finite")
+            xi = x_init
+        else:
+            xi = _as_finite_array("x_init", x_init, 2)
         xn = _as_finite_array("x_nominal", x_nominal, self.n)
         self.x1, self.x2 = float(xi[0]), float(xi[1])
         self.x_nominal[:] = xn

@@ -429,7 +429,7 @@ class HorizonSolver:
             is_min = False
         zc = z.copy()
         objective = math.nan
-        if np.all(np.isfinite(zc)):
+        if finite_all(zc):
             objective = float(prob._k.objective(zc, prob.x1, prob.x2, prob.x_nominal, prob._cp,
                                                 prob._th, prob.dt)[0])
         if prob.d > 1:
