@@ -1,14 +1,16 @@
 """IPOPT in the loop against a plain CasADi/IPOPT ``nlpsol`` call on the same NLP, and
 IPOPT on random two-link-arm horizons against newton (issue 23 item 4, issue 20).
 
-    python benchmarks/bench_ipopt_loop.py [--T 2.0] [--rounds 3] [--arm 25]
+    python benchmarks/bench_ipopt_loop.py [--T 2.0] [--rounds 9] [--arm 25]
 
 Part 1: the paper's N = 6 scenario fast-loose-sharp with ``solver.method = "ipopt"`` for T
 seconds, run by ``run_scenario`` (the whole loop: planning, tracking, recording) with the
-‖∇Φ‖ history on (default, a Python callback per IPOPT iterate) and off; then, on the same
+‖∇Φ‖ history on (default: an iteration callback per IPOPT iterate) and off; and, on the same
 horizons (the realized starts x_1, x_2 and nominals the loop planned from), one plain
-``nlpsol`` call each, built directly in CasADi with the same NLP and options and called
-with prepared arguments.  Per-horizon milliseconds, rounds alternated in one process.
+``nlpsol`` call each (:func:`plain_calls`: built in CasADi from the same symbolic NLP with the
+options a user sets for it, called as ``solver(x0=w0, p=p, lbg=0, ubg=0)`` with arguments
+prepared beforehand, results not read).  The three alternate in one process, each taking each
+place in turn; per-horizon medians of wall and CPU (process) time.
 
 Part 2: ``--arm`` random arm horizons (N 5-11), IPOPT (history off) and newton per horizon.
 """

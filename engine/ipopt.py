@@ -15,8 +15,13 @@ N = 1000 horizon: restoration failed after 27 s, against 15 iterations and 0.08 
 A solver is built once per process for each (plant function, number of plant parameters,
 N, cost kind, IPOPT tolerance and budget, history on/off) and reused for every horizon:
 the boundary values, the nominal, Δt, the plant parameters and the cost parameters are
-NLP parameters, not constants.  CasADi is an optional extra; without it every entry
-point raises :class:`IpoptUnavailable` whose message says ``pip install 'fptmpc[ipopt]'``.
+NLP parameters, not constants.  A solve writes its inputs into numpy arrays bound once to
+the solver's CasADi FunctionBuffer and reads x and λ from two more (:class:`_Call`): no CasADi
+matrix is made per horizon; only IPOPT's return status and iteration count come from its stats.
+With the history on, the iteration callback copies each iterate's bytes into a table and
+fptmpc.engine.solvers computes ‖∇Φ‖ of all rows in one kernel call after the solve.
+CasADi is an optional extra; without it every entry point raises :class:`IpoptUnavailable`
+whose message says ``pip install 'fptmpc[ipopt]'``.
 """
 
 from __future__ import annotations
