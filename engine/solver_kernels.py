@@ -922,13 +922,32 @@ def observed_contraction(hist, its):
 
 
 @njit(cache=CACHE, nogil=True)
-def grad_norms(rows, x1, x2, xn, cp, th, dt, grad, band, out):
-    """‖∇Φ‖₂ at each row of ``rows`` (iterates in z's layout) into ``out`` (the sum of
-    squares as numpy's ``g @ g`` takes it): the ‖∇Φ‖ history of IPOPT's recorded
-    iterates, in one call.  Modified in place: grad, band, out."""
+def ipopt_answer(rows, z, x1, x2, xn, cp, th, dt, grad, band, W, hist, out):
+    """What the engine computes at IPOPT's answer z, in one call: ‖∇Φ‖₂ at each row of
+    ``rows`` (iterates in z's layout: the start, or every recorded iterate) into
+    hist[:len(rows)] and at z into hist[-1] (sums of squares as numpy's ``g @ g`` takes
+    them); out = (z finite, n_pos, n_neg, n_small of J at z (if z and its ‖∇Φ‖ are
+    finite), the cost at z (if z is finite), the observed contraction of hist).
+    Modified in place: grad, band, W, hist, out."""
     for k in range(rows.shape[0]):
         evaluate(rows[k], x1, x2, xn, cp, th, dt, grad, band, False, False)
-        out[k] = math.sqrt(np.dot(grad, grad))
+        hist[k] = math.sqrt(np.dot(grad, grad))
+    its = hist.shape[0] - 1
+    evaluate(z, x1, x2, xn, cp, th, dt, grad, band, True, False)
+    hist[its] = math.sqrt(np.dot(grad, grad))
+    finite = True
+    for i in range(z.shape[0]):
+        if not math.isfinite(z[i]):
+            finite = False
+            break
+    out[0] = 1.0 if finite else 0.0
+    out[1] = out[2] = out[3] = out[4] = np.nan
+    if finite and math.isfinite(hist[its]):
+        a, b, c0 = band_ldlt(band, 0.0, 0.0, W, 1e-13 * max(band_scale(band), 1.0))
+        out[1], out[2], out[3] = a, b, c0
+    if finite:
+        out[4] = objective(z, x1, x2, xn, cp, th, dt)[0]
+    out[5] = observed_contraction(hist, its)
 
 
 @njit(cache=CACHE, nogil=True)

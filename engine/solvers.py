@@ -323,7 +323,7 @@ class HorizonSolver:
         self._u_ini = o["u_ini"]
         self._tol = float(o.get("tol") or 0.0)
         self._ipopt = None
-        self._pivots = np.zeros(3)  # ipopt: J's pivot signs at the answer
+        self._answer = np.zeros(6)  # ipopt: what solver_kernels.ipopt_answer computes
         if method == "ipopt" and prob.d > 1:
             from fptmpc.engine.ipopt import vipopt_for
 
@@ -428,10 +428,12 @@ class HorizonSolver:
         elif status == STATUS_NOT_MINIMUM:
             is_min = False
         zc = z.copy()
-        objective = math.nan
-        if finite_all(zc):
-            objective = float(prob._k.objective(zc, prob.x1, prob.x2, prob.x_nominal, prob._cp,
-                                                prob._th, prob.dt)[0])
+        objective = extra.pop("objective", None)  # given: computed with the answer
+        if objective is None:
+            objective = math.nan
+            if finite_all(zc):
+                objective = float(prob._k.objective(zc, prob.x1, prob.x2, prob.x_nominal,
+                                                    prob._cp, prob._th, prob.dt)[0])
         if prob.d > 1:
             blocks = zc.reshape(prob.n, 3, prob.d)
             x, u, lam = blocks[:, 0].copy(), blocks[:, 1].copy(), blocks[:, 2].copy()
@@ -460,30 +462,22 @@ class HorizonSolver:
         else:
             res = self._ipopt.solve(z, x1, x2, xn, cp, th, dt, warm=warm)
         elapsed = time.perf_counter() - t0
-        grad, band = prob.grad_buf, prob.band_buf
-        if res.iterates is None:  # no callback ran: the start; the answer follows below
-            hist = np.full(res.iterations + 1, np.nan)
-            k.grad_norms(z[None, :], x1, x2, xn, cp, th, dt, grad, band, hist)
-        else:
+        if res.iterates is None:  # no callback ran: the start and the answer only
+            rows, hist = z[None, :], np.full(res.iterations + 1, np.nan)
+        else:  # the last recorded iterate is IPOPT's answer (its λ: the returned ones)
             rows = res.iterates if res.iterates.shape[0] else res.z[None, :]
             hist = np.empty(rows.shape[0])
-            k.grad_norms(rows, x1, x2, xn, cp, th, dt, grad, band, hist)
-        # the last recorded iterate is IPOPT's answer; its multipliers are the returned ones
-        finite = bool(finite_all(res.z))
+        out = self._answer
+        k.ipopt_answer(rows, res.z, x1, x2, xn, cp, th, dt, prob.grad_buf, prob.band_buf,
+                       self._wb[sk.B_FACTOR], hist, out)
+        finite = out[0] == 1.0
         inertia = None
-        if finite:  # ∇Φ, J and J's pivot signs at the answer, in one call
-            pivots = self._pivots
-            k.final_inertia(res.z, x1, x2, xn, cp, th, dt, grad, band,
-                            self._wb[sk.B_FACTOR], pivots)
-        else:
-            k.evaluate(res.z, x1, x2, xn, cp, th, dt, grad, band, True, False)
-        hist[-1] = math.sqrt(grad @ grad)
         its = hist.shape[0] - 1
         detail = res.return_status
         if not finite or not math.isfinite(hist[-1]):
             status = STATUS_NONFINITE
         else:
-            inertia = (int(pivots[0]), int(pivots[1]), int(pivots[2]))
+            inertia = (int(out[1]), int(out[2]), int(out[3]))
             n_lam = prob.n * prob.d
             if res.return_status == "Maximum_Iterations_Exceeded":
                 status = STATUS_MAX_ITER
@@ -501,7 +495,7 @@ class HorizonSolver:
             else:
                 status = STATUS_CONVERGED
         return self._result(res.z, hist, status, its, elapsed, inertia, detail=detail,
-                            contraction_observed=float(k.observed_contraction(hist, its)))
+                            objective=float(out[4]), contraction_observed=float(out[5]))
 
 
 def solve_horizon(prob: HorizonProblem, method: str = "fpt", *, z0: np.ndarray | None = None,
