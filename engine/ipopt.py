@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import threading
 import time
 import warnings
 from dataclasses import dataclass
@@ -324,6 +325,9 @@ class _HorizonNLP:
         self._history = _History.make(ca, nw, ng, int(max_iter) + 1) if history else None
         self._calls: dict[bool, _Call] = {}
         self._call_for(False)
+        # one solve at a time: a solve's inputs, IPOPT's memory and the history table are
+        # shared by every caller of this process's solver
+        self._lock = threading.Lock()
 
     def _call_for(self, warm: bool) -> _Call:
         call = self._calls.get(warm)
@@ -394,6 +398,12 @@ class IpoptHorizon(_HorizonNLP):
         IPOPT's starting multipliers); cp is the engine's cost vector
         (fptmpc.engine.costs.COST_LAYOUT), th the plant's theta; lo, hi (3n,) the box in
         z's layout (IPOPT's native bounds lbx/ubx; None: none)."""
+        with self._lock:
+            return self._solve(z0, x1, x2, xn, cp, th, dt, lo, hi, warm)
+
+    def _solve(self, z0: np.ndarray, x1: float, x2: float, xn: np.ndarray, cp: np.ndarray,
+               th: np.ndarray, dt: float, lo: np.ndarray | None, hi: np.ndarray | None,
+               warm: bool) -> IpoptResult:
         n, nt = self.n, self._n_theta
         call = self._call_for(warm)
         p = call.p
@@ -569,6 +579,12 @@ class VectorIpoptHorizon(_HorizonNLP):
         """Solve from the (q, u) of the interleaved z0 (3dn,) (``warm``: and from its λ as
         IPOPT's starting multipliers); x1, x2 (d,), xn (n, d), cp the per-coordinate cost
         vector, th the plant's theta; lo, hi the box (3dn,) (None: none)."""
+        with self._lock:
+            return self._solve(z0, x1, x2, xn, cp, th, dt, lo, hi, warm)
+
+    def _solve(self, z0: np.ndarray, x1: np.ndarray, x2: np.ndarray, xn: np.ndarray,
+               cp: np.ndarray, th: np.ndarray, dt: float, lo: np.ndarray | None,
+               hi: np.ndarray | None, warm: bool) -> IpoptResult:
         n, d = self.n, self.d
         call = self._call_for(warm)
         p = call.p
