@@ -45,6 +45,7 @@ from fptmpc.engine.config import (
 from fptmpc.engine.fields import Choice, ConfigError, Flag, Integer, Real, declared_fields
 from fptmpc.engine.horizon import BANDWIDTH, HorizonProblem, bandwidth
 from fptmpc.engine.linalg import band_ldlt
+from fptmpc.engine.loop_common import finite_all
 from fptmpc.engine.phi import PHI_KINDS, phi_fixed_point
 from fptmpc.engine.status import (  # the codes' one home; re-exported here
     STATUS_CONVERGED,
@@ -322,6 +323,7 @@ class HorizonSolver:
         self._u_ini = o["u_ini"]
         self._tol = float(o.get("tol") or 0.0)
         self._ipopt = None
+        self._answer = np.zeros(6)  # ipopt: what solver_kernels.ipopt_answer computes
         if method == "ipopt" and prob.d > 1:
             from fptmpc.engine.ipopt import vipopt_for
 
@@ -426,10 +428,12 @@ class HorizonSolver:
         elif status == STATUS_NOT_MINIMUM:
             is_min = False
         zc = z.copy()
-        objective = math.nan
-        if np.all(np.isfinite(zc)):
-            objective = float(prob._k.objective(zc, prob.x1, prob.x2, prob.x_nominal, prob._cp,
-                                                prob._th, prob.dt)[0])
+        objective = extra.pop("objective", None)  # given: computed with the answer
+        if objective is None:
+            objective = math.nan
+            if finite_all(zc):
+                objective = float(prob._k.objective(zc, prob.x1, prob.x2, prob.x_nominal,
+                                                    prob._cp, prob._th, prob.dt)[0])
         if prob.d > 1:
             blocks = zc.reshape(prob.n, 3, prob.d)
             x, u, lam = blocks[:, 0].copy(), blocks[:, 1].copy(), blocks[:, 2].copy()
@@ -444,45 +448,36 @@ class HorizonSolver:
                                time_s=elapsed, inertia=inertia, is_minimum=is_min, **extra)
 
     def _solve_ipopt(self, z: np.ndarray, warm: bool = False) -> HorizonSolution:
-        """IPOPT from z (``warm``: also from its λ).  ‖∇Φ‖ at every recorded iterate; without
-        the history (option ``history`` off) at the start and the answer only, NaN between
-        (the iteration count is IPOPT's)."""
+        """IPOPT from z (``warm``: also from its λ).  ‖∇Φ‖ at every recorded iterate (one
+        kernel call after the solve); without the history (option ``history`` off) at the
+        start and the answer only, NaN between (the iteration count is IPOPT's)."""
         prob = self.prob
+        k = prob._k
+        x1, x2, xn, cp, th, dt = prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th, prob.dt
         t0 = time.perf_counter()
         if prob.has_bounds:
-            res = self._ipopt.solve(z, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th,
-                                    prob.dt, prob.lo, prob.hi, warm=warm)
+            res = self._ipopt.solve(z, x1, x2, xn, cp, th, dt, prob.lo, prob.hi, warm=warm)
             # IPOPT may end a hair outside its bounds: the returned plan is clipped in
             res.z = clip_to_box(res.z, prob.lo, prob.hi)
         else:
-            res = self._ipopt.solve(z, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th,
-                                    prob.dt, warm=warm)
+            res = self._ipopt.solve(z, x1, x2, xn, cp, th, dt, warm=warm)
         elapsed = time.perf_counter() - t0
-        grad, band = prob.grad_buf, prob.band_buf
-        if res.iterates is None:  # no callback ran: the start; the answer follows below
-            rows = z[None, :]
-            hist = np.full(res.iterations + 1, np.nan)
-        else:
+        if res.iterates is None:  # no callback ran: the start and the answer only
+            rows, hist = z[None, :], np.full(res.iterations + 1, np.nan)
+        else:  # the last recorded iterate is IPOPT's answer (its λ: the returned ones)
             rows = res.iterates if res.iterates.shape[0] else res.z[None, :]
             hist = np.empty(rows.shape[0])
-        for k in range(rows.shape[0]):
-            prob._k.evaluate(np.ascontiguousarray(rows[k]), prob.x1, prob.x2, prob.x_nominal,
-                             prob._cp, prob._th, prob.dt, grad, band, False, False)
-            hist[k] = float(np.sqrt(grad @ grad))
-        # the last recorded iterate is IPOPT's answer; its multipliers are the returned ones
-        prob._k.evaluate(res.z, prob.x1, prob.x2, prob.x_nominal, prob._cp, prob._th,
-                         prob.dt, grad, band, True, False)
-        hist[-1] = float(np.sqrt(grad @ grad))
-        its = hist.shape[0] - 1
+        out = self._answer
+        k.ipopt_answer(rows, res.z, x1, x2, xn, cp, th, dt, prob.grad_buf, prob.band_buf,
+                       self._wb[sk.B_FACTOR], hist, out)
+        finite = out[0] == 1.0
         inertia = None
+        its = hist.shape[0] - 1
         detail = res.return_status
-        if not np.all(np.isfinite(res.z)) or not math.isfinite(hist[-1]):
+        if not finite or not math.isfinite(hist[-1]):
             status = STATUS_NONFINITE
         else:
-            W = self._wb[sk.B_FACTOR]
-            ldlt = band_ldlt if prob.d == 1 else prob._k.band_ldlt
-            a, b, c = ldlt(band, 0.0, 0.0, W, 1e-13 * max(float(np.abs(band).max()), 1.0))
-            inertia = (int(a), int(b), int(c))
+            inertia = (int(out[1]), int(out[2]), int(out[3]))
             n_lam = prob.n * prob.d
             if res.return_status == "Maximum_Iterations_Exceeded":
                 status = STATUS_MAX_ITER
@@ -499,9 +494,8 @@ class HorizonSolver:
                           f"{self._tol:g}")
             else:
                 status = STATUS_CONVERGED
-        return self._result(res.z, hist, status, its, elapsed, inertia,
-                            detail=detail,
-                            contraction_observed=float(prob._k.observed_contraction(hist, its)))
+        return self._result(res.z, hist, status, its, elapsed, inertia, detail=detail,
+                            objective=float(out[4]), contraction_observed=float(out[5]))
 
 
 def solve_horizon(prob: HorizonProblem, method: str = "fpt", *, z0: np.ndarray | None = None,
