@@ -382,6 +382,40 @@ def band_to_dense_into(band, out):
             out[c, c + d] = band[d, c]
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _before(a, b):
+    # a sorts before b: ascending, NaN last (numpy's order)
+    return a < b or (math.isnan(b) and not math.isnan(a))
+
+
+@njit(cache=True, nogil=True)
+def sort_ascending(a):
+    """Sort the 1-d float array ``a`` in place, ascending with NaN last: the result of
+    ``a.sort()`` (for arrays without both −0 and +0), by heapsort, which compiles in a
+    fraction of the time numba's quicksort takes.  Modified in place: a."""
+    n = a.shape[0]
+    for start in range(n // 2 - 1, -1, -1):
+        _sift_down(a, start, n)
+    for end in range(n - 1, 0, -1):
+        a[0], a[end] = a[end], a[0]
+        _sift_down(a, 0, end)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _sift_down(a, root, end):
+    # restore the max-heap below ``root`` in a[:end]
+    while True:
+        child = 2 * root + 1
+        if child >= end:
+            return
+        if child + 1 < end and _before(a[child], a[child + 1]):
+            child += 1
+        if not _before(a[root], a[child]):
+            return
+        a[root], a[child] = a[child], a[root]
+        root = child
+
+
 @njit(cache=True, nogil=True)
 def dense_eigvalsh(J):
     """Eigenvalues of the symmetric matrix J, ascending (LAPACK syevd through numba, the
@@ -397,6 +431,6 @@ def jtj_eigenvalues_of_band(band, dense, out):
     ev = dense_eigvalsh(dense)
     for i in range(ev.shape[0]):
         ev[i] = ev[i] * ev[i]
-    ev.sort()
+    sort_ascending(ev)
     for i in range(ev.shape[0]):
         out[i] = ev[i]

@@ -12,6 +12,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from fptmpc.engine.linalg import sort_ascending
+
 __all__ = ["shift_iterate_into", "finite_all", "loop_metrics", "N_METRICS", "LoopScalars"]
 
 
@@ -109,8 +111,12 @@ def loop_metrics(xr, xo, xn, force, force_req, grad_norm, g_res, out):
         if math.isfinite(last):
             final[nf] = last
             nf += 1
-    out[8] = np.median(final[:nf]) if nf else np.nan
-    out[9] = np.max(final[:nf]) if nf else np.nan
+    # np.median and np.max of final[:nf] (finite values), by the sort of
+    # fptmpc.engine.linalg: the same numbers, and a smaller kernel to compile
+    sort_ascending(final[:nf])
+    half = nf >> 1
+    out[8] = (final[half] if nf & 1 else (final[half - 1] + final[half]) / 2) if nf else np.nan
+    out[9] = final[nf - 1] if nf else np.nan
     gm = -1.0
     for h in range(g_res.shape[0]):
         if math.isfinite(g_res[h]):

@@ -61,6 +61,8 @@ from fptmpc.engine.solver_kernels import (
     N_WORK,
     O_MEMORY,
     O_U_INI,
+    OFF,
+    ON,
 )
 from fptmpc.engine.status import (
     LOOP_OK,
@@ -76,7 +78,7 @@ from fptmpc.engine.status import (
 from fptmpc.engine.models import _duffing_derivs as approx_derivs
 from fptmpc.engine.models import _duffing_derivs as exact_derivs
 from fptmpc.engine.models import _duffing_derivs as gen_derivs
-from fptmpc.engine.solver_kernels import constraints, evaluate, solve, solve_box
+from fptmpc.engine.solver_kernels import constraints, evaluate, solve, solve_box  # noqa: F401
 
 CACHE = True
 # <<< plant binding
@@ -302,7 +304,7 @@ def jtj_spectrum_into(z, x1, x2, xn, cp, g_th, dt_h, grad, band, dense, out):
     for d in range(band.shape[0]):
         for c in range(band.shape[1]):
             band[d, c] = 0.0
-    evaluate(z, x1, x2, xn, cp, g_th, dt_h, grad, band, True, False)
+    evaluate(z, x1, x2, xn, cp, g_th, dt_h, grad, band, ON, OFF)
     jtj_eigenvalues_of_band(band, dense, out)
 
 
@@ -378,7 +380,7 @@ def _loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, info, sig)
     state[0], state[1], state[2], state[3] = q0, v0, 0.0, 0.0
     xq[0], vq[0] = q0, v0
     u_ini = sopts[O_U_INI]
-    boxed = False
+    boxed = OFF  # typed bool from the start: a literal False would compile solve_box once more
     lo = np.empty(n3)
     hi = np.empty(n3)
     for k in range(n):
@@ -412,12 +414,10 @@ def _loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, info, sig)
                 z[3 * k] = xn[k]
                 z[3 * k + 1] = u_ini
                 z[3 * k + 2] = 0.0
-        if boxed:  # the planner's bounds (docs/bounds.md); never entered without them
-            status, its = solve_box(method, z, x1, x2, xn, cp, g_th, dt_h, sopts, hist, ws,
-                                    wb, wm, sinfo, lo, hi, boxed, mult)
-        else:
-            status, its = solve(method, z, x1, x2, xn, cp, g_th, dt_h, sopts, hist, ws, wb,
-                                wm, sinfo)
+        # the planner's bounds (docs/bounds.md) when ``boxed``; without them solve_box is
+        # solve (one compiled entry point for both)
+        status, its = solve_box(method, z, x1, x2, xn, cp, g_th, dt_h, sopts, hist, ws, wb,
+                                wm, sinfo, lo, hi, boxed, mult)
         plan_x[0] = x1
         plan_x[1] = x2
         for k in range(n):

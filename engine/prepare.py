@@ -180,14 +180,14 @@ def _solver_part(short: ScenarioConfig) -> list:
     n3 = 3 * (short.N - 2)
     mem = int(inp.solver_opts[sk.O_MEMORY])
     K = inp.out.grad_norm.shape[1]
-    # the types _loop passes (fptmpc.engine.loop_kernels; solve_box: with planner bounds,
-    # ``boxed`` a runtime bool there, not the literal True, so this entry is the one it uses)
+    # the types _loop passes to solve_box, its one entry point (fptmpc.engine.loop_kernels:
+    # ``boxed`` a runtime bool, so this entry is the one it uses)
     args = (int(inp.scalars.method), np.empty(n3), 0.0, 0.0, inp.xn_h[0], inp.cost_params,
             inp.gen.theta, 0.0, inp.solver_opts, np.empty(K),
             np.empty((sk.N_WORK + 2 * mem, n3)), np.zeros((sk.N_BANDS, 9, n3)),
-            np.empty((mem, mem + 1)), np.empty(sk.N_INFO))
-    _compile(mod.solve, args)
-    _compile(mod.solve_box, args + (np.empty(n3), np.empty(n3), True, np.empty(n3)))
+            np.empty((mem, mem + 1)), np.empty(sk.N_INFO), np.empty(n3), np.empty(n3), True,
+            np.empty(n3))
+    _compile(mod.solve_box, args)
     return [mod]
 
 

@@ -116,6 +116,10 @@ N_BANDS = 4
 I_A_OPT, I_NPOS, I_NNEG, I_NSMALL, I_DELTA = range(5)
 I_RHO, I_ITERS_TO_TOL, I_OBSERVED = 5, 6, 7
 N_INFO = 8
+#: evaluate's flags, solve_box's ``boxed`` and power_steps' count as the kernels pass them:
+#: numpy scalars, which numba types as plain bool/int64 (a literal True, False or 2 at a call
+#: site would compile the callee once more for that literal: evaluate costs about 1 s of CPU)
+ON, OFF, TWO = np.bool_(True), np.bool_(False), np.int64(2)
 
 
 @njit(cache=CACHE, nogil=True)
@@ -146,7 +150,7 @@ def safe_lambda(z, x1, x2, xn, cp, th, dt, band, gn, hv, hn, pkind, gain, xi, ka
         step = (phi_value(pkind, gain, A * hn + xi) - xi) / hn
         for i in range(z.shape[0]):
             zt[i] = z[i] + step * hv[i]
-        evaluate(zt, x1, x2, xn, cp, th, dt, gt, bt, False, False)
+        evaluate(zt, x1, x2, xn, cp, th, dt, gt, bt, OFF, OFF)
         if norm2(gt) <= gn:
             break
         lam *= 2.0
@@ -166,7 +170,7 @@ def fpt(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, dp
     A = A_opt
     lam_seen = 0.0
     for it in range(iters + 1):
-        evaluate(z, x1, x2, xn, cp, th, dt, grad, band, it < iters, False)
+        evaluate(z, x1, x2, xn, cp, th, dt, grad, band, it < iters, OFF)
         gn = norm2(grad)
         hist[it] = gn
         if not math.isfinite(gn):
@@ -190,7 +194,7 @@ def fpt(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, dp
             if nw != 0.0:
                 for i in range(pv.shape[0]):
                     pv[i] = work[i] / nw
-                lam = power_steps(band, pv, work, 2)
+                lam = power_steps(band, pv, work, TWO)
             lam_seen = max(lam_seen, lam, 1e-300)
             A = -kappa / (dphi * lam_seen)
         else:
@@ -228,7 +232,7 @@ def anderson(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kapp
     have_prev = False
     last_gn = np.inf
     for it in range(iters + 1):
-        evaluate(z, x1, x2, xn, cp, th, dt, grad, band, it < iters, False)
+        evaluate(z, x1, x2, xn, cp, th, dt, grad, band, it < iters, OFF)
         gn = norm2(grad)
         if have_prev and cnt > 0 and gn > last_gn:
             # accelerated point worse: fall back to the plain map value, restart memory
@@ -237,7 +241,7 @@ def anderson(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kapp
             cnt = 0
             head = 0
             have_prev = False
-            evaluate(z, x1, x2, xn, cp, th, dt, grad, band, it < iters, False)
+            evaluate(z, x1, x2, xn, cp, th, dt, grad, band, it < iters, OFF)
             gn = norm2(grad)
         hist[it] = gn
         if not math.isfinite(gn):
@@ -348,7 +352,7 @@ def kkt_factor(band, z, xn, cp, K, W, delta_last, piv_tol):
 def final_inertia(z, x1, x2, xn, cp, th, dt, grad, band, W, inertia):
     """Pivot signs (n_pos, n_neg, n_small) of the unregularised J at z into ``inertia``.
     Modified in place: grad, band, W, inertia."""
-    evaluate(z, x1, x2, xn, cp, th, dt, grad, band, True, False)
+    evaluate(z, x1, x2, xn, cp, th, dt, grad, band, ON, OFF)
     a, b, c0 = band_ldlt(band, 0.0, 0.0, W, 1e-13 * max(band_scale(band), 1.0))
     inertia[0], inertia[1], inertia[2] = a, b, c0
 
@@ -426,7 +430,7 @@ def newton(z, x1, x2, xn, cp, th, dt, max_iter, tol, hist, grad, band, W, K, p, 
     fresh = False  # grad, band already hold ∇Φ, J at z (from the accepted full step)
     for it in range(max_iter + 1):
         if not fresh:
-            evaluate(z, x1, x2, xn, cp, th, dt, grad, band, True, False)
+            evaluate(z, x1, x2, xn, cp, th, dt, grad, band, ON, OFF)
         fresh = False
         gn = norm2(grad)
         hist[it] = gn
@@ -462,7 +466,7 @@ def newton(z, x1, x2, xn, cp, th, dt, max_iter, tol, hist, grad, band, W, K, p, 
                 # ∇Φ and J at the full step: the next iteration's if it is accepted.
                 # Near a solution the merit test drowns in round-off; a full step that
                 # halves ‖∇Φ‖ is accepted as well (filter-style second criterion).
-                evaluate(zt, x1, x2, xn, cp, th, dt, grad, band, True, False)
+                evaluate(zt, x1, x2, xn, cp, th, dt, grad, band, ON, OFF)
                 if merit_ok or norm2(grad) <= 0.5 * gn:
                     accepted = True
                     fresh = True
@@ -479,7 +483,7 @@ def newton(z, x1, x2, xn, cp, th, dt, max_iter, tol, hist, grad, band, W, K, p, 
             # merit stagnates at round-off near a solution: accept a step that lowers ‖∇Φ‖
             for i in range(n3):
                 zt[i] = z[i] + p[i]
-            evaluate(zt, x1, x2, xn, cp, th, dt, grad, band, True, False)
+            evaluate(zt, x1, x2, xn, cp, th, dt, grad, band, ON, OFF)
             if norm2(grad) < gn:
                 fresh = True
             else:
@@ -593,7 +597,7 @@ def interior_point(z, x1, x2, xn, cp, th, dt, lo, hi, max_iter, tol, hist, grad,
     status = STATUS_MAX_ITER
     its = max_iter
     for it in range(max_iter + 1):
-        evaluate(z, x1, x2, xn, cp, th, dt, grad, band, True, False)
+        evaluate(z, x1, x2, xn, cp, th, dt, grad, band, ON, OFF)
         e0, emu = kkt_errors(z, grad, lo, hi, vl, vu, mu)
         hist[it] = e0
         if not math.isfinite(e0):
@@ -666,7 +670,7 @@ def interior_point(z, x1, x2, xn, cp, th, dt, lo, hi, max_iter, tol, hist, grad,
             if ls == 0:
                 # near a solution the merit test drowns in round-off: a full step that
                 # halves the barrier problem's KKT error is kept as well
-                evaluate(zt, x1, x2, xn, cp, th, dt, gt, bt, False, False)
+                evaluate(zt, x1, x2, xn, cp, th, dt, gt, bt, OFF, OFF)
                 for i in range(n3):
                     cg[i] = vl[i] + ad_max * dvl[i]
                     W[0, i] = vu[i] + ad_max * dvu[i]  # W's diagonal is free until the
@@ -690,7 +694,7 @@ def interior_point(z, x1, x2, xn, cp, th, dt, lo, hi, max_iter, tol, hist, grad,
                 vu[i] = min(max(v, mu / (1e10 * s)), 1e10 * mu / s)
     if status != STATUS_CONVERGED and status != STATUS_NOT_MINIMUM \
             and status != STATUS_NONFINITE:
-        evaluate(z, x1, x2, xn, cp, th, dt, grad, band, True, False)
+        evaluate(z, x1, x2, xn, cp, th, dt, grad, band, ON, OFF)
         barrier_band(band, z, lo, hi, vl, vu, bt)
         a, b, c0 = band_ldlt(bt, 0.0, 0.0, W, 1e-13 * max(band_scale(band), 1.0))
         inertia[0], inertia[1], inertia[2] = a, b, c0
@@ -751,7 +755,7 @@ def fpt_newton(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, ka
     fresh = False
     for it in range(iters + 1):
         if not fresh:
-            evaluate(z, x1, x2, xn, cp, th, dt, grad, band, True, False)
+            evaluate(z, x1, x2, xn, cp, th, dt, grad, band, ON, OFF)
         fresh = False
         gn = norm2(grad)
         hist[it] = gn
@@ -790,7 +794,7 @@ def fpt_newton(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, ka
             if ls == 0:
                 # ∇Φ and J at the first trial: the next iteration's if it is kept; a first
                 # step that halves ‖∇Φ‖ is kept as well (newton's second criterion)
-                evaluate(zt, x1, x2, xn, cp, th, dt, gt, bt, True, False)
+                evaluate(zt, x1, x2, xn, cp, th, dt, gt, bt, ON, OFF)
                 if merit_ok or norm2(gt) <= 0.5 * gn:
                     grad, gt = gt, grad
                     band, bt = bt, band
@@ -857,7 +861,7 @@ def fpt_scaled(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, ka
     n3 = z.shape[0]
     for i in range(hist.shape[0]):
         hist[i] = np.nan
-    evaluate(z, x1, x2, xn, cp, th, dt, grad, band, True, False)
+    evaluate(z, x1, x2, xn, cp, th, dt, grad, band, ON, OFF)
     jacobi_scale(band, S)
     A = A_opt
     lam_seen = 0.0
@@ -890,7 +894,7 @@ def fpt_scaled(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, ka
                 zt[i] = z[i] + step * S[i] * hv[i]
             if boxed:
                 project(zt, lo, hi)
-            evaluate(zt, x1, x2, xn, cp, th, dt, gt, bt, True, False)
+            evaluate(zt, x1, x2, xn, cp, th, dt, gt, bt, ON, OFF)
             if scaled_norm(S, gt) <= res:
                 accepted = True
                 break
@@ -959,7 +963,7 @@ def certificate(method, z, x1, x2, xn, cp, th, dt, opts, A, ws, wb):
     grad = ws[W_GT]
     band = wb[B_TRIAL]
     W = wb[B_FACTOR]
-    evaluate(z, x1, x2, xn, cp, th, dt, grad, band, True, False)
+    evaluate(z, x1, x2, xn, cp, th, dt, grad, band, ON, OFF)
     gn = norm2(grad)
     c = opts[O_DPHI] * A
     if (WITH_FPT == 1 and method == FPT) or (WITH_ANDERSON == 1 and method == ANDERSON) or \
@@ -1009,7 +1013,7 @@ def solve(method, z, x1, x2, xn, cp, th, dt, opts, hist, ws, wb, wm, info):
     """
     none = ws[W_GRAD][:0]
     return solve_box(method, z, x1, x2, xn, cp, th, dt, opts, hist, ws, wb, wm, info, none,
-                     none, False, none)
+                     none, OFF, none)
 
 
 @njit(cache=CACHE, nogil=True)
