@@ -2,19 +2,23 @@
 then again with them warm, each output line stamped with the seconds since the command
 started; and the CPU seconds of each compile part in fresh processes.
 
-    python benchmarks/bench_first_run.py [--study studies/paper.toml] [--parts]
+    python benchmarks/bench_first_run.py [--study studies/paper.toml] [--parts] [--new-plant]
 
 Empty caches: ``FPTMPC_CACHE_DIR`` and ``NUMBA_CACHE_DIR`` (numba's cache of the package's
 own ``cache=True`` kernels, by default ``engine/__pycache__``) point to new folders in a
 temporary directory.  ``--parts``: before the runs, compile the paper kernel set's parts
 ("solver" and "loop" in two processes at once, then "scenario") and print each one's CPU
 time (``time.process_time``), which a loaded machine does not inflate as it does wall time.
+``--new-plant``: after the two runs (the engine's own kernels now cached), run
+studies/pendulum.toml with a term ``- c3*x**3`` of a fresh random c3 added to its f, so that
+its plant kernels are new: a new expression plant's first run.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import random
 import resource
 import subprocess
 import sys
@@ -52,6 +56,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--study", default="studies/paper.toml")
     ap.add_argument("--parts", action="store_true")
+    ap.add_argument("--new-plant", action="store_true")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="fptmpc-first-run-") as tmp:
         cache = Path(tmp) / "cache"
@@ -72,6 +77,16 @@ def main() -> None:
             print(f"--- {what}: fptmpc run {args.study}")
             _stamped([sys.executable, "-m", "fptmpc.cli", "run", args.study, "-o",
                       str(Path(tmp) / f"{what}.h5")], env)
+        if args.new_plant:
+            c3 = f"{random.uniform(0.1, 0.9):.6f}"
+            src = Path("studies/pendulum.toml").read_text()
+            f = 'f = "-(g/l)*sin(x) - c*v + u/(m*l**2)"'
+            assert f in src, "studies/pendulum.toml: its f changed; update this benchmark"
+            study = Path(tmp) / "new_plant.toml"
+            study.write_text(src.replace(f, f[:-1] + f' - {c3}*x**3"'))
+            print(f"--- new expression plant: studies/pendulum.toml with - {c3}*x**3 in f")
+            _stamped([sys.executable, "-m", "fptmpc.cli", "run", str(study), "-o",
+                      str(Path(tmp) / "new_plant.h5")], env)
 
 
 if __name__ == "__main__":

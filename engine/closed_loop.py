@@ -50,7 +50,7 @@ from fptmpc.engine.loop_common import N_METRICS, LoopScalars, record_plan
 from fptmpc.engine.loop_common import plan_within as _within
 from fptmpc.engine.loop_noise import EXT_STATE_SIZE
 from fptmpc.engine.models import model_from_config
-from fptmpc.engine.noise import N_SIGNALS, loop_signals
+from fptmpc.engine.noise import N_SIGNALS, loop_signals, needs_signals
 from fptmpc.engine.result import (
     METRIC_NAMES,
     ResultArrays,
@@ -266,16 +266,27 @@ class KernelReport:
     parts: list = field(default_factory=list)
 
 
-def kernel_variant_of(cfg: ScenarioConfig) -> tuple[tuple[str, ...], bool]:
-    """(methods, certificate) the scenario's kernels compile (fptmpc.engine.kernels.
-    kernel_variant): its own solver method only, the certificate only if it asks for one."""
-    return (cfg.solver.method,), bool(cfg.solver.certificate)
+def kernel_variant_of(cfg: ScenarioConfig) -> tuple[tuple[str, ...], bool, tuple[str, ...]]:
+    """(methods, certificate, features) the scenario's kernels compile (fptmpc.engine.
+    kernels.kernel_variant and kernel_features): its own solver method only, the
+    certificate only if it asks for one, and of the features only those it uses: "bounds"
+    when a planner bound is finite, "noise" with measurement noise or a disturbance,
+    "mpc-hold" for that controller kind.  Paths the defaults never enter stay uncompiled."""
+    features = []
+    if any(np.isfinite(np.asarray(v, dtype=np.float64)).any()
+           for v in planner_bounds(cfg).values()):
+        features.append("bounds")
+    if needs_signals(cfg):
+        features.append("noise")
+    if cfg.controller.kind == "mpc-hold":
+        features.append("mpc-hold")
+    return (cfg.solver.method,), bool(cfg.solver.certificate), tuple(features)
 
 
 def kernel_key(cfg: ScenarioConfig) -> tuple:
     """Scenarios with the same key run the same compiled scenario kernel (one per triple of
-    plant derivs, solver method and certificate on/off; the other solver options are
-    runtime arguments)."""
+    plant derivs, solver method, certificate on/off and features used; the other solver
+    options are runtime arguments)."""
     return tuple((pc.kind, pc.f) for pc in (cfg.generator, cfg.approximate, cfg.exact)) + \
         kernel_variant_of(cfg)
 

@@ -25,7 +25,8 @@ from typing import Any
 from fptmpc.engine import codegen
 
 __all__ = ["plan_kernels", "vplan_kernels", "loop_kernels", "engine_source_hash", "plant_binding",
-           "kernel_variant", "ALL_METHODS", "SOLVER_FLAGS", "vloop_kernels"]
+           "kernel_variant", "ALL_METHODS", "SOLVER_FLAGS", "vloop_kernels", "kernel_features",
+           "ALL_FEATURES", "FEATURE_FLAGS"]
 
 _ENGINE_DIR = Path(__file__).resolve().parent
 _BEGIN = "# >>> plant binding: generated modules replace this block"
@@ -119,24 +120,59 @@ def kernel_variant(methods: Any = None, certificate: bool = True) -> tuple[tuple
     return tuple(m for m in ALL_METHODS if m in wanted), bool(certificate)
 
 
-def _flags(variant: tuple[tuple[str, ...], bool]) -> str:
+#: the scenario features a kernel module can leave out, as (name, flag of the template):
+#: "bounds" the planner's box (bounds.*; the solver template's flag), "noise" the noise
+#: and disturbance signals (noise.*, disturbance.*), "mpc-hold" controller.kind = "mpc-hold"
+FEATURE_FLAGS = (("bounds", "WITH_BOX"), ("noise", "WITH_SIGNALS"), ("mpc-hold", "WITH_HOLD"))
+ALL_FEATURES = tuple(name for name, _ in FEATURE_FLAGS)
+_SOLVER_FEATURES = ("bounds",)
+
+
+def kernel_features(features: Any = None) -> tuple[str, ...]:
+    """The normalised features of a kernel module: ``features`` a collection of
+    :data:`ALL_FEATURES` names (None: all), in that order.  A module compiled without a
+    feature refuses to run it (the solver answers STATUS_FAILED for a box, the loop kernels
+    raise ValueError), so a config must get a module with every feature it uses
+    (fptmpc.engine.closed_loop.kernel_variant_of)."""
+    if features is None:
+        return ALL_FEATURES
+    wanted = set(features)
+    unknown = wanted - set(ALL_FEATURES)
+    if unknown:
+        raise ValueError(f"features: unknown kernel feature(s) {sorted(unknown)}; expected "
+                         f"some of {list(ALL_FEATURES)}")
+    return tuple(f for f in ALL_FEATURES if f in wanted)
+
+
+def _flags(variant: tuple[tuple[str, ...], bool], features: tuple[str, ...] = ALL_FEATURES,
+           names: tuple[str, ...] = _SOLVER_FEATURES) -> str:
     methods, cert = variant
     lines = [f"{flag} = {int(name in methods)}" for name, flag in SOLVER_FLAGS]
-    return "\n".join(lines + [f"WITH_CERTIFICATE = {int(cert)}"])
+    lines.append(f"WITH_CERTIFICATE = {int(cert)}")
+    return "\n".join(lines + _feature_lines(features, names))
 
 
-def plan_kernels(derivs: Any, methods: Any = None, certificate: bool = True) -> ModuleType:
+def _feature_lines(features: tuple[str, ...], names: tuple[str, ...]) -> list[str]:
+    return [f"{flag} = {int(name in features)}" for name, flag in FEATURE_FLAGS
+            if name in names]
+
+
+def plan_kernels(derivs: Any, methods: Any = None, certificate: bool = True,
+                 features: Any = None) -> ModuleType:
     """The horizon and solver kernels of one plant (a generated solver_kernels module;
     its globals include the plant's ``evaluate``, ``objective``, ``constraints`` and
     ``cost_gradient``).  ``methods``/``certificate`` (:func:`kernel_variant`): the solver
-    methods its ``solve`` compiles (default all); a left-out method returns STATUS_FAILED."""
+    methods its ``solve`` compiles (default all); a left-out method returns STATUS_FAILED.
+    ``features`` (:func:`kernel_features`, default all): without "bounds" ``solve_box``
+    refuses a box (STATUS_FAILED); the other features do not concern the solver."""
     variant = kernel_variant(methods, certificate)
-    memo = ("plan", derivs, variant)
+    feats = tuple(f for f in kernel_features(features) if f in _SOLVER_FEATURES)
+    memo = ("plan", derivs, variant, feats)
     if memo in _MEMO:
         return _MEMO[memo]
     ref = plant_binding(derivs)
     eh = engine_source_hash()
-    flags = _flags(variant)
+    flags = _flags(variant, feats)
     if ref is None:
         hk = _load("fptmpc_hk", "horizon_kernels", "", f"engine {eh}", {"derivs": derivs})
         sk = _load("fptmpc_sk", "solver_kernels", flags, f"engine {eh}",
@@ -195,15 +231,20 @@ def vplan_kernels(vf: Any, vderivs: Any, d: int, methods: Any = None,
 
 
 def loop_kernels(gen_derivs: Any, approx_derivs: Any, exact_derivs: Any, methods: Any = None,
-                 certificate: bool = True) -> ModuleType:
+                 certificate: bool = True, features: Any = None) -> ModuleType:
     """The controller, plant stepping and whole-scenario kernels for one triple of plants
     (generator, approximate, exact): a generated loop_kernels module whose horizon solver
-    compiles ``methods``/``certificate`` only (:func:`kernel_variant`; default all)."""
+    compiles ``methods``/``certificate`` only (:func:`kernel_variant`; default all), with
+    the scenario ``features`` (:func:`kernel_features`; default all): a kernel asked to run
+    a feature it was compiled without raises ValueError."""
     variant = kernel_variant(methods, certificate)
-    memo = ("loop", gen_derivs, approx_derivs, exact_derivs, variant)
+    feats = kernel_features(features)
+    memo = ("loop", gen_derivs, approx_derivs, exact_derivs, variant, feats)
     if memo in _MEMO:
         return _MEMO[memo]
-    sk = plan_kernels(gen_derivs, *variant)
+    sk = plan_kernels(gen_derivs, *variant, feats)
+    loop_flags = "\n".join(_feature_lines(feats, tuple(n for n in ALL_FEATURES
+                                                         if n not in _SOLVER_FEATURES)))
     refs = [plant_binding(d) for d in (gen_derivs, approx_derivs, exact_derivs)]
     eh = engine_source_hash()
     aliases = ("gen_derivs", "approx_derivs", "exact_derivs")
@@ -211,12 +252,15 @@ def loop_kernels(gen_derivs: Any, approx_derivs: Any, exact_derivs: Any, methods
         injected = dict(zip(aliases, (gen_derivs, approx_derivs, exact_derivs), strict=True))
         injected.update(solve=sk.solve, constraints=sk.constraints, evaluate=sk.evaluate,
                         solve_box=sk.solve_box)
-        module = _load("fptmpc_lk", "loop_kernels", "", f"engine {eh}", injected)
+        injected["WITH_BOX"] = sk.WITH_BOX
+        module = _load("fptmpc_lk", "loop_kernels", loop_flags, f"engine {eh}", injected)
     else:
         key = f"engine {eh}; plants " + "; ".join(f"{r[0]} {r[1]}" for r in refs)
         lines = [_import_line(r[0], a) for r, a in zip(refs, aliases, strict=True)]
-        lines.append(f"from {sk.__name__} import constraints, evaluate, solve, solve_box")
-        module = _load("fptmpc_lk", "loop_kernels", "\n".join(lines), key, None)
+        lines.append(f"from {sk.__name__} import WITH_BOX, constraints, evaluate, solve, "
+                     f"solve_box")
+        module = _load("fptmpc_lk", "loop_kernels", "\n".join(lines + [loop_flags]), key,
+                       None)
     _MEMO[memo] = module
     return module
 

@@ -78,9 +78,20 @@ from fptmpc.engine.status import (
 from fptmpc.engine.models import _duffing_derivs as approx_derivs
 from fptmpc.engine.models import _duffing_derivs as exact_derivs
 from fptmpc.engine.models import _duffing_derivs as gen_derivs
-from fptmpc.engine.solver_kernels import constraints, evaluate, solve, solve_box  # noqa: F401
+from fptmpc.engine.solver_kernels import (  # noqa: F401 (solve: re-exported)
+    WITH_BOX,
+    constraints,
+    evaluate,
+    solve,
+    solve_box,
+)
 
 CACHE = True
+# the scenario features this copy compiles (1) or leaves out (0), fptmpc.engine.kernels
+# writes them (the planner's box, WITH_BOX, comes with the solver module): the noise and
+# disturbance signals (noise.*, disturbance.*) and controller.kind = "mpc-hold"; numba prunes
+# a left-out feature's branches before typing, and a kernel asked to run one refuses
+WITH_SIGNALS = WITH_HOLD = 1
 # <<< plant binding
 
 # layout of the controller parameter array (fptmpc.engine.adaptive.controller_params)
@@ -128,7 +139,7 @@ def controller_step(n, xo, vo, ao, state, params, a_th, e_th, out):
     q = state[0]
     qd = state[1]
     qm, vm, f_obs = q, qd, state[3]
-    if params[P_MEASURED] != 0.0:  # the controller sees measured signals (loop_noise)
+    if WITH_SIGNALS == 1 and params[P_MEASURED] != 0.0:  # measured signals (loop_noise)
         qm, vm, f_obs = measure(state, params)
     lam = params[P_LAMBDA]
     acc_des = ao + 2.0 * lam * (vo - vm) + lam * lam * (xo - qm)
@@ -144,7 +155,9 @@ def controller_step(n, xo, vo, ao, state, params, a_th, e_th, out):
     d = approx_derivs(qm, vm, 0.0, a_th)
     u = (acc_def - d[0]) / d[3]
     ua = min(max(u, params[P_U_MIN]), params[P_U_MAX])
-    u_in = ua + state[S_FORCE] if params[P_DISTURBED] != 0.0 else ua
+    u_in = ua
+    if WITH_SIGNALS == 1 and params[P_DISTURBED] != 0.0:
+        u_in = ua + state[S_FORCE]
     qn, vn, acc = plant_step(q, qd, u_in, params[P_DT], e_th, int(params[P_INTEGRATOR]))
     state[0] = qn
     state[1] = vn
@@ -169,7 +182,9 @@ def hold_step(u, ao, state, params, e_th, out):
     ``out`` as controller_step's, with q̈Des = q̈Def = ``ao`` (the plan's acceleration of
     this interval); state[2] = ao, state[3] = q̈."""
     ua = min(max(u, params[P_U_MIN]), params[P_U_MAX])
-    u_in = ua + state[S_FORCE] if params[P_DISTURBED] != 0.0 else ua
+    u_in = ua
+    if WITH_SIGNALS == 1 and params[P_DISTURBED] != 0.0:
+        u_in = ua + state[S_FORCE]
     qn, vn, acc = plant_step(state[0], state[1], u_in, params[P_DT], e_th,
                              int(params[P_INTEGRATOR]))
     state[0] = qn
@@ -260,6 +275,13 @@ def track_plan_signals(plan_x, plan_u, n_intervals, steps_per_interval, dt_h, ac
     interval j (:func:`hold_step`).  Returns the next global step (≥ 0) or −(n+1) when
     step n diverged (|q| > bound or non-finite).
     """
+    if WITH_SIGNALS == 0 and (sig.shape[1] != 0 or params[P_MEASURED] != 0.0 or
+                              params[P_DISTURBED] != 0.0):
+        raise ValueError("this loop kernel was compiled without noise and disturbance "
+                         "(fptmpc.engine.kernels.loop_kernels features)")
+    if WITH_HOLD == 0 and params[P_KIND] == KIND_MPC_HOLD:
+        raise ValueError("this loop kernel was compiled without controller.kind = mpc-hold "
+                         "(fptmpc.engine.kernels.loop_kernels features)")
     out = np.empty(OUT_SIZE)
     dt = params[P_DT]
     hold = params[P_KIND] == KIND_MPC_HOLD
@@ -280,11 +302,11 @@ def track_plan_signals(plan_x, plan_u, n_intervals, steps_per_interval, dt_h, ac
             xo = xj + vj * tau + 0.5 * aj * tau * tau
             vo = vj + aj * tau
             x_opt[n] = xo
-            if sig.shape[1] != 0:  # this step's noise and disturbance (loop_noise)
+            if WITH_SIGNALS == 1 and sig.shape[1] != 0:  # this step's noise, disturbance
                 state[S_NX] = sig[0, n]
                 state[S_NV] = sig[1, n]
                 state[S_FORCE] = sig[2, n]
-            if hold:
+            if WITH_HOLD == 1 and hold:
                 hold_step(plan_u[j], aj, state, params, e_th, out)
             else:
                 controller_step(n, xo, vo, aj, state, params, a_th, e_th, out)
@@ -390,6 +412,9 @@ def _loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, info, sig)
     for k in range(n3):
         if math.isfinite(lo[k]) or math.isfinite(hi[k]):
             boxed = True
+    if WITH_BOX == 0 and boxed:
+        raise ValueError("this loop kernel was compiled without the planner's bounds "
+                         "(bounds.*; fptmpc.engine.kernels.loop_kernels features)")
     mult = np.empty(n3)
     span = spi * n_int
     have_prev = False
@@ -401,7 +426,7 @@ def _loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, info, sig)
         n0 = h * span
         q = state[0]
         qd = state[1]
-        if params[P_MEASURED] != 0.0:  # planned from the measured state
+        if WITH_SIGNALS == 1 and params[P_MEASURED] != 0.0:  # planned from the measured state
             q = q + sig[0, n0]
             qd = qd + sig[1, n0]
         x1 = q

@@ -69,10 +69,14 @@ def kernel_groups(configs: Iterable[ScenarioConfig]) -> list[ScenarioConfig]:
 
 
 def describe(cfg: ScenarioConfig) -> str:
-    """A short label of a kernel set: method, certificate, the three plants' kinds."""
+    """A short label of a kernel set: method, certificate, the features it compiles
+    (fptmpc.engine.closed_loop.kernel_variant_of), the three plants' kinds."""
+    from fptmpc.engine.closed_loop import kernel_variant_of
+
     kinds = "/".join(getattr(cfg, role).kind for role in ("generator", "approximate", "exact"))
     cert = ", certificate" if cfg.solver.certificate else ""
-    return f"{cfg.solver.method}{cert}; plants {kinds}"
+    feats = "".join(f", {f}" for f in kernel_variant_of(cfg)[2]) if cfg.d == 1 else ""
+    return f"{cfg.solver.method}{cert}{feats}; plants {kinds}"
 
 
 def parts_of(cfg: ScenarioConfig) -> tuple[str, ...]:

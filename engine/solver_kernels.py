@@ -91,6 +91,9 @@ CACHE = True
 # numba prunes the branches of a left-out method before typing, so it is never compiled
 WITH_FPT = WITH_ANDERSON = WITH_NEWTON = WITH_FPT_SCALED = WITH_FPT_NEWTON = 1
 WITH_CERTIFICATE = 1
+# the box bounds (solve_box's ``boxed``: projection, newton's interior point); without them
+# solve_box refuses a box (STATUS_FAILED)
+WITH_BOX = 1
 # <<< plant binding
 
 #: solver method codes (fptmpc.engine.solvers.METHODS maps names to them); IPOPT has no
@@ -210,7 +213,7 @@ def fpt(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, dp
         step = (phi_value(pkind, gain, A * hn + xi) - xi) / hn
         for i in range(z.shape[0]):
             z[i] += step * hv[i]
-        if boxed:
+        if WITH_BOX == 1 and boxed:
             project(z, lo, hi)
     return STATUS_MAX_ITER, iters, A
 
@@ -263,7 +266,7 @@ def anderson(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kapp
         # gz = G(z), f = gz − z = step·hv
         for i in range(n):
             gz[i] = z[i] + step * hv[i]
-        if boxed:  # the projected map G(z) = P(z + step·h) and its residual
+        if WITH_BOX == 1 and boxed:  # the projected map G(z) = P(z + step·h) and its residual
             project(gz, lo, hi)
             for i in range(n):
                 hv[i] = (gz[i] - z[i]) / step
@@ -301,7 +304,7 @@ def anderson(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kapp
                 for a in range(cnt):
                     s -= Gh[a, i] * rhs[a]
                 z[i] = s
-            if boxed:
+            if WITH_BOX == 1 and boxed:
                 project(z, lo, hi)
         else:
             for i in range(n):
@@ -786,7 +789,7 @@ def fpt_newton(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, ka
             step = (phi_value(pkind, gain, A * hn + xi) - xi) / hn  # < 0: z + step·h
             for i in range(n3):
                 zt[i] = z[i] + step * h[i]
-            if boxed:
+            if WITH_BOX == 1 and boxed:
                 project(zt, lo, hi)
             c1, g11, _ = objective(zt, x1, x2, xn, cp, th, dt)
             m1 = c1 + nu * g11
@@ -892,7 +895,7 @@ def fpt_scaled(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, ka
             step = (phi_value(pkind, gain, A * hn + xi) - xi) / hn
             for i in range(n3):
                 zt[i] = z[i] + step * S[i] * hv[i]
-            if boxed:
+            if WITH_BOX == 1 and boxed:
                 project(zt, lo, hi)
             evaluate(zt, x1, x2, xn, cp, th, dt, gt, bt, ON, OFF)
             if scaled_norm(S, gt) <= res:
@@ -1025,7 +1028,11 @@ def solve_box(method, z, x1, x2, xn, cp, th, dt, opts, hist, ws, wb, wm, info, l
     :func:`interior_point` (mult (3n,) receives its bound multipliers v_L − v_U, hist its
     KKT error).  Without ``boxed`` it is :func:`solve` (lo, hi, mult unused).
     """
-    if boxed:
+    if WITH_BOX == 0 and boxed:  # a module without the box: refuse, never ignore it
+        for i in range(hist.shape[0]):
+            hist[i] = np.nan
+        return STATUS_FAILED, 0
+    if WITH_BOX == 1 and boxed:
         project(z, lo, hi)
     for i in range(info.shape[0]):
         info[i] = np.nan
@@ -1035,7 +1042,7 @@ def solve_box(method, z, x1, x2, xn, cp, th, dt, opts, hist, ws, wb, wm, info, l
     pkind = int(opts[O_PHI_KIND])
     inertia = np.zeros(3, dtype=np.int64)
     A = np.nan
-    if WITH_NEWTON == 1 and method == NEWTON and boxed:
+    if WITH_NEWTON == 1 and WITH_BOX == 1 and method == NEWTON and boxed:
         status, its, delta = interior_point(z, x1, x2, xn, cp, th, dt, lo, hi,
                                             int(opts[O_MAX_ITER]), opts[O_NEWTON_TOL], hist,
                                             grad, band, wb[B_FACTOR], wb[B_AUX], ws[W_P],

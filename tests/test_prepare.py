@@ -59,7 +59,7 @@ def test_kernel_key_and_parts_follow_method_and_certificate():
     cfg = engine.paper_scenario("fast-loose-sharp")
     newton = config_replace(cfg, {"solver.method": "newton"})
     assert kernel_key(cfg) != kernel_key(newton)
-    assert kernel_variant_of(cfg) == (("fpt",), False)
+    assert kernel_variant_of(cfg) == (("fpt",), False, ())
     assert prepare.parts_of(cfg) == ("solver", "loop")
     assert prepare.parts_of(config_replace(cfg, {"solver.method": "ipopt"})) == ()
     assert len(prepare.kernel_groups([cfg, cfg, newton])) == 2
@@ -77,13 +77,17 @@ def test_the_parts_compile_what_the_scenario_kernel_looks_up():
     inp = engine.closed_loop.loop_inputs(cfg)
     lk = kernels.loop_kernels(inp.gen.derivs, inp.approx.derivs, inp.exact.derivs,
                               *kernel_variant_of(cfg))
-    watched = [lk.solve, lk.solve_box, lk.track_plan_signals, lk.constraints,
-               lk.jtj_spectrum_into,
+    watched = [lk.solve_box, lk.track_plan_signals, lk.constraints, lk.jtj_spectrum_into,
+               lk.evaluate,
                loop_common.loop_metrics, loop_common.shift_iterate_into, loop_common.finite_all]
     before = [len(d.signatures) for d in watched]
     assert all(before)
     reports.append(prepare.compile_part(cfg, "scenario"))
     assert [len(d.signatures) for d in watched] == before
+    # one copy each: no literal-argument specialisations, and solve (solve_box without a
+    # box) is not on the scenario path
+    assert len(lk.solve_box.signatures) == len(lk.evaluate.signatures) == 1
+    assert lk.solve.signatures == []
     assert [r.part for r in reports] == ["solver", "loop", "scenario"]
     res = engine.run_scenario(cfg)
     assert res.status == "ok"
@@ -155,3 +159,67 @@ def test_a_part_that_cannot_compile_reports_instead_of_raising(monkeypatch):
     cfg = config_replace(engine.paper_scenario("slow-strict-soft"), {"T": 0.2})
     rep = prepare.compile_part(cfg, "solver")
     assert rep.error == "TypeError: no kernel for this plant" and rep.compiled == 0
+
+
+def test_kernel_features_follow_the_config():
+    """A scenario's kernels compile only the features it uses (bounds, noise, mpc-hold), so
+    the defaults' kernel set leaves their paths out; an unknown feature is refused."""
+    cfg = engine.paper_scenario("fast-loose-sharp")
+    assert kernel_variant_of(cfg)[2] == ()
+    cases = {"bounds": [{"bounds.u_max": 5.0}, {"bounds.x_min": -1.0},
+                        {"exact.u_max": 3.0, "bounds.u_from_actuator": True}],
+             "noise": [{"noise.x_std": 0.01}, {"noise.accel_filter_tau": 0.01},
+                       {"disturbance.kind": "step", "disturbance.amplitude": 1.0}],
+             "mpc-hold": [{"controller.kind": "mpc-hold"}]}
+    for feature, changes in cases.items():
+        for ch in changes:
+            other = config_replace(cfg, ch)
+            assert kernel_variant_of(other)[2] == (feature,), ch
+            assert kernel_key(other) != kernel_key(cfg)
+            assert feature in prepare.describe(other)
+    # actuator limits alone (clipping, anti-windup) run in every variant
+    assert kernel_variant_of(config_replace(cfg, {"exact.u_max": 3.0}))[2] == ()
+    assert kernels.kernel_features(None) == kernels.ALL_FEATURES
+    assert kernels.kernel_features(["mpc-hold", "bounds"]) == ("bounds", "mpc-hold")
+    with pytest.raises(ValueError, match="features: unknown kernel feature"):
+        kernels.kernel_features(["friction"])
+
+
+@pytest.mark.slow
+def test_a_kernel_variant_without_a_feature_refuses_a_config_that_needs_it():
+    """The defaults' kernel set (no features) asked to run bounds, noise or mpc-hold raises
+    instead of ignoring them (run_scenario would record the reason); its solver answers
+    STATUS_FAILED to a box; run_scenario itself always picks a variant with the feature."""
+    from fptmpc.engine.closed_loop import loop_inputs
+    from fptmpc.engine.loop_common import N_METRICS
+
+    base = config_replace(engine.paper_scenario("fast-loose-sharp"), {"T": 0.2})
+    for ch, what in (({"bounds.u_max": 5.0}, "planner's bounds"),
+                     ({"noise.x_std": 0.01}, "noise and disturbance"),
+                     ({"disturbance.kind": "step", "disturbance.amplitude": 1.0},
+                      "noise and disturbance"),
+                     ({"controller.kind": "mpc-hold"}, "mpc-hold")):
+        cfg = config_replace(base, ch)
+        inp = loop_inputs(cfg)
+        bare = kernels.loop_kernels(inp.gen.derivs, inp.approx.derivs, inp.exact.derivs,
+                                    ("fpt",), False, ())
+        with pytest.raises(ValueError, match=what):
+            bare.run_loop_signals(inp.scalars, inp.solver_opts, inp.cost_params,
+                                  inp.gen.theta, inp.approx.theta, inp.exact.theta,
+                                  inp.params, inp.xn_h, inp.out,
+                                  np.empty((0, 3 * (cfg.N - 2))), np.empty(N_METRICS),
+                                  np.empty(2), inp.signals)
+        assert engine.run_scenario(cfg).status == "ok", ch
+    prob = _prob()
+    solver = HorizonSolver(prob, "fpt", iterations=40)
+    bare_sk = kernels.plan_kernels(prob.model.derivs, ("fpt",), False, ())
+    assert bare_sk.WITH_BOX == 0 and solver._sk.WITH_BOX == 1
+    n3 = prob.initial_guess(solver._u_ini).shape[0]
+    lo, hi = np.full(n3, -np.inf), np.full(n3, np.inf)
+    lo[1::3] = -1.0
+    status, its = bare_sk.solve_box(0, prob.initial_guess(solver._u_ini), prob.x1, prob.x2,
+                                    prob.x_nominal, prob._cp, prob._th, prob.dt,
+                                    solver._opts, np.empty(41), solver._ws.copy(),
+                                    solver._wb.copy(), solver._wm.copy(),
+                                    solver._info.copy(), lo, hi, True, np.empty(n3))
+    assert (int(status), int(its)) == (STATUS_FAILED, 0)
