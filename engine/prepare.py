@@ -198,17 +198,24 @@ def _solver_part(short: ScenarioConfig) -> list:
 def _loop_part(short: ScenarioConfig) -> list:
     from fptmpc.engine import loop_common
     from fptmpc.engine.closed_loop import kernel_variant_of, loop_inputs
-    from fptmpc.engine.kernels import loop_kernels
+    from fptmpc.engine.kernels import loop_kernels, plan_kernels
     from fptmpc.engine.loop_noise import EXT_STATE_SIZE
 
     inp = loop_inputs(short)
     lk = loop_kernels(inp.gen.derivs, inp.approx.derivs, inp.exact.derivs,
                       *kernel_variant_of(short))
+    mod = plan_kernels(inp.gen.derivs, *kernel_variant_of(short))
     r = inp.out
     N, n = short.N, short.N - 2
     n3 = 3 * n
     sc = inp.scalars
     z, vec = np.empty(n3), np.empty(N)
+    # first, two kernels the solver part's solve_box needs only at its end (in the disk
+    # cache by then, so that part loads them): the two parts take about equal times
+    _compile(mod.final_inertia, (z, 0.0, 0.0, inp.xn_h[0], inp.cost_params, inp.gen.theta,
+                                 0.0, z, np.empty((2, 9, n3))[0], np.empty((2, 9, n3))[1],
+                                 np.zeros(3, dtype=np.int64)))
+    _compile(mod.observed_contraction, (np.empty(3), 0))
     # the types run_loop and _loop pass (fptmpc.engine.loop_kernels)
     _compile(lk.track_plan_signals, (vec, r.u_plan[0], sc.n_int, sc.spi, sc.dt_h,
                                      sc.accel_mode, inp.gen.theta, 0, sc.n_steps,
@@ -228,7 +235,7 @@ def _loop_part(short: ScenarioConfig) -> list:
                                         np.empty(loop_common.N_METRICS)))
     _compile(loop_common.shift_iterate_into, (z, sc.n_int, z))
     _compile(loop_common.finite_all, (z,))
-    return [lk, loop_common]
+    return [lk, mod, loop_common]
 
 
 def _scenario_part(short: ScenarioConfig) -> list:

@@ -135,7 +135,7 @@ def project(z, lo, hi):
             z[i] = hi[i]
 
 
-@njit(cache=CACHE, nogil=True)
+@njit(cache=CACHE, nogil=True, inline="always")
 def safe_lambda(z, x1, x2, xn, cp, th, dt, band, gn, hv, hn, pkind, gain, xi, kappa, dphi,
                 it, lam_seen, pv, work, zt, gt, bt):
     """λ_max(JᵀJ) for the safe A_opt, tracked along the iteration and never relaxed.
@@ -159,7 +159,7 @@ def safe_lambda(z, x1, x2, xn, cp, th, dt, band, gn, hv, hn, pkind, gain, xi, ka
         lam *= 2.0
     return lam
 
-@njit(cache=CACHE, nogil=True)
+@njit(cache=CACHE, nogil=True, inline="always")
 def fpt(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, dphi,
         hist, grad, band, hv, work, pv, zt, gt, bt, lo, hi, boxed):
     """Paper eq. (44) on J∇Φ, in place on z. Returns (status, iterations, A_used).

@@ -78,15 +78,14 @@ def test_the_parts_compile_what_the_scenario_kernel_looks_up():
     lk = kernels.loop_kernels(inp.gen.derivs, inp.approx.derivs, inp.exact.derivs,
                               *kernel_variant_of(cfg))
     watched = [lk.solve_box, lk.track_plan_signals, lk.constraints, lk.jtj_spectrum_into,
-               lk.evaluate,
                loop_common.loop_metrics, loop_common.shift_iterate_into, loop_common.finite_all]
     before = [len(d.signatures) for d in watched]
     assert all(before)
     reports.append(prepare.compile_part(cfg, "scenario"))
     assert [len(d.signatures) for d in watched] == before
-    # one copy each: no literal-argument specialisations, and solve (solve_box without a
-    # box) is not on the scenario path
-    assert len(lk.solve_box.signatures) == len(lk.evaluate.signatures) == 1
+    # one copy each: no literal-argument specialisations (evaluate: none if everything came
+    # from the disk cache), and solve (solve_box without a box) is not on the scenario path
+    assert len(lk.solve_box.signatures) == 1 and len(lk.evaluate.signatures) <= 1
     assert lk.solve.signatures == []
     assert [r.part for r in reports] == ["solver", "loop", "scenario"]
     res = engine.run_scenario(cfg)
