@@ -196,7 +196,7 @@ def _solver_part(short: ScenarioConfig) -> list:
 
 
 def _loop_part(short: ScenarioConfig) -> list:
-    from fptmpc.engine import loop_common
+    from fptmpc.engine import linalg, loop_common
     from fptmpc.engine.closed_loop import kernel_variant_of, loop_inputs
     from fptmpc.engine.kernels import loop_kernels, plan_kernels
     from fptmpc.engine.loop_noise import EXT_STATE_SIZE
@@ -212,9 +212,7 @@ def _loop_part(short: ScenarioConfig) -> list:
     z, vec = np.empty(n3), np.empty(N)
     # first, two kernels the solver part's solve_box needs only at its end (in the disk
     # cache by then, so that part loads them): the two parts take about equal times
-    _compile(mod.final_inertia, (z, 0.0, 0.0, inp.xn_h[0], inp.cost_params, inp.gen.theta,
-                                 0.0, z, np.empty((2, 9, n3))[0], np.empty((2, 9, n3))[1],
-                                 np.zeros(3, dtype=np.int64)))
+    _compile(linalg.band_ldlt, (np.empty((9, n3)), 0.0, 0.0, np.empty((9, n3)), 0.0))
     _compile(mod.observed_contraction, (np.empty(3), 0))
     # the types run_loop and _loop pass (fptmpc.engine.loop_kernels)
     _compile(lk.track_plan_signals, (vec, r.u_plan[0], sc.n_int, sc.spi, sc.dt_h,
@@ -235,7 +233,7 @@ def _loop_part(short: ScenarioConfig) -> list:
                                         np.empty(loop_common.N_METRICS)))
     _compile(loop_common.shift_iterate_into, (z, sc.n_int, z))
     _compile(loop_common.finite_all, (z,))
-    return [lk, mod, loop_common]
+    return [lk, mod, linalg, loop_common]
 
 
 def _scenario_part(short: ScenarioConfig) -> list:
