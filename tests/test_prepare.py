@@ -83,10 +83,11 @@ def test_the_parts_compile_what_the_scenario_kernel_looks_up():
     assert all(before)
     reports.append(prepare.compile_part(cfg, "scenario"))
     assert [len(d.signatures) for d in watched] == before
-    # one copy each: no literal-argument specialisations (evaluate: none if everything came
-    # from the disk cache), and solve (solve_box without a box) is not on the scenario path
-    assert len(lk.solve_box.signatures) == 1 and len(lk.evaluate.signatures) <= 1
-    assert lk.solve.signatures == []
+    # no specialisation on a literal argument (each would compile the kernel once more),
+    # and solve (solve_box without a box) is not on the scenario path
+    for d in (lk.solve_box, lk.evaluate):
+        assert not any("Literal" in str(sig) for sig in d.signatures), d.signatures
+    assert len(lk.solve_box.signatures) == 1 and lk.solve.signatures == []
     assert [r.part for r in reports] == ["solver", "loop", "scenario"]
     res = engine.run_scenario(cfg)
     assert res.status == "ok"
