@@ -1,12 +1,16 @@
 """A study's kernels, compiled in independent parts so that several processes share the work.
 
 A scenario kernel set (one per :func:`fptmpc.engine.closed_loop.kernel_key`: the three
-plants, the solver method, the certificate on/off) is compiled in up to three parts:
+plants, the solver method, the certificate on/off, the features used) is compiled in up to
+three parts:
 
-* ``"solver"``: the horizon solver ``solve`` of the generator plant for the scenario's
-  method only (fptmpc.engine.kernels.kernel_variant), with every kernel it calls;
+* ``"solver"``: the horizon solver ``solve_box`` of the generator plant for the scenario's
+  method and features only (fptmpc.engine.closed_loop.kernel_variant_of), with every
+  kernel it calls;
 * ``"loop"``: the kernels the scenario loop calls besides the solver (tracking and the
-  controller, the constraint residual, eig(JᵀJ), the metrics);
+  controller, the constraint residual, eig(JᵀJ), the metrics), and first two leaves that
+  the solver part needs only at its end (it then loads them), so the parts take about
+  equal times;
 * ``"scenario"``: the whole-scenario kernel ``run_loop_signals`` (a two-horizon copy of the
   scenario runs), which then loads the parts from the on-disk cache instead of compiling
   them.
