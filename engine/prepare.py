@@ -4,13 +4,14 @@ A scenario kernel set (one per :func:`fptmpc.engine.closed_loop.kernel_key`: the
 plants, the solver method, the certificate on/off, the features used) is compiled in up to
 three parts:
 
-* ``"solver"``: the horizon solver ``solve_box`` of the generator plant for the scenario's
-  method and features only (fptmpc.engine.closed_loop.kernel_variant_of), with every
-  kernel it calls;
-* ``"loop"``: the kernels the scenario loop calls besides the solver (tracking and the
-  controller, the constraint residual, eig(JᵀJ), the metrics), and first two leaves that
-  the solver part needs only at its end (it then loads them), so the parts take about
-  equal times;
+* ``"solver"``: eig(JᵀJ) (when the scenario records it inside the kernel), then the
+  horizon solver ``solve_box`` of the generator plant for the scenario's method and
+  features only (fptmpc.engine.closed_loop.kernel_variant_of), with every kernel it calls;
+* ``"loop"``: first the plant-independent linear-algebra kernels solve_box calls (the
+  solver part, busy with eig(JᵀJ) meanwhile, then loads them from the cache), then the
+  kernels the scenario loop calls besides the solver (tracking and the controller, the
+  constraint residual, the metrics): the two parts take about equal times and the plant's
+  ``evaluate`` is compiled by one of them only;
 * ``"scenario"``: the whole-scenario kernel ``run_loop_signals`` (a two-horizon copy of the
   scenario runs), which then loads the parts from the on-disk cache instead of compiling
   them.
@@ -173,10 +174,17 @@ def _compile(dispatcher, args: tuple) -> None:
     dispatcher.compile(tuple(numba.typeof(a) for a in args))
 
 
+def _jtj_args(inp, n3: int) -> tuple:
+    """The types _loop passes to jtj_spectrum_into (fptmpc.engine.loop_kernels)."""
+    z = np.empty(n3)
+    return (z, 0.0, 0.0, inp.xn_h[0], inp.cost_params, inp.gen.theta, 0.0,
+            np.empty((2, n3))[0], np.zeros((2, 9, n3))[1], np.empty((n3, n3)), z)
+
+
 def _solver_part(short: ScenarioConfig) -> list:
     from fptmpc.engine import solver_kernels as sk
     from fptmpc.engine.closed_loop import kernel_variant_of, loop_inputs
-    from fptmpc.engine.kernels import plan_kernels
+    from fptmpc.engine.kernels import loop_kernels, plan_kernels
 
     if short.d > 1:  # the d > 1 loop plans through a HorizonSolver: build one (compiles)
         from fptmpc.engine.closed_loop_vec import VectorPlanner
@@ -186,6 +194,12 @@ def _solver_part(short: ScenarioConfig) -> list:
     inp = loop_inputs(short)
     mod = plan_kernels(inp.gen.derivs, *kernel_variant_of(short))
     n3 = 3 * (short.N - 2)
+    lk = None
+    if inp.scalars.want_eig:  # first eig(JᵀJ), which shares evaluate with the solver; the
+        # loop part meanwhile compiles the linear-algebra kernels solve_box calls
+        lk = loop_kernels(inp.gen.derivs, inp.approx.derivs, inp.exact.derivs,
+                          *kernel_variant_of(short))
+        _compile(lk.jtj_spectrum_into, _jtj_args(inp, n3))
     mem = int(inp.solver_opts[sk.O_MEMORY])
     K = inp.out.grad_norm.shape[1]
     # the types _loop passes to solve_box, its one entry point (fptmpc.engine.loop_kernels:
@@ -196,7 +210,7 @@ def _solver_part(short: ScenarioConfig) -> list:
             np.empty((mem, mem + 1)), np.empty(sk.N_INFO), np.empty(n3), np.empty(n3), True,
             np.empty(n3))
     _compile(mod.solve_box, args)
-    return [mod]
+    return [mod] + ([lk] if lk is not None else [])
 
 
 def _loop_part(short: ScenarioConfig) -> list:
@@ -214,9 +228,16 @@ def _loop_part(short: ScenarioConfig) -> list:
     n3 = 3 * n
     sc = inp.scalars
     z, vec = np.empty(n3), np.empty(N)
-    # first, two kernels the solver part's solve_box needs only at its end (in the disk
-    # cache by then, so that part loads them): the two parts take about equal times
-    _compile(linalg.band_ldlt, (np.empty((9, n3)), 0.0, 0.0, np.empty((9, n3)), 0.0))
+    # first, the plant-independent kernels the solver part's solve_box calls: that part
+    # compiles eig(JᵀJ) first (when the scenario records it) and then loads these from the
+    # disk cache, so evaluate is compiled once and the two parts take about equal times
+    band, v = np.empty((9, n3)), np.empty(n3)
+    if sc.want_eig:
+        _compile(linalg.band_matvec, (band, v, v))
+        _compile(linalg.band_matvec2, (band, v, v, v, v))
+        _compile(linalg.power_steps, (band, v, v, 2))
+        _compile(linalg.power_lambda_max, (band, v, v, 2, True))
+    _compile(linalg.band_ldlt, (band, 0.0, 0.0, band, 0.0))
     _compile(mod.observed_contraction, (np.empty(3), 0))
     # the types run_loop and _loop pass (fptmpc.engine.loop_kernels)
     _compile(lk.track_plan_signals, (vec, r.u_plan[0], sc.n_int, sc.spi, sc.dt_h,
@@ -227,10 +248,6 @@ def _loop_part(short: ScenarioConfig) -> list:
                                      r.force_requested, r.acc_realized, r.force,
                                      inp.signals))
     _compile(lk.constraints, (z, 0.0, 0.0, inp.xn_h[0], inp.gen.theta, 0.0, np.empty(n)))
-    if sc.want_eig:
-        _compile(lk.jtj_spectrum_into, (z, 0.0, 0.0, inp.xn_h[0], inp.cost_params,
-                                        inp.gen.theta, 0.0, np.empty((2, n3))[0],
-                                        np.zeros((2, 9, n3))[1], np.empty((n3, n3)), z))
     _compile(loop_common.loop_metrics, (r.x_realized, r.x_optimized, r.x_nominal, r.force,
                                         r.force_requested, r.grad_norm,
                                         r.constraint_residual,
