@@ -61,6 +61,8 @@ from fptmpc.engine.solver_kernels import (
     N_WORK,
     O_MEMORY,
     O_U_INI,
+    OFF,
+    ON,
 )
 from fptmpc.engine.status import (
     LOOP_OK,
@@ -76,9 +78,20 @@ from fptmpc.engine.status import (
 from fptmpc.engine.models import _duffing_derivs as approx_derivs
 from fptmpc.engine.models import _duffing_derivs as exact_derivs
 from fptmpc.engine.models import _duffing_derivs as gen_derivs
-from fptmpc.engine.solver_kernels import constraints, evaluate, solve, solve_box
+from fptmpc.engine.solver_kernels import (  # noqa: F401 (solve: re-exported)
+    WITH_BOX,
+    constraints,
+    evaluate,
+    solve,
+    solve_box,
+)
 
 CACHE = True
+# the scenario features this copy compiles (1) or leaves out (0), fptmpc.engine.kernels
+# writes them (the planner's box, WITH_BOX, comes with the solver module): the noise and
+# disturbance signals (noise.*, disturbance.*) and controller.kind = "mpc-hold"; numba prunes
+# a left-out feature's branches before typing, and a kernel asked to run one refuses
+WITH_SIGNALS = WITH_HOLD = 1
 # <<< plant binding
 
 # layout of the controller parameter array (fptmpc.engine.adaptive.controller_params)
@@ -126,7 +139,7 @@ def controller_step(n, xo, vo, ao, state, params, a_th, e_th, out):
     q = state[0]
     qd = state[1]
     qm, vm, f_obs = q, qd, state[3]
-    if params[P_MEASURED] != 0.0:  # the controller sees measured signals (loop_noise)
+    if WITH_SIGNALS == 1 and params[P_MEASURED] != 0.0:  # measured signals (loop_noise)
         qm, vm, f_obs = measure(state, params)
     lam = params[P_LAMBDA]
     acc_des = ao + 2.0 * lam * (vo - vm) + lam * lam * (xo - qm)
@@ -142,7 +155,9 @@ def controller_step(n, xo, vo, ao, state, params, a_th, e_th, out):
     d = approx_derivs(qm, vm, 0.0, a_th)
     u = (acc_def - d[0]) / d[3]
     ua = min(max(u, params[P_U_MIN]), params[P_U_MAX])
-    u_in = ua + state[S_FORCE] if params[P_DISTURBED] != 0.0 else ua
+    u_in = ua
+    if WITH_SIGNALS == 1 and params[P_DISTURBED] != 0.0:
+        u_in = ua + state[S_FORCE]
     qn, vn, acc = plant_step(q, qd, u_in, params[P_DT], e_th, int(params[P_INTEGRATOR]))
     state[0] = qn
     state[1] = vn
@@ -167,7 +182,9 @@ def hold_step(u, ao, state, params, e_th, out):
     ``out`` as controller_step's, with q̈Des = q̈Def = ``ao`` (the plan's acceleration of
     this interval); state[2] = ao, state[3] = q̈."""
     ua = min(max(u, params[P_U_MIN]), params[P_U_MAX])
-    u_in = ua + state[S_FORCE] if params[P_DISTURBED] != 0.0 else ua
+    u_in = ua
+    if WITH_SIGNALS == 1 and params[P_DISTURBED] != 0.0:
+        u_in = ua + state[S_FORCE]
     qn, vn, acc = plant_step(state[0], state[1], u_in, params[P_DT], e_th,
                              int(params[P_INTEGRATOR]))
     state[0] = qn
@@ -258,6 +275,13 @@ def track_plan_signals(plan_x, plan_u, n_intervals, steps_per_interval, dt_h, ac
     interval j (:func:`hold_step`).  Returns the next global step (≥ 0) or −(n+1) when
     step n diverged (|q| > bound or non-finite).
     """
+    if WITH_SIGNALS == 0 and (sig.shape[1] != 0 or params[P_MEASURED] != 0.0 or
+                              params[P_DISTURBED] != 0.0):
+        raise ValueError("this loop kernel was compiled without noise and disturbance "
+                         "(fptmpc.engine.kernels.loop_kernels features)")
+    if WITH_HOLD == 0 and params[P_KIND] == KIND_MPC_HOLD:
+        raise ValueError("this loop kernel was compiled without controller.kind = mpc-hold "
+                         "(fptmpc.engine.kernels.loop_kernels features)")
     out = np.empty(OUT_SIZE)
     dt = params[P_DT]
     hold = params[P_KIND] == KIND_MPC_HOLD
@@ -278,11 +302,11 @@ def track_plan_signals(plan_x, plan_u, n_intervals, steps_per_interval, dt_h, ac
             xo = xj + vj * tau + 0.5 * aj * tau * tau
             vo = vj + aj * tau
             x_opt[n] = xo
-            if sig.shape[1] != 0:  # this step's noise and disturbance (loop_noise)
+            if WITH_SIGNALS == 1 and sig.shape[1] != 0:  # this step's noise, disturbance
                 state[S_NX] = sig[0, n]
                 state[S_NV] = sig[1, n]
                 state[S_FORCE] = sig[2, n]
-            if hold:
+            if WITH_HOLD == 1 and hold:
                 hold_step(plan_u[j], aj, state, params, e_th, out)
             else:
                 controller_step(n, xo, vo, aj, state, params, a_th, e_th, out)
@@ -302,7 +326,7 @@ def jtj_spectrum_into(z, x1, x2, xn, cp, g_th, dt_h, grad, band, dense, out):
     for d in range(band.shape[0]):
         for c in range(band.shape[1]):
             band[d, c] = 0.0
-    evaluate(z, x1, x2, xn, cp, g_th, dt_h, grad, band, True, False)
+    evaluate(z, x1, x2, xn, cp, g_th, dt_h, grad, band, ON, OFF)
     jtj_eigenvalues_of_band(band, dense, out)
 
 
@@ -378,7 +402,7 @@ def _loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, info, sig)
     state[0], state[1], state[2], state[3] = q0, v0, 0.0, 0.0
     xq[0], vq[0] = q0, v0
     u_ini = sopts[O_U_INI]
-    boxed = False
+    boxed = OFF  # typed bool from the start: a literal False would compile solve_box once more
     lo = np.empty(n3)
     hi = np.empty(n3)
     for k in range(n):
@@ -388,6 +412,9 @@ def _loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, info, sig)
     for k in range(n3):
         if math.isfinite(lo[k]) or math.isfinite(hi[k]):
             boxed = True
+    if WITH_BOX == 0 and boxed:
+        raise ValueError("this loop kernel was compiled without the planner's bounds "
+                         "(bounds.*; fptmpc.engine.kernels.loop_kernels features)")
     mult = np.empty(n3)
     span = spi * n_int
     have_prev = False
@@ -399,7 +426,7 @@ def _loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, info, sig)
         n0 = h * span
         q = state[0]
         qd = state[1]
-        if params[P_MEASURED] != 0.0:  # planned from the measured state
+        if WITH_SIGNALS == 1 and params[P_MEASURED] != 0.0:  # planned from the measured state
             q = q + sig[0, n0]
             qd = qd + sig[1, n0]
         x1 = q
@@ -412,12 +439,10 @@ def _loop(sc, sopts, cp, g_th, a_th, e_th, params, xn_h, res, z_hist, info, sig)
                 z[3 * k] = xn[k]
                 z[3 * k + 1] = u_ini
                 z[3 * k + 2] = 0.0
-        if boxed:  # the planner's bounds (docs/bounds.md); never entered without them
-            status, its = solve_box(method, z, x1, x2, xn, cp, g_th, dt_h, sopts, hist, ws,
-                                    wb, wm, sinfo, lo, hi, boxed, mult)
-        else:
-            status, its = solve(method, z, x1, x2, xn, cp, g_th, dt_h, sopts, hist, ws, wb,
-                                wm, sinfo)
+        # the planner's bounds (docs/bounds.md) when ``boxed``; without them solve_box is
+        # solve (one compiled entry point for both)
+        status, its = solve_box(method, z, x1, x2, xn, cp, g_th, dt_h, sopts, hist, ws, wb,
+                                wm, sinfo, lo, hi, boxed, mult)
         plan_x[0] = x1
         plan_x[1] = x2
         for k in range(n):

@@ -91,6 +91,9 @@ CACHE = True
 # numba prunes the branches of a left-out method before typing, so it is never compiled
 WITH_FPT = WITH_ANDERSON = WITH_NEWTON = WITH_FPT_SCALED = WITH_FPT_NEWTON = 1
 WITH_CERTIFICATE = 1
+# the box bounds (solve_box's ``boxed``: projection, newton's interior point); without them
+# solve_box refuses a box (STATUS_FAILED)
+WITH_BOX = 1
 # <<< plant binding
 
 #: solver method codes (fptmpc.engine.solvers.METHODS maps names to them); IPOPT has no
@@ -116,6 +119,10 @@ N_BANDS = 4
 I_A_OPT, I_NPOS, I_NNEG, I_NSMALL, I_DELTA = range(5)
 I_RHO, I_ITERS_TO_TOL, I_OBSERVED = 5, 6, 7
 N_INFO = 8
+#: evaluate's flags, solve_box's ``boxed`` and power_steps' count as the kernels pass them:
+#: numpy scalars, which numba types as plain bool/int64 (a literal True, False or 2 at a call
+#: site would compile the callee once more for that literal: evaluate costs about 1 s of CPU)
+ON, OFF, TWO = np.bool_(True), np.bool_(False), np.int64(2)
 
 
 @njit(cache=CACHE, nogil=True)
@@ -128,7 +135,7 @@ def project(z, lo, hi):
             z[i] = hi[i]
 
 
-@njit(cache=CACHE, nogil=True)
+@njit(cache=CACHE, nogil=True, inline="always")
 def safe_lambda(z, x1, x2, xn, cp, th, dt, band, gn, hv, hn, pkind, gain, xi, kappa, dphi,
                 it, lam_seen, pv, work, zt, gt, bt):
     """λ_max(JᵀJ) for the safe A_opt, tracked along the iteration and never relaxed.
@@ -146,13 +153,13 @@ def safe_lambda(z, x1, x2, xn, cp, th, dt, band, gn, hv, hn, pkind, gain, xi, ka
         step = (phi_value(pkind, gain, A * hn + xi) - xi) / hn
         for i in range(z.shape[0]):
             zt[i] = z[i] + step * hv[i]
-        evaluate(zt, x1, x2, xn, cp, th, dt, gt, bt, False, False)
+        evaluate(zt, x1, x2, xn, cp, th, dt, gt, bt, OFF, OFF)
         if norm2(gt) <= gn:
             break
         lam *= 2.0
     return lam
 
-@njit(cache=CACHE, nogil=True)
+@njit(cache=CACHE, nogil=True, inline="always")
 def fpt(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, dphi,
         hist, grad, band, hv, work, pv, zt, gt, bt, lo, hi, boxed):
     """Paper eq. (44) on J∇Φ, in place on z. Returns (status, iterations, A_used).
@@ -166,7 +173,7 @@ def fpt(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, dp
     A = A_opt
     lam_seen = 0.0
     for it in range(iters + 1):
-        evaluate(z, x1, x2, xn, cp, th, dt, grad, band, it < iters, False)
+        evaluate(z, x1, x2, xn, cp, th, dt, grad, band, it < iters, OFF)
         gn = norm2(grad)
         hist[it] = gn
         if not math.isfinite(gn):
@@ -190,7 +197,7 @@ def fpt(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, dp
             if nw != 0.0:
                 for i in range(pv.shape[0]):
                     pv[i] = work[i] / nw
-                lam = power_steps(band, pv, work, 2)
+                lam = power_steps(band, pv, work, TWO)
             lam_seen = max(lam_seen, lam, 1e-300)
             A = -kappa / (dphi * lam_seen)
         else:
@@ -206,7 +213,7 @@ def fpt(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kappa, dp
         step = (phi_value(pkind, gain, A * hn + xi) - xi) / hn
         for i in range(z.shape[0]):
             z[i] += step * hv[i]
-        if boxed:
+        if WITH_BOX == 1 and boxed:
             project(z, lo, hi)
     return STATUS_MAX_ITER, iters, A
 
@@ -228,7 +235,7 @@ def anderson(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kapp
     have_prev = False
     last_gn = np.inf
     for it in range(iters + 1):
-        evaluate(z, x1, x2, xn, cp, th, dt, grad, band, it < iters, False)
+        evaluate(z, x1, x2, xn, cp, th, dt, grad, band, it < iters, OFF)
         gn = norm2(grad)
         if have_prev and cnt > 0 and gn > last_gn:
             # accelerated point worse: fall back to the plain map value, restart memory
@@ -237,7 +244,7 @@ def anderson(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kapp
             cnt = 0
             head = 0
             have_prev = False
-            evaluate(z, x1, x2, xn, cp, th, dt, grad, band, it < iters, False)
+            evaluate(z, x1, x2, xn, cp, th, dt, grad, band, it < iters, OFF)
             gn = norm2(grad)
         hist[it] = gn
         if not math.isfinite(gn):
@@ -259,7 +266,7 @@ def anderson(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kapp
         # gz = G(z), f = gz − z = step·hv
         for i in range(n):
             gz[i] = z[i] + step * hv[i]
-        if boxed:  # the projected map G(z) = P(z + step·h) and its residual
+        if WITH_BOX == 1 and boxed:  # the projected map G(z) = P(z + step·h) and its residual
             project(gz, lo, hi)
             for i in range(n):
                 hv[i] = (gz[i] - z[i]) / step
@@ -297,7 +304,7 @@ def anderson(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, kapp
                 for a in range(cnt):
                     s -= Gh[a, i] * rhs[a]
                 z[i] = s
-            if boxed:
+            if WITH_BOX == 1 and boxed:
                 project(z, lo, hi)
         else:
             for i in range(n):
@@ -348,7 +355,7 @@ def kkt_factor(band, z, xn, cp, K, W, delta_last, piv_tol):
 def final_inertia(z, x1, x2, xn, cp, th, dt, grad, band, W, inertia):
     """Pivot signs (n_pos, n_neg, n_small) of the unregularised J at z into ``inertia``.
     Modified in place: grad, band, W, inertia."""
-    evaluate(z, x1, x2, xn, cp, th, dt, grad, band, True, False)
+    evaluate(z, x1, x2, xn, cp, th, dt, grad, band, ON, OFF)
     a, b, c0 = band_ldlt(band, 0.0, 0.0, W, 1e-13 * max(band_scale(band), 1.0))
     inertia[0], inertia[1], inertia[2] = a, b, c0
 
@@ -426,7 +433,7 @@ def newton(z, x1, x2, xn, cp, th, dt, max_iter, tol, hist, grad, band, W, K, p, 
     fresh = False  # grad, band already hold ∇Φ, J at z (from the accepted full step)
     for it in range(max_iter + 1):
         if not fresh:
-            evaluate(z, x1, x2, xn, cp, th, dt, grad, band, True, False)
+            evaluate(z, x1, x2, xn, cp, th, dt, grad, band, ON, OFF)
         fresh = False
         gn = norm2(grad)
         hist[it] = gn
@@ -462,7 +469,7 @@ def newton(z, x1, x2, xn, cp, th, dt, max_iter, tol, hist, grad, band, W, K, p, 
                 # ∇Φ and J at the full step: the next iteration's if it is accepted.
                 # Near a solution the merit test drowns in round-off; a full step that
                 # halves ‖∇Φ‖ is accepted as well (filter-style second criterion).
-                evaluate(zt, x1, x2, xn, cp, th, dt, grad, band, True, False)
+                evaluate(zt, x1, x2, xn, cp, th, dt, grad, band, ON, OFF)
                 if merit_ok or norm2(grad) <= 0.5 * gn:
                     accepted = True
                     fresh = True
@@ -479,7 +486,7 @@ def newton(z, x1, x2, xn, cp, th, dt, max_iter, tol, hist, grad, band, W, K, p, 
             # merit stagnates at round-off near a solution: accept a step that lowers ‖∇Φ‖
             for i in range(n3):
                 zt[i] = z[i] + p[i]
-            evaluate(zt, x1, x2, xn, cp, th, dt, grad, band, True, False)
+            evaluate(zt, x1, x2, xn, cp, th, dt, grad, band, ON, OFF)
             if norm2(grad) < gn:
                 fresh = True
             else:
@@ -593,7 +600,7 @@ def interior_point(z, x1, x2, xn, cp, th, dt, lo, hi, max_iter, tol, hist, grad,
     status = STATUS_MAX_ITER
     its = max_iter
     for it in range(max_iter + 1):
-        evaluate(z, x1, x2, xn, cp, th, dt, grad, band, True, False)
+        evaluate(z, x1, x2, xn, cp, th, dt, grad, band, ON, OFF)
         e0, emu = kkt_errors(z, grad, lo, hi, vl, vu, mu)
         hist[it] = e0
         if not math.isfinite(e0):
@@ -666,7 +673,7 @@ def interior_point(z, x1, x2, xn, cp, th, dt, lo, hi, max_iter, tol, hist, grad,
             if ls == 0:
                 # near a solution the merit test drowns in round-off: a full step that
                 # halves the barrier problem's KKT error is kept as well
-                evaluate(zt, x1, x2, xn, cp, th, dt, gt, bt, False, False)
+                evaluate(zt, x1, x2, xn, cp, th, dt, gt, bt, OFF, OFF)
                 for i in range(n3):
                     cg[i] = vl[i] + ad_max * dvl[i]
                     W[0, i] = vu[i] + ad_max * dvu[i]  # W's diagonal is free until the
@@ -690,7 +697,7 @@ def interior_point(z, x1, x2, xn, cp, th, dt, lo, hi, max_iter, tol, hist, grad,
                 vu[i] = min(max(v, mu / (1e10 * s)), 1e10 * mu / s)
     if status != STATUS_CONVERGED and status != STATUS_NOT_MINIMUM \
             and status != STATUS_NONFINITE:
-        evaluate(z, x1, x2, xn, cp, th, dt, grad, band, True, False)
+        evaluate(z, x1, x2, xn, cp, th, dt, grad, band, ON, OFF)
         barrier_band(band, z, lo, hi, vl, vu, bt)
         a, b, c0 = band_ldlt(bt, 0.0, 0.0, W, 1e-13 * max(band_scale(band), 1.0))
         inertia[0], inertia[1], inertia[2] = a, b, c0
@@ -751,7 +758,7 @@ def fpt_newton(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, ka
     fresh = False
     for it in range(iters + 1):
         if not fresh:
-            evaluate(z, x1, x2, xn, cp, th, dt, grad, band, True, False)
+            evaluate(z, x1, x2, xn, cp, th, dt, grad, band, ON, OFF)
         fresh = False
         gn = norm2(grad)
         hist[it] = gn
@@ -782,7 +789,7 @@ def fpt_newton(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, ka
             step = (phi_value(pkind, gain, A * hn + xi) - xi) / hn  # < 0: z + step·h
             for i in range(n3):
                 zt[i] = z[i] + step * h[i]
-            if boxed:
+            if WITH_BOX == 1 and boxed:
                 project(zt, lo, hi)
             c1, g11, _ = objective(zt, x1, x2, xn, cp, th, dt)
             m1 = c1 + nu * g11
@@ -790,7 +797,7 @@ def fpt_newton(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, ka
             if ls == 0:
                 # ∇Φ and J at the first trial: the next iteration's if it is kept; a first
                 # step that halves ‖∇Φ‖ is kept as well (newton's second criterion)
-                evaluate(zt, x1, x2, xn, cp, th, dt, gt, bt, True, False)
+                evaluate(zt, x1, x2, xn, cp, th, dt, gt, bt, ON, OFF)
                 if merit_ok or norm2(gt) <= 0.5 * gn:
                     grad, gt = gt, grad
                     band, bt = bt, band
@@ -857,7 +864,7 @@ def fpt_scaled(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, ka
     n3 = z.shape[0]
     for i in range(hist.shape[0]):
         hist[i] = np.nan
-    evaluate(z, x1, x2, xn, cp, th, dt, grad, band, True, False)
+    evaluate(z, x1, x2, xn, cp, th, dt, grad, band, ON, OFF)
     jacobi_scale(band, S)
     A = A_opt
     lam_seen = 0.0
@@ -888,9 +895,9 @@ def fpt_scaled(z, x1, x2, xn, cp, th, dt, iters, tol, pkind, gain, xi, A_opt, ka
             step = (phi_value(pkind, gain, A * hn + xi) - xi) / hn
             for i in range(n3):
                 zt[i] = z[i] + step * S[i] * hv[i]
-            if boxed:
+            if WITH_BOX == 1 and boxed:
                 project(zt, lo, hi)
-            evaluate(zt, x1, x2, xn, cp, th, dt, gt, bt, True, False)
+            evaluate(zt, x1, x2, xn, cp, th, dt, gt, bt, ON, OFF)
             if scaled_norm(S, gt) <= res:
                 accepted = True
                 break
@@ -988,7 +995,7 @@ def certificate(method, z, x1, x2, xn, cp, th, dt, opts, A, ws, wb):
     grad = ws[W_GT]
     band = wb[B_TRIAL]
     W = wb[B_FACTOR]
-    evaluate(z, x1, x2, xn, cp, th, dt, grad, band, True, False)
+    evaluate(z, x1, x2, xn, cp, th, dt, grad, band, ON, OFF)
     gn = norm2(grad)
     c = opts[O_DPHI] * A
     if (WITH_FPT == 1 and method == FPT) or (WITH_ANDERSON == 1 and method == ANDERSON) or \
@@ -1038,7 +1045,7 @@ def solve(method, z, x1, x2, xn, cp, th, dt, opts, hist, ws, wb, wm, info):
     """
     none = ws[W_GRAD][:0]
     return solve_box(method, z, x1, x2, xn, cp, th, dt, opts, hist, ws, wb, wm, info, none,
-                     none, False, none)
+                     none, OFF, none)
 
 
 @njit(cache=CACHE, nogil=True)
@@ -1050,7 +1057,11 @@ def solve_box(method, z, x1, x2, xn, cp, th, dt, opts, hist, ws, wb, wm, info, l
     :func:`interior_point` (mult (3n,) receives its bound multipliers v_L − v_U, hist its
     KKT error).  Without ``boxed`` it is :func:`solve` (lo, hi, mult unused).
     """
-    if boxed:
+    if WITH_BOX == 0 and boxed:  # a module without the box: refuse, never ignore it
+        for i in range(hist.shape[0]):
+            hist[i] = np.nan
+        return STATUS_FAILED, 0
+    if WITH_BOX == 1 and boxed:
         project(z, lo, hi)
     for i in range(info.shape[0]):
         info[i] = np.nan
@@ -1060,7 +1071,7 @@ def solve_box(method, z, x1, x2, xn, cp, th, dt, opts, hist, ws, wb, wm, info, l
     pkind = int(opts[O_PHI_KIND])
     inertia = np.zeros(3, dtype=np.int64)
     A = np.nan
-    if WITH_NEWTON == 1 and method == NEWTON and boxed:
+    if WITH_NEWTON == 1 and WITH_BOX == 1 and method == NEWTON and boxed:
         status, its, delta = interior_point(z, x1, x2, xn, cp, th, dt, lo, hi,
                                             int(opts[O_MAX_ITER]), opts[O_NEWTON_TOL], hist,
                                             grad, band, wb[B_FACTOR], wb[B_AUX], ws[W_P],
