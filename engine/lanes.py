@@ -231,8 +231,9 @@ def lanes_module(gen_derivs: Any, approx_derivs: Any, exact_derivs: Any,
     if memo in _MODULES:
         return _MODULES[memo]
     refs = [kernels.plant_binding(d) for d in (gen_derivs, approx_derivs, exact_derivs)]
-    # the loop module of the lanes' own scenarios (method fpt, no certificate: lane_key)
-    lk = kernels.loop_kernels(gen_derivs, approx_derivs, exact_derivs, ("fpt",), False)
+    # the loop module of the lanes' own scenarios (method fpt, no certificate, no bounds,
+    # noise or mpc-hold: lane_key admits those fields only at their defaults)
+    lk = kernels.loop_kernels(gen_derivs, approx_derivs, exact_derivs, ("fpt",), False, ())
     module = None
     if all(r is not None for r in refs) and not lk.__name__.startswith("fptmpc_lk_mem"):
         key = (f"engine {kernels.engine_source_hash()}; lanes {lanes}; plants "
