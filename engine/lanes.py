@@ -151,7 +151,7 @@ def lane_count() -> int:
 
 def _machine_lanes() -> int:
     """8, two AVX2 registers of doubles per operation: on the development machine (Zen 2)
-    the paper presets ran 1.64x the scalar scenarios per core at L = 8 and 1.47x at L = 4,
+    the paper presets ran 1.65x the scalar scenarios per core at L = 8 and 1.52x at L = 4,
     for 48 s of CPU to compile against 29 s (benchmarks/RESULTS.md, "Scenarios in SIMD
     lanes")."""
     return 8
