@@ -335,6 +335,40 @@ def test_large_studies_compile_their_lanes_kernels_in_the_background(monkeypatch
     assert len(calls) == 1
 
 
+_BACKGROUND: list = []  # what the fake background compile task received
+
+
+def _fake_compile_task(cfg, plants):
+    _BACKGROUND.append((lanes.lane_key(cfg), plants))
+    return 0.0
+
+
+@pytest.mark.cluster
+def test_on_a_cluster_the_lanes_compile_is_one_background_task(monkeypatch):
+    """The compile runs as a task on a worker while run_study goes on (not awaited); the
+    task gets the shape's scenario and the study's plants."""
+    import time
+
+    from distributed import Client, LocalCluster
+
+    from fptmpc.studies import runner
+    from fptmpc.studies.spec import parse_study
+
+    sc = parse_study(STUDY, source="lanes.toml").expand()
+    _BACKGROUND.clear()
+    monkeypatch.delenv("FPTMPC_LANES")
+    monkeypatch.setattr(runner, "_compile_lanes_task", _fake_compile_task)
+    monkeypatch.setattr(lanes, "lanes_ready", lambda *a: False)
+    monkeypatch.setattr(lanes, "LANES_COMPILE_MIN", 4)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        assert runner.start_lanes_compile(sc, list(range(len(sc))), client, {}) is not None
+        t0 = time.monotonic()
+        while not _BACKGROUND and time.monotonic() - t0 < 30:
+            time.sleep(0.05)
+    assert _BACKGROUND == [(lanes.lane_key(sc[0].config), {})]
+
+
 def test_lanes_module_is_cached_per_triple_and_width():
     d = _duffing_derivs
     assert lanes.lanes_module(d, d, d, 4) is lanes.lanes_module(d, d, d, 4)
