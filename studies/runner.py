@@ -158,15 +158,19 @@ def _lanes_for(fn: Callable[[ScenarioConfig], ScenarioResult]) -> bool:
     return fn is run_scenario
 
 
-def _compile_lanes_task(cfg: ScenarioConfig, plants: Mapping[str, type] | None) -> float:
+def _compile_lanes_task(cfg: ScenarioConfig, plants: Mapping[str, type] | None,
+                        notify: Callable[[str], None] | None = None) -> float:
     """Dask task: compile the lanes kernels of ``cfg``'s shape into the on-disk cache
     (fptmpc.engine.lanes.compile_lanes); the workers' batches take them up as soon as they
-    are there.  Never raises: without them the scenarios run alone, bit for bit the same."""
+    are there.  A compile longer than 2 s says so every 5 s (to the client from a worker,
+    else through ``notify``).  Never raises: without them the scenarios run alone, bit for
+    bit the same."""
     from fptmpc.engine.lanes import compile_lanes
     from fptmpc.engine.prepare import alive
 
+    label = "compiling lanes kernels (the study's scenarios meanwhile run without lanes)"
     try:
-        with registry.scope(plants), alive("compiling lanes kernels", _worker_notify()):
+        with registry.scope(plants), alive(label, _worker_notify() or notify):
             return compile_lanes(cfg)
     except Exception:  # noqa: BLE001 - lanes are an optimisation only
         return 0.0
@@ -174,7 +178,8 @@ def _compile_lanes_task(cfg: ScenarioConfig, plants: Mapping[str, type] | None) 
 
 def start_lanes_compile(scenarios: list[ScenarioSpec], pending: list[int],
                         client: Client | InProcess, plants: Mapping[str, type] | None,
-                        sample: int = 256) -> ScenarioConfig | None:
+                        sample: int = 256, notify: Callable[[str], None] | None = None
+                        ) -> ScenarioConfig | None:
     """In the default lanes mode ("auto", fptmpc.engine.lanes.lanes_mode): when about
     :data:`fptmpc.engine.lanes.LANES_COMPILE_MIN` or more of the pending scenarios share one
     lane shape (estimated from up to ``sample`` of them spread over the study) and that
@@ -202,8 +207,8 @@ def start_lanes_compile(scenarios: list[ScenarioSpec], pending: list[int],
         cfg = scenarios[idxs[0]].config
         if lanes.lanes_ready(key, cfg, lanes.lane_count()):
             return None
-        if isinstance(client, InProcess):
-            _compile_lanes_task(cfg, None)
+        if isinstance(client, InProcess):  # ``notify`` hears a compile over 2 s
+            _compile_lanes_task(cfg, None, notify)
             return cfg
     from distributed import fire_and_forget
 
@@ -831,7 +836,8 @@ def run_study(scenarios: list[ScenarioSpec], store: StudyStore, client: Client |
             f"fptmpc: {event[1]}", file=progress.stream, flush=True))
     plants = study_plants([scenarios[i] for i in todo])
     if run_fn is None or _lanes_for(run_fn):  # big studies compile their lanes kernels
-        start_lanes_compile(scenarios, list(todo), client, plants)
+        start_lanes_compile(scenarios, list(todo), client, plants, notify=lambda text: print(
+            f"fptmpc: {text}", file=progress.stream, flush=True))
     options = getattr(store, "options", None)  # results packed on the workers
     in_flight: dict = {}
     counter = 0

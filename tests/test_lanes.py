@@ -318,7 +318,8 @@ def test_large_studies_compile_their_lanes_kernels_in_the_background(monkeypatch
     study = parse_study(STUDY, source="lanes.toml")
     sc = study.expand()  # 16 scenarios, one lane shape
     calls = []
-    monkeypatch.setattr(runner, "_compile_lanes_task", lambda cfg, plants: calls.append(cfg))
+    monkeypatch.setattr(runner, "_compile_lanes_task",
+                        lambda cfg, plants, notify=None: calls.append(cfg))
     monkeypatch.setattr(lanes, "lanes_ready", lambda *a: False)
     monkeypatch.delenv("FPTMPC_LANES")
     pending = list(range(len(sc)))
@@ -338,9 +339,31 @@ def test_large_studies_compile_their_lanes_kernels_in_the_background(monkeypatch
 _BACKGROUND: list = []  # what the fake background compile task received
 
 
-def _fake_compile_task(cfg, plants):
+def _fake_compile_task(cfg, plants, notify=None):
     _BACKGROUND.append((lanes.lane_key(cfg), plants))
     return 0.0
+
+
+def test_a_serial_lanes_compile_says_it_is_alive(monkeypatch):
+    """In one process the lanes compile runs before the scenarios: a compile over 2 s
+    prints what it compiles and for how long."""
+    import time
+
+    from fptmpc.engine import prepare
+    from fptmpc.studies import runner
+    from fptmpc.studies.spec import parse_study
+
+    sc = parse_study(STUDY, source="lanes.toml").expand()
+    monkeypatch.delenv("FPTMPC_LANES")
+    monkeypatch.setattr(lanes, "lanes_ready", lambda *a: False)
+    monkeypatch.setattr(lanes, "LANES_COMPILE_MIN", 4)
+    monkeypatch.setattr(lanes, "compile_lanes", lambda cfg: time.sleep(0.5) or 0.5)
+    said: list[str] = []
+    orig = prepare.alive
+    monkeypatch.setattr(prepare, "alive", lambda label, notify: orig(label, notify, 0.1, 0.1))
+    assert runner.start_lanes_compile(sc, list(range(len(sc))), runner.InProcess(), None,
+                                      notify=said.append) is not None
+    assert said and said[0].startswith("compiling lanes kernels"), said
 
 
 @pytest.mark.cluster
