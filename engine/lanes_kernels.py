@@ -28,7 +28,7 @@ import math
 import numpy as np
 from numba import njit
 
-from fptmpc.engine.lane_select import lane_select  # noqa: F401 (lane_expand's selects)
+from fptmpc.engine.lane_select import lane_select
 from fptmpc.engine.linalg import norm2
 from fptmpc.engine.loop_common import finite_all, loop_metrics, shift_iterate_into
 from fptmpc.engine.phi import phi_value
@@ -72,6 +72,25 @@ N_LOPTS = 8
 #: numba options of every lanes kernel (error_model: no zero-division branch in the
 #: lane blocks, see the module docstring)
 _JIT = dict(cache=CACHE, nogil=True, error_model="numpy", boundscheck=False)
+
+
+@njit(inline="always", **_JIT)
+def _h_d12_tail(s, z, za2, off, kind, A, alpha, M):
+    """costs.h_d12 after its sign and power, without a branch (inlined into a lane
+    block, a branch would split it): both cost kinds' (h', h'') in its operations and
+    order, then the one ``kind`` and ``off`` (z <= 0) choose."""
+    za1 = za2 * z
+    D = 1.0 + M * za1 * z
+    c1 = M * alpha / A
+    s2 = s * s
+    t1 = c1 * s * za1 / D
+    t2 = (M * alpha * (alpha - 1.0) / (A * A)) * s2 * za2 / D
+    t2 = t2 - c1 * c1 * s2 * za1 * za1 / (D * D)
+    p1 = (alpha / A) * s * za1
+    p2 = (alpha * (alpha - 1.0) / (A * A)) * s * s * za2
+    tamed = kind == 0.0
+    return (lane_select(off, 0.0, lane_select(tamed, t1, p1)),
+            lane_select(off, 0.0, lane_select(tamed, t2, p2)))
 
 
 @njit(**_JIT)
@@ -266,29 +285,9 @@ def lane_evaluate(z, xs, xn, cp, th, dt, grad, band, want_band):
             powu = bu_in ** eu_in
         for l in range(L):
             za2q = 1.0 if pq == 0.0 else (zq if pq == 1.0 else powq)
-            za1q = za2q * zq
-            Dq = 1.0 + M * za1q * zq
-            c1q = M * aq / Aq
-            s2q = sq * sq
-            t1q = c1q * sq * za1q / Dq
-            t2q = (M * aq * (aq - 1.0) / (Aq * Aq)) * s2q * za2q / Dq
-            t2q = t2q - c1q * c1q * s2q * za1q * za1q / (Dq * Dq)
-            p1q = (aq / Aq) * sq * za1q
-            p2q = (aq * (aq - 1.0) / (Aq * Aq)) * sq * sq * za2q
-            hq1 = 0.0 if offq else (t1q if kind == 0.0 else p1q)
-            hq2 = 0.0 if offq else (t2q if kind == 0.0 else p2q)
+            hq1, hq2 = _h_d12_tail(sq, zq, za2q, offq, kind, Aq, aq, M)
             za2u = 1.0 if pu == 0.0 else (zu if pu == 1.0 else powu)
-            za1u = za2u * zu
-            Du = 1.0 + M * za1u * zu
-            c1u = M * au / Au
-            s2u = su * su
-            t1u = c1u * su * za1u / Du
-            t2u = (M * au * (au - 1.0) / (Au * Au)) * s2u * za2u / Du
-            t2u = t2u - c1u * c1u * s2u * za1u * za1u / (Du * Du)
-            p1u = (au / Au) * su * za1u
-            p2u = (au * (au - 1.0) / (Au * Au)) * su * su * za2u
-            hu1 = 0.0 if offu else (t1u if kind == 0.0 else p1u)
-            hu2 = 0.0 if offu else (t2u if kind == 0.0 else p2u)
+            hu1, hu2 = _h_d12_tail(su, zu, za2u, offu, kind, Au, au, M)
         for l in range(L):
             grad[ic, l] -= wq * hq1
             grad[iu, l] += cp[C_B_U, l] * hu1
